@@ -1,0 +1,186 @@
+"""Carving (paper §4.1 and eq. 8): heights that put every black module in cast shadow.
+
+Work happens in a *canonical* orientation in which the light comes from the top of the arrays
+(row 0); ``np.rot90`` by the plan's ``light_axis`` gets there and back. Each column of modules
+is then independent (the paper's 1D illustrations, Figures 4, 7, 8, 10):
+
+* a *carving subregion* is a white module together with the run of black modules right behind
+  it (away from the light);
+* the shadow line is the light ray through a reference point ``k`` on the original surface,
+  ``k`` at the fraction ``t`` (the carving rate) of the way from the white module's back edge
+  ``p_t`` to the run's end ``p_b``;
+* black samples are lowered to ``Δ`` below that line (inward carving) where the surface is above
+  it; the white module is raised (outward carving) along a ramp that reaches the line at its
+  back edge, so the line indeed starts on the occluder. ``t = 0`` is the paper's initial carving
+  (§4.1): no outward carving, the shadow line through the white module's original edge.
+
+The same formula is evaluated on the shading grid and on the mesh lattice, so what is simulated
+is what is built.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sample import SurfacePatch
+from .types import Carving, CarvePlan, Heightfield
+
+
+@dataclass(frozen=True)
+class Subregions:
+    """The carving subregions of a module matrix in canonical orientation.
+
+    Arrays are (N, N) over the full symbol (quiet zone included), canonical orientation.
+    """
+
+    run_start: np.ndarray
+    """int: for a black module, the row of the first black module of its run; -1 otherwise."""
+    run_end: np.ndarray
+    """int: for a black module, the row of the last black module of its run; -1 otherwise."""
+    occluder_run_length: np.ndarray
+    """int: for a white module, the length of the black run right behind it (0 if none)."""
+
+
+def canonical(array: np.ndarray, light_axis: int) -> np.ndarray:
+    """Rotate a (row, col) array so that the light comes from row 0."""
+    return np.rot90(array, light_axis)
+
+
+def uncanonical(array: np.ndarray, light_axis: int) -> np.ndarray:
+    """Inverse of ``canonical``."""
+    return np.rot90(array, -light_axis)
+
+
+def subregions(dark_canonical: np.ndarray) -> Subregions:
+    """Partition a canonical module matrix into carving subregions (§5.3)."""
+    dark = np.asarray(dark_canonical, dtype=bool)
+    n_rows, n_cols = dark.shape
+    run_start = np.full(dark.shape, -1, dtype=np.int64)
+    run_end = np.full(dark.shape, -1, dtype=np.int64)
+    occluder = np.zeros(dark.shape, dtype=np.int64)
+    rows = np.arange(n_rows)[:, None]
+    # Start of each run: last white row above, + 1 (running maximum of white row indices).
+    white_rows = np.where(~dark, rows, -1)
+    last_white = np.maximum.accumulate(white_rows, axis=0)
+    run_start[dark] = (last_white + 1)[dark]
+    # End of each run: next white row below, - 1.
+    white_rows_rev = np.where(~dark, rows, n_rows)
+    next_white = np.minimum.accumulate(white_rows_rev[::-1], axis=0)[::-1]
+    run_end[dark] = (next_white - 1)[dark]
+    # The occluder of a run is the white module right above its start.
+    starts = dark & ~np.vstack([np.zeros((1, n_cols), dtype=bool), dark[:-1]])
+    r, c = np.nonzero(starts)
+    if np.any(r == 0):
+        raise ValueError("a black run starts at the light-side border: the quiet zone is missing")
+    occluder[r - 1, c] = run_end[r, c] - r + 1
+    return Subregions(run_start=run_start, run_end=run_end, occluder_run_length=occluder)
+
+
+def carve(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan_elevation: float
+          ) -> Carving:
+    """Carved heights on the shading grid and the mesh lattice.
+
+    Parameters
+    ----------
+    field : Heightfield
+    patch : SurfacePatch
+        Answers original-surface heights at the reference points ``k``.
+    plan : CarvePlan
+    tan_elevation : float
+        Slope of the light ray relative to the frame's tangent plane (lz / |l_xy|).
+    """
+    sample_h = _carve_lattice(field, patch, plan, tan_elevation, field.sample_x_mm,
+                              field.heights_mm, field.samples_per_module)
+    vertex_h = _carve_lattice(field, patch, plan, tan_elevation, field.vertex_x_mm,
+                              field.vertex_heights_mm, field.samples_per_module + 1)
+    return Carving(sample_heights_mm=sample_h, vertex_heights_mm=vertex_h)
+
+
+def canonical_points(x_mm: np.ndarray, y_mm: np.ndarray, light_axis: int):
+    """Frame (x, y) -> canonical (col, row) coordinates, matching ``canonical`` on arrays.
+
+    ``np.rot90(A, k)`` moves element ``[i, j]`` as k quarter turns counter-clockwise; lattices
+    are symmetric about the centre, so index reversal is coordinate negation.
+    """
+    if light_axis == 0:
+        return x_mm, y_mm
+    if light_axis == 1:
+        return y_mm, -x_mm
+    if light_axis == 2:
+        return -x_mm, -y_mm
+    return -y_mm, x_mm
+
+
+def _frame_points(cx: np.ndarray, cy: np.ndarray, light_axis: int):
+    """Inverse of ``canonical_points``: canonical (col, row) coordinates -> frame (x, y)."""
+    if light_axis == 0:
+        return cx, cy
+    if light_axis == 1:
+        return -cy, cx
+    if light_axis == 2:
+        return -cx, -cy
+    return cy, -cx
+
+
+def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan_e: float,
+                   coords: np.ndarray, heights: np.ndarray, per_module: int) -> np.ndarray:
+    """Carve one lattice (grid coordinates ``coords`` on both axes, ``per_module`` a module)."""
+    k = plan.light_axis
+    m = field.module_size_mm
+    n = field.total_modules
+    half = 0.5 * n * m
+    dark = canonical(plan.dark, k)
+    rates = canonical(plan.rates, k)
+    sub = subregions(dark)
+    h = canonical(heights, k).copy()
+    # Canonical coordinates are the same symmetric array on both axes (lattices are symmetric
+    # about the centre), so the canonical row/col coordinates are ``coords`` again.
+    ys = coords
+    xs = coords
+    module_of = np.arange(len(coords)) // per_module
+    row_mod = module_of[:, None]
+    col_mod = module_of[None, :]
+    is_dark = dark[row_mod, col_mod]
+    # -- black samples: lowered below the shadow line ---------------------------------------
+    start = sub.run_start[row_mod, col_mod]
+    end = sub.run_end[row_mod, col_mod]
+    safe_start = np.where(is_dark, start, 1)
+    t = np.where(is_dark, rates[np.maximum(safe_start - 1, 0), np.broadcast_to(col_mod, h.shape)],
+                 0.0)
+    y_t = safe_start * m - half                                  # white module's back edge
+    y_b = (np.where(is_dark, end, 0) + 1) * m - half             # end of the black run
+    y_k = y_t + t * (y_b - y_t)
+    # -- white occluders: ramp up to the line at the back edge -------------------------------
+    run_len = sub.occluder_run_length[row_mod, col_mod]
+    is_occluder = (~is_dark) & (run_len > 0)
+    r_idx = np.broadcast_to(row_mod, h.shape)
+    c_idx = np.broadcast_to(col_mod, h.shape)
+    t_occ = np.where(is_occluder, rates[r_idx, c_idx], 0.0)
+    y_t_occ = (r_idx + 1) * m - half
+    y_b_occ = (r_idx + run_len + 1) * m - half
+    y_k_occ = y_t_occ + t_occ * (y_b_occ - y_t_occ)
+    # Original heights at the reference points k (one query for both kinds of sample).
+    need_dark = is_dark
+    need_occ = is_occluder & (t_occ > 0)
+    qy = np.concatenate([y_k[need_dark], y_k_occ[need_occ], y_t_occ[need_occ]])
+    qx = np.concatenate([np.broadcast_to(xs[None, :], h.shape)[need_dark],
+                         np.broadcast_to(xs[None, :], h.shape)[need_occ],
+                         np.broadcast_to(xs[None, :], h.shape)[need_occ]])
+    fx, fy = _frame_points(qx, qy, k)
+    q = patch.heights_at(fx, fy) if len(qx) else np.zeros(0)
+    n_dark = int(need_dark.sum())
+    n_occ = int(need_occ.sum())
+    h_k_dark = q[:n_dark]
+    h_k_occ = q[n_dark:n_dark + n_occ]
+    h_t_occ = q[n_dark + n_occ:]
+    y_grid = np.broadcast_to(ys[:, None], h.shape)
+    line = h_k_dark - (y_grid[need_dark] - y_k[need_dark]) * tan_e - plan.shadow_margin_mm
+    h[need_dark] = np.minimum(h[need_dark], line)
+    # Outward ramp on the occluder: 0 at its front edge, reaching the line at its back edge.
+    raise_at_edge = np.maximum(0.0, h_k_occ + (y_k_occ[need_occ] - y_t_occ[need_occ]) * tan_e
+                               - h_t_occ)
+    y_w = y_t_occ[need_occ] - m
+    ramp = np.clip((y_grid[need_occ] - y_w) / m, 0.0, 1.0)
+    h[need_occ] = h[need_occ] + raise_at_edge * ramp
+    return uncanonical(h, k)

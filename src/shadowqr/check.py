@@ -1,0 +1,81 @@
+"""Readability (paper §5.1): symbol contrast, binarisation, Reed-Solomon, and a real decoder.
+
+The three constraints of §5.1 are evaluated on a simulated image over the sample grid (quiet
+zone included): symbol contrast ``phi = a - b`` of the means ``a``, ``b`` of the 10 % lightest
+and darkest samples (ISO/IEC 18004:2015 7.5-style symbol contrast, paper's constraint 1),
+binarisation at ``psi = (a + b) / 2`` of each module's centre (constraint 2), and Reed-Solomon
+decoding of the binarised modules (constraint 3). On top, zxing-cpp must read the image itself.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import decode, qr
+from .types import ModuleGrid, Readability
+
+#: Minimal symbol contrast for robust decoding (§5.1, constraint 1).
+MIN_SYMBOL_CONTRAST = 0.2
+
+
+def contrast_and_threshold(image: np.ndarray) -> tuple[float, float]:
+    """(phi, psi) of an image: means of the lightest and darkest 10 % (§5.1)."""
+    values = np.sort(np.asarray(image, dtype=np.float64).ravel())
+    k = max(1, int(round(0.1 * len(values))))
+    dark_mean = float(values[:k].mean())
+    light_mean = float(values[-k:].mean())
+    return light_mean - dark_mean, 0.5 * (light_mean + dark_mean)
+
+
+def module_values(image: np.ndarray, samples_per_module: int) -> np.ndarray:
+    """(N, N) mean of each module's central samples (the middle third of its side, at least
+    one sample), which is where a decoder samples a module."""
+    s = samples_per_module
+    n = image.shape[0] // s
+    lo = s // 3
+    hi = s - lo
+    blocks = np.asarray(image, dtype=np.float64).reshape(n, s, n, s)
+    return blocks[:, lo:hi, :, lo:hi].mean(axis=(1, 3))
+
+
+def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
+                intended_dark: np.ndarray | None = None, upscale: int = 4) -> Readability:
+    """All readability checks of one simulated image.
+
+    Parameters
+    ----------
+    image : (H, W) float64 in [0, 1]
+        Simulated grey image over the whole region (quiet zone included).
+    grid : ModuleGrid
+    samples_per_module : int
+    intended_dark : (n, n) bool, optional
+        The colours the carving aimed at (after module flips); defaults to ``grid.dark``.
+        Module errors are counted against it, Reed-Solomon runs against ``grid``.
+    upscale : int
+        Nearest-neighbour upscaling before zxing-cpp reads the image.
+    """
+    phi, psi = contrast_and_threshold(image)
+    q = grid.quiet_zone
+    values = module_values(image, samples_per_module)[q:-q, q:-q]
+    sampled_dark = values < psi
+    target = grid.dark if intended_dark is None else intended_dark
+    module_errors = int(np.count_nonzero(sampled_dark != target))
+    rs_ok, block_errors = qr.rs_check(grid, sampled_dark)
+    pixels = np.kron(np.clip(image, 0, 1), np.ones((upscale, upscale)))
+    text = decode.decode_zxing(pixels)
+    return Readability(symbol_contrast=phi, threshold=psi, sampled_dark=sampled_dark,
+                       module_errors=module_errors, block_errors=np.asarray(block_errors),
+                       rs_decoded=bool(rs_ok), decoded_text=text,
+                       decoded=(text == grid.payload))
+
+
+def failure_reason(check: Readability) -> str | None:
+    """A one-line reason the code would not read, or None when every check passes."""
+    if check.symbol_contrast < MIN_SYMBOL_CONTRAST:
+        return (f"symbol contrast {check.symbol_contrast:.2f} is below "
+                f"{MIN_SYMBOL_CONTRAST}")
+    if not check.rs_decoded:
+        return (f"{check.module_errors} modules read wrong and Reed-Solomon cannot correct "
+                f"them (codeword errors per block: {check.block_errors.tolist()})")
+    if not check.decoded:
+        return "zxing-cpp cannot read the simulated image"
+    return None

@@ -1,0 +1,38 @@
+"""Command-line interface: a thin shell over the library, one module per subcommand.
+
+Each subcommand module has ``add_args(parser)`` and ``run(args) -> int``. User errors
+(``shadowqr.errors.UserError``) become one line on stderr and exit code 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .. import __version__
+from ..errors import UserError
+from . import demo, embed
+
+COMMANDS = {"embed": embed, "demo": demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="shadowqr",
+        description="Embed a QR code into a 3D-printable mesh that reads under a directional "
+                    "light and hides under room light.")
+    parser.add_argument("--version", action="version", version=f"shadowqr {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module in COMMANDS.items():
+        module.add_args(sub.add_parser(name, help=module.HELP, description=module.HELP))
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return COMMANDS[args.command].run(args)
+    except UserError as exc:
+        print(f"shadowqr: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("shadowqr: interrupted; nothing was written", file=sys.stderr)
+        return 130

@@ -1,0 +1,132 @@
+"""``shadowqr embed``: carve a QR code into a mesh file."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..config import Options
+from ..errors import OptionError
+from ..meshfile import atomic_write_bytes, check_folder, check_output_path, mesh_bytes
+from ..pipeline import embed
+from ..preview import write_previews
+from .progress import stage_progress
+
+HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="input mesh file")
+    parser.add_argument("-o", "--output", required=True, help="output mesh (.stl, .3mf, .obj, .ply)")
+    parser.add_argument("--text", required=True, help="the payload: a URL, a serial number...")
+    parser.add_argument("--at", required=True, metavar="X,Y,Z",
+                        help="point on the surface (mm, after --scale) where the code is centred")
+    add_code_args(parser)
+
+
+def add_code_args(parser: argparse.ArgumentParser) -> None:
+    """Options shared by every command that makes a code."""
+    defaults = Options()
+    parser.add_argument("--module-size", type=float, default=defaults.module_size_mm, metavar="MM",
+                        help=f"module side in mm (default {defaults.module_size_mm}; "
+                             "the paper's readability floor is 1.2)")
+    parser.add_argument("--ecc", default=defaults.ecc, type=str.upper, choices=list("LMQH"),
+                        help="error-correction level (default M)")
+    parser.add_argument("--version", type=int, default=None, dest="qr_version", metavar="N",
+                        help="QR version 1-40 (default: the smallest that fits)")
+    parser.add_argument("--mask", type=int, default=None, metavar="N",
+                        help="QR mask pattern 0-7 (default: automatic)")
+    parser.add_argument("--light-elevation", default="auto", metavar="DEG|auto",
+                        help="light angle above the surface in degrees, or 'auto' (the lowest that "
+                             "lights every white module, plus a margin)")
+    parser.add_argument("--light-azimuth", type=float, default=None, metavar="DEG",
+                        help="in-plane light direction, counter-clockwise from the reference right "
+                             "(90 = from above); default: the direction needing the lowest "
+                             "elevation")
+    parser.add_argument("--rotate", type=float, default=0.0, metavar="DEG",
+                        help="turn the code by a multiple of 90 degrees (default 0: light from "
+                             "the code's top)")
+    parser.add_argument("--scale", type=float, default=1.0, metavar="F",
+                        help="scale the input first (for models not in mm)")
+    parser.add_argument("--method", default=defaults.method, choices=["optimized", "initial"],
+                        help="carving method (default %(default)s)")
+    parser.add_argument("--report", default=None, metavar="FILE",
+                        help="report JSON (default: OUTPUT with .report.json)")
+    parser.add_argument("--preview", default=None, metavar="DIR",
+                        help="write U.png, Qa.png, Qad.png and depth.png into DIR")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--force", action="store_true",
+                        help="write the result even when it would not decode")
+
+
+def parse_point(text: str) -> tuple[float, float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise OptionError(f"--at must be three numbers X,Y,Z in mm, got {text!r}")
+    return values
+
+
+def options_from(args) -> Options:
+    elevation = args.light_elevation
+    if isinstance(elevation, str):
+        if elevation.strip().lower() == "auto":
+            elevation = None
+        else:
+            try:
+                elevation = float(elevation)
+            except ValueError:
+                raise OptionError(f"--light-elevation must be degrees or 'auto', got "
+                                  f"{args.light_elevation!r}") from None
+    return Options(module_size_mm=args.module_size, ecc=args.ecc, version=args.qr_version,
+                   mask=args.mask, light_elevation_deg=elevation,
+                   light_azimuth_deg=args.light_azimuth, rotate_deg=args.rotate, scale=args.scale,
+                   method=args.method, force=args.force, seed=args.seed).validate()
+
+
+def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None) -> None:
+    """Previews, then the mesh, then the report; each written atomically."""
+    report = result.report
+    report["outputs"] = {"mesh": str(output), "report": str(report_path)}
+    if preview_dir is not None:
+        opts = report["options"]
+        names = write_previews(preview_dir, result.images, opts["module_size_mm"],
+                               opts["samples_per_module"])
+        report["outputs"]["preview_dir"] = str(preview_dir)
+        report["outputs"]["previews"] = names
+    atomic_write_bytes(output, mesh_bytes(result.mesh, output.suffix))
+    atomic_write_bytes(report_path, (json.dumps(report, indent=2) + "\n").encode())
+
+
+def summary(report: dict) -> str:
+    m = report["metrics"]
+    light = report["light"]
+    return (f"QR version {report['qr']['version']}-{report['qr']['ecc']}, "
+            f"{report['qr']['region_size_mm']:.1f} mm square; light at "
+            f"{light['elevation_deg']:.1f}° elevation, {light['azimuth_deg']:.0f}° azimuth; "
+            f"mean depth {m['mean_depth_mm']:.3f} mm (max in {m['max_inward_mm']:.2f}, "
+            f"out {m['max_outward_mm']:.2f}); contrast {m['symbol_contrast']:.2f}; "
+            f"decodes: {'yes' if m['decoded'] else 'NO'}")
+
+
+def run(args) -> int:
+    options = options_from(args)
+    output = check_output_path(args.output)
+    report_path = Path(args.report) if args.report else output.with_suffix(".report.json")
+    check_folder(report_path.parent)
+    preview_dir = Path(args.preview) if args.preview else None
+    if preview_dir is not None and preview_dir.exists() and not preview_dir.is_dir():
+        raise OptionError(f"--preview {preview_dir} exists and is not a folder")
+    if preview_dir is not None:
+        check_folder(preview_dir.parent)
+    at = parse_point(args.at)
+    with stage_progress("embedding") as progress:
+        result = embed(args.input, args.text, at, options, progress=progress)
+    result.report["input"]["path"] = str(args.input)
+    write_outputs(result, output, report_path, preview_dir)
+    print(f"wrote {output}: {summary(result.report)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,30 @@
+"""Typed errors. A ``UserError`` is the user's to fix: the CLI prints its one-line message and
+exits non-zero without a traceback. Anything else is a bug in shadowqr."""
+
+
+class ShadowQRError(Exception):
+    """Base class of every error shadowqr raises on purpose."""
+
+
+class UserError(ShadowQRError):
+    """Bad input or an impossible request; the message names the problem and the fix."""
+
+
+class InputError(UserError):
+    """The input file cannot be used (missing, unreadable, not a mesh, empty, NaN...)."""
+
+
+class PlacementError(UserError):
+    """The code cannot be placed where asked (off the surface, fold, hole, too curved...)."""
+
+
+class PayloadError(UserError):
+    """The payload does not fit the requested version / error-correction level."""
+
+
+class OptionError(UserError):
+    """An option is out of range or contradicts another."""
+
+
+class UnreadableError(UserError):
+    """The carved code would not decode; nothing was written (use --force to write anyway)."""

@@ -1,0 +1,50 @@
+"""The light (paper §4.1): the smallest elevation at which every white module is lit.
+
+A white sample ``p`` at distance ``d`` behind an upstream sample ``q`` (toward the light) sees
+the light when ``h_q - h_p < d * tan(elevation)`` for every such ``q``; the facing condition
+``n . l > 0`` is the limit of that inequality for the nearest ``q``. The minimal elevation is the
+largest such slope over all white samples.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .carve import canonical
+
+
+def minimal_elevation_deg(heights_mm: np.ndarray, white: np.ndarray, spacing_mm: float,
+                          light_axis: int) -> float:
+    """Smallest light elevation (degrees above the frame plane) lighting all ``white`` samples.
+
+    Parameters
+    ----------
+    heights_mm : (H, W) float64
+        Original surface heights on the sample grid.
+    white : (H, W) bool
+        Samples that must be lit.
+    spacing_mm : float
+        Sample spacing.
+    light_axis : int
+        Side the light comes from (see ``CarvePlan.light_axis``).
+    """
+    h = canonical(np.asarray(heights_mm, dtype=np.float64), light_axis)
+    w = canonical(np.asarray(white, dtype=bool), light_axis)
+    rows = h.shape[0]
+    best = -np.inf
+    # Row distance matrix (q above p only): d[p, q] = (p - q) * spacing for q < p.
+    idx = np.arange(rows)
+    dist = (idx[:, None] - idx[None, :]) * spacing_mm
+    upstream = dist > 0
+    inv = np.where(upstream, 1.0 / np.where(upstream, dist, 1.0), 0.0)
+    chunk = max(1, 4_000_000 // (rows * rows))
+    for c0 in range(0, h.shape[1], chunk):
+        block = h[:, c0:c0 + chunk]                               # (H, C)
+        rise = block[None, :, :] - block[:, None, :]               # [p, q, c] = h_q - h_p
+        slope = np.where(upstream[:, :, None], rise * inv[:, :, None], -np.inf)
+        worst = slope.max(axis=1)                                 # (H, C) per sample p
+        mask = w[:, c0:c0 + chunk]
+        if mask.any():
+            best = max(best, float(worst[mask].max()))
+    if not np.isfinite(best):
+        return 0.0
+    return float(np.degrees(np.arctan(max(best, 0.0))))

@@ -1,0 +1,323 @@
+"""The pipeline: composes the stages (qr, place, sample, light, carve, shade, check, build).
+
+``embed`` is the library's front door; the CLI only parses arguments and calls it. No stage
+imports another stage's internals through here: each gets plain data and returns plain data.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import replace
+from typing import Callable
+
+import numpy as np
+import trimesh
+
+from . import __version__, build, carve, check, light, place, qr, sample, shade
+from .config import Options
+from .errors import OptionError, PlacementError, UnreadableError
+from .meshfile import load_mesh
+from .types import CarvePlan, EmbedResult, Frame, ModuleGrid
+
+#: Azimuth candidates tried when the light azimuth is automatic.
+AZIMUTH_STEP_DEG = 15.0
+#: Samples a module side used while searching the azimuth (coarse, fast).
+SEARCH_SAMPLES = 3
+
+
+class _Timer:
+    def __init__(self, progress: Callable[[str], None] | None):
+        self.times: dict[str, float] = {}
+        self.progress = progress
+        self._t0 = time.perf_counter()
+
+    def stage(self, name: str):
+        timer = self
+
+        class _Stage:
+            def __enter__(self_inner):
+                if timer.progress:
+                    timer.progress(name)
+                self_inner.t = time.perf_counter()
+
+            def __exit__(self_inner, *exc):
+                timer.times[name] = timer.times.get(name, 0.0) + time.perf_counter() - self_inner.t
+                return False
+
+        return _Stage()
+
+    def total(self) -> float:
+        return time.perf_counter() - self._t0
+
+
+def embed(mesh, text: str, at, options: Options | None = None,
+          progress: Callable[[str], None] | None = None, **overrides) -> EmbedResult:
+    """Carve a QR code holding ``text`` into ``mesh`` at the surface point nearest ``at``.
+
+    Parameters
+    ----------
+    mesh : str, os.PathLike or trimesh.Trimesh
+        The model, in millimetres after ``scale``.
+    text : str
+        The payload (a URL, a serial number...).
+    at : (3,) float
+        A point on (or within one module of) the surface, in scaled mesh coordinates.
+    options : Options, optional
+        All settings; keyword ``overrides`` replace single fields (``module_size_mm=1.2``).
+    progress : callable, optional
+        Called with each stage's name as it starts.
+
+    Returns
+    -------
+    EmbedResult
+        ``mesh`` (carved trimesh.Trimesh), ``report`` (dict, the report.json contract) and
+        ``images`` ('U', 'Qa', 'Qad', 'depth' arrays over the region's sample grid).
+
+    Raises
+    ------
+    UserError
+        Bad input (file, option, placement, payload) or, without ``force``, a result that
+        would not decode.
+
+    Examples
+    --------
+    >>> import shadowqr, trimesh
+    >>> box = trimesh.creation.box((80, 80, 20))
+    >>> result = shadowqr.embed(box, "hello", at=(0, 0, 10), version=2)
+    >>> result.report["metrics"]["decoded"]
+    True
+    """
+    options = replace(options or Options(), **overrides).validate()
+    if not isinstance(text, str) or text == "":
+        raise OptionError("--text must be a non-empty string")
+    timer = _Timer(progress)
+    with timer.stage("qr"):
+        grid = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
+    with timer.stage("load"):
+        source_name, digest = _describe_source(mesh)
+        model = load_mesh(mesh, scale=options.scale)
+    with timer.stage("place"):
+        m = options.module_size_mm
+        total = grid.total_modules
+        half = 0.5 * total * m
+        origin, seed_face = place.snap_to_surface(model, at, max_distance_mm=m)
+        normal = place.region_normal(model, origin, seed_face, radius_mm=half)
+        azimuth, min_elevation, searched = _choose_azimuth(model, origin, normal, seed_face, grid,
+                                                           options)
+        frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
+        # Refine N over the actual square region (§4.1: mean normal of the region).
+        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options))
+        normal = _area_weighted_normal(model, patch.faces)
+        frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
+    with timer.stage("sample"):
+        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options))
+        field = sample.sample(patch, total, m, options.samples_per_module, options.wall_mm)
+        dark = grid.padded_dark()
+        white_samples = ~_expand(dark, options.samples_per_module)
+        min_elevation = light.minimal_elevation_deg(field.heights_mm, white_samples,
+                                                    field.sample_spacing_mm, light_axis)
+        elevation = _choose_elevation(min_elevation, options)
+        direction = place.light_vector(frame.normal, azimuth, elevation)
+        _check_visibility(model, frame, field, patch, direction, white_samples, options)
+    plan = CarvePlan(dark=dark, rates=np.zeros(dark.shape), light_axis=light_axis,
+                     shadow_margin_mm=options.shadow_margin_mm)
+    tan_e = np.tan(np.radians(elevation))
+    light_frame = np.array([direction @ frame.u, direction @ frame.v, direction @ frame.normal])
+    shader = shade.Shader(field.sample_spacing_mm, options.samples_per_module, options.shade)
+    with timer.stage("carve"):
+        carving = carve.carve(field, patch, plan, tan_e)
+    with timer.stage("shade"):
+        images = shader.images(field.heights_mm, carving.sample_heights_mm, light_frame)
+    with timer.stage("check"):
+        readable = check.readability(images.Qad, grid, options.samples_per_module,
+                                     intended_dark=plan.dark[grid.quiet_zone:-grid.quiet_zone,
+                                                             grid.quiet_zone:-grid.quiet_zone])
+        ambient = check.readability(images.Qa, grid, options.samples_per_module)
+    reason = check.failure_reason(readable)
+    if reason is not None and not options.force:
+        raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
+                              "--module-size, a flatter spot, or --force to write it anyway")
+    with timer.stage("build"):
+        carved = build.build(model, frame, field, carving.vertex_heights_mm, patch.boundary_loop())
+        if model.is_watertight and not carved.is_watertight:
+            raise PlacementError("internal error: the carved mesh is not watertight although the "
+                                 "input is; please report this model and --at")
+    displacement = carving.displacement(field)
+    report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
+                     min_elevation, searched, displacement, images, readable, ambient, timer,
+                     model, carved)
+    return EmbedResult(mesh=carved, report=report,
+                       images={"U": images.U, "Qa": images.Qa, "Qad": images.Qad,
+                               "depth": displacement})
+
+
+# -- helpers ------------------------------------------------------------------------------------
+
+
+def _margin(options: Options) -> float:
+    """How far beyond the region the replaced faces must reach (keeps the seam clear)."""
+    return max(0.05, 0.25 * options.module_size_mm / options.samples_per_module)
+
+
+def _expand(modules: np.ndarray, s: int) -> np.ndarray:
+    return np.repeat(np.repeat(modules, s, axis=0), s, axis=1)
+
+
+def _area_weighted_normal(model: trimesh.Trimesh, faces: np.ndarray) -> np.ndarray:
+    weighted = (model.face_normals[faces] * model.area_faces[faces, None]).sum(axis=0)
+    return weighted / np.linalg.norm(weighted)
+
+
+def _describe_source(mesh) -> tuple[str, str | None]:
+    if isinstance(mesh, trimesh.Trimesh):
+        data = np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes() + \
+            np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()
+        return "<trimesh.Trimesh>", hashlib.sha256(data).hexdigest()
+    from pathlib import Path
+    path = Path(mesh)
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    return path.name, digest
+
+
+def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options: Options):
+    """(azimuth, minimal elevation there, searched candidates) for the light."""
+    m = options.module_size_mm
+    total = grid.total_modules
+    half = 0.5 * total * m
+    dark = grid.padded_dark()
+    if options.light_azimuth_deg is not None:
+        return float(options.light_azimuth_deg) % 360.0, float("nan"), []
+    candidates = np.arange(0.0, 360.0, AZIMUTH_STEP_DEG)
+    searched = []
+    white = ~_expand(dark, SEARCH_SAMPLES)
+    first_error = None
+    for azimuth in candidates:
+        frame, axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
+        try:
+            patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options))
+            xs = sample.sample_centres(total, m, SEARCH_SAMPLES)
+            heights = patch.grid_heights(xs, xs)
+        except PlacementError as exc:
+            first_error = first_error or exc
+            continue
+        theta = light.minimal_elevation_deg(heights, white, m / SEARCH_SAMPLES, axis)
+        searched.append((float(azimuth), theta))
+    if not searched:
+        raise first_error
+    # Lowest elevation wins; near-ties go to the light from the reference up (90°).
+    best = min(t for _, t in searched)
+    near = [(abs(((a - 90.0) + 180.0) % 360.0 - 180.0), a) for a, t in searched if t <= best + 0.25]
+    azimuth = min(near)[1]
+    return azimuth, best, searched
+
+
+def _choose_elevation(min_elevation: float, options: Options) -> float:
+    if options.light_elevation_deg is None:
+        elevation = max(min_elevation + options.elevation_margin_deg, options.elevation_floor_deg)
+        if elevation >= 89.0:
+            raise PlacementError(
+                f"this spot is too curved for the code: a light would need {min_elevation:.0f}° "
+                "elevation to reach every white module; choose a flatter spot or a smaller code "
+                "(--module-size, --version)")
+        return float(elevation)
+    elevation = float(options.light_elevation_deg)
+    if elevation < min_elevation and not options.force:
+        raise PlacementError(
+            f"at --light-elevation {elevation:g}° some white modules would be in shadow: this "
+            f"spot needs at least {min_elevation:.1f}°; use a higher elevation or 'auto'")
+    return elevation
+
+
+def _check_visibility(model, frame: Frame, field, patch, direction, white_samples, options):
+    """The rest of the model must neither hide the code from the scanner nor shadow it."""
+    s = options.samples_per_module
+    step = max(1, s // 2)
+    gx, gy = np.meshgrid(field.sample_x_mm[::step], field.sample_y_mm[::step])
+    gh = field.heights_mm[::step, ::step]
+    points = frame.to_mesh(np.stack([gx.ravel(), gy.ravel(), gh.ravel()], axis=1))
+    lift = 1e-3 * max(1.0, float(np.abs(model.bounds).max()))
+    patch_set = np.zeros(len(model.faces), dtype=bool)
+    patch_set[patch.faces] = True
+    for label, ray_dir, mask in (
+            ("hides the code from the scanner", frame.normal, None),
+            ("casts a shadow on the code under this light", direction,
+             white_samples[::step, ::step].ravel())):
+        origins = points + lift * ray_dir if mask is None else (points + lift * ray_dir)[mask]
+        if len(origins) == 0:
+            continue
+        hit = model.ray.intersects_first(origins, np.repeat(ray_dir[None], len(origins), 0))
+        blocked = (hit >= 0) & ~patch_set[np.maximum(hit, 0)]
+        if np.any(blocked):
+            where = model.triangles_center[hit[np.flatnonzero(blocked)[0]]]
+            spot = ", ".join(f"{c:.1f}" for c in where)
+            raise PlacementError(f"another part of the model (near {spot}) {label}; choose "
+                                 "another spot, --light-azimuth or --light-elevation")
+
+
+def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Frame, direction,
+            elevation, azimuth, min_elevation, searched, displacement, images, readable,
+            ambient, timer: _Timer, model, carved) -> dict:
+    carved_mask = np.abs(displacement) > 1e-9
+    mean_depth = float(np.abs(displacement[carved_mask]).mean()) if carved_mask.any() else 0.0
+    disparity = float(np.sqrt(np.mean((images.Qa - images.U) ** 2)))
+    timings = {k: round(v, 4) for k, v in timer.times.items()}
+    timings["total"] = round(timer.total(), 4)
+    return {
+        "tool": {"name": "shadowqr", "version": __version__},
+        "input": {"mesh": source_name, "sha256": digest, "scale": options.scale,
+                  "faces": int(len(model.faces)), "watertight": bool(model.is_watertight)},
+        "payload": grid.payload,
+        "qr": {"version": grid.version, "ecc": grid.ecc, "mask": grid.mask,
+               "modules": grid.size, "module_size_mm": options.module_size_mm,
+               "quiet_zone_modules": grid.quiet_zone,
+               "region_size_mm": grid.total_modules * options.module_size_mm,
+               "block_capacity": grid.block_capacity.tolist()},
+        "frame": {"origin": _list(frame.origin), "normal": _list(frame.normal),
+                  "u": _list(frame.u), "v": _list(frame.v)},
+        "light": {"direction": _list(direction), "elevation_deg": round(float(elevation), 4),
+                  "azimuth_deg": round(float(azimuth), 4),
+                  "min_elevation_deg": round(float(min_elevation), 4),
+                  "elevation_auto": options.light_elevation_deg is None,
+                  "azimuth_auto": options.light_azimuth_deg is None,
+                  "azimuth_candidates": [{"azimuth_deg": a, "min_elevation_deg": round(t, 3)}
+                                         for a, t in searched]},
+        "metrics": {
+            "method": options.method,
+            "mean_depth_mm": round(mean_depth, 5),
+            "max_inward_mm": round(float(max(0.0, -displacement.min())), 5),
+            "max_outward_mm": round(float(max(0.0, displacement.max())), 5),
+            "carved_fraction": round(float(carved_mask.mean()), 5),
+            "visual_disparity": round(disparity, 5),
+            "symbol_contrast": round(readable.symbol_contrast, 5),
+            "threshold": round(readable.threshold, 5),
+            "module_errors": readable.module_errors,
+            "block_errors": readable.block_errors.tolist(),
+            "rs_decoded": readable.rs_decoded,
+            "flipped_modules": 0,
+            "decoded": bool(readable.decoded),
+            "ambient_decoded": bool(ambient.decoded),
+            "ambient_symbol_contrast": round(ambient.symbol_contrast, 5),
+            "volume_change_mm3": round(float(carved.volume - model.volume), 4)
+            if model.is_watertight else None,
+        },
+        "timings_s": timings,
+        "outputs": {},
+        "options": _jsonable(options.to_dict()),
+    }
+
+
+def _list(vector) -> list[float]:
+    return [round(float(c), 9) for c in np.asarray(vector)]
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
