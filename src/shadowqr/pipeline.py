@@ -19,8 +19,9 @@ from .errors import OptionError, PlacementError, UnreadableError
 from .meshfile import load_mesh
 from .types import CarvePlan, EmbedResult, Frame, ModuleGrid
 
-#: Azimuth candidates tried when the light azimuth is automatic.
-AZIMUTH_STEP_DEG = 15.0
+#: Azimuth candidates tried when the light azimuth is automatic: a coarse ring, then the two
+#: half-way neighbours of the best one.
+AZIMUTH_STEP_DEG = 30.0
 #: Samples a module side used while searching the azimuth (coarse, fast).
 SEARCH_SAMPLES = 3
 
@@ -101,19 +102,22 @@ def embed(mesh, text: str, at, options: Options | None = None,
         total = grid.total_modules
         half = 0.5 * total * m
         origin, seed_face = place.snap_to_surface(model, at, max_distance_mm=m)
+        topology = sample.MeshTopology(model)
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
         azimuth, min_elevation, searched = _choose_azimuth(model, origin, normal, seed_face, grid,
-                                                           options)
+                                                           options, topology)
         frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
         # Refine N over the actual square region (§4.1: mean normal of the region).
-        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options))
+        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
+                                    topology=topology)
         normal = _area_weighted_normal(model, patch.faces)
         frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
     with timer.stage("sample"):
-        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options))
+        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
+                                    topology=topology)
         field = sample.sample(patch, total, m, options.samples_per_module, options.wall_mm)
         dark = grid.padded_dark()
-        white_samples = ~_expand(dark, options.samples_per_module)
+        white_samples = _lit_targets(dark, options.samples_per_module)
         min_elevation = light.minimal_elevation_deg(field.heights_mm, white_samples,
                                                     field.sample_spacing_mm, light_axis)
         elevation = _choose_elevation(min_elevation, options)
@@ -163,6 +167,16 @@ def _expand(modules: np.ndarray, s: int) -> np.ndarray:
     return np.repeat(np.repeat(modules, s, axis=0), s, axis=1)
 
 
+def _lit_targets(dark: np.ndarray, s: int) -> np.ndarray:
+    """(N*s, N*s) bool: the central samples (middle third) of white modules, where a decoder
+    reads them; these must see the light."""
+    lo = s // 3
+    centre = np.zeros(s, dtype=bool)
+    centre[lo:s - lo] = True
+    within = np.tile(centre, dark.shape[0])
+    return _expand(~dark, s) & within[:, None] & within[None, :]
+
+
 def _area_weighted_normal(model: trimesh.Trimesh, faces: np.ndarray) -> np.ndarray:
     weighted = (model.face_normals[faces] * model.area_faces[faces, None]).sum(axis=0)
     return weighted / np.linalg.norm(weighted)
@@ -182,7 +196,8 @@ def _describe_source(mesh) -> tuple[str, str | None]:
     return path.name, digest
 
 
-def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options: Options):
+def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options: Options,
+                    topology):
     """(azimuth, minimal elevation there, searched candidates) for the light."""
     m = options.module_size_mm
     total = grid.total_modules
@@ -192,21 +207,47 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options:
         return float(options.light_azimuth_deg) % 360.0, float("nan"), []
     candidates = np.arange(0.0, 360.0, AZIMUTH_STEP_DEG)
     searched = []
-    white = ~_expand(dark, SEARCH_SAMPLES)
+    white = _lit_targets(dark, SEARCH_SAMPLES)
+    xs = sample.sample_centres(total, m, SEARCH_SAMPLES)
+    gx, gy = np.meshgrid(xs, xs)
+    # One patch under the square's circumscribed square serves every rotation of the region;
+    # where that larger patch is not a valid height field, each azimuth builds its own.
+    shared = None
+    try:
+        base, _ = place.make_frame(origin, normal, 90.0, 0.0)
+        shared = sample.SurfacePatch(model, base, half * np.sqrt(2.0), seed_face,
+                                     margin_mm=_margin(options), topology=topology)
+    except PlacementError:
+        shared = None
     first_error = None
-    for azimuth in candidates:
+
+    def evaluate(azimuth):
+        nonlocal first_error
         frame, axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
         try:
-            patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options))
-            xs = sample.sample_centres(total, m, SEARCH_SAMPLES)
-            heights = patch.grid_heights(xs, xs)
+            if shared is not None:
+                # Grid points of this frame expressed in the shared patch's frame.
+                points = frame.origin + gx.ravel()[:, None] * frame.u + gy.ravel()[:, None] * frame.v
+                local = shared.frame.to_frame(points)
+                heights = shared.heights_at(local[:, 0], local[:, 1]).reshape(gx.shape)
+            else:
+                patch = sample.SurfacePatch(model, frame, half, seed_face,
+                                            margin_mm=_margin(options), topology=topology)
+                heights = patch.grid_heights(xs, xs)
         except PlacementError as exc:
             first_error = first_error or exc
-            continue
+            return
         theta = light.minimal_elevation_deg(heights, white, m / SEARCH_SAMPLES, axis)
         searched.append((float(azimuth), theta))
+
+    for azimuth in candidates:
+        evaluate(float(azimuth))
     if not searched:
         raise first_error
+    coarse_best = min(searched, key=lambda item: item[1])[0]
+    for azimuth in (coarse_best - 0.5 * AZIMUTH_STEP_DEG, coarse_best + 0.5 * AZIMUTH_STEP_DEG):
+        evaluate(azimuth % 360.0)
+    searched.sort()
     # Lowest elevation wins; near-ties go to the light from the reference up (90°).
     best = min(t for _, t in searched)
     near = [(abs(((a - 90.0) + 180.0) % 360.0 - 180.0), a) for a, t in searched if t <= best + 0.25]

@@ -18,6 +18,25 @@ from .types import Frame, Heightfield
 MAX_FACE_TILT_DEG = 87.0
 
 
+class MeshTopology:
+    """Per-mesh facts every patch needs, computed once (edge ids, boundary edges, centres)."""
+
+    def __init__(self, mesh: trimesh.Trimesh):
+        self.mesh = mesh
+        self.face_edges = np.asarray(mesh.edges_unique_inverse).reshape(-1, 3)
+        counts = np.bincount(self.face_edges.ravel(), minlength=len(mesh.edges_unique))
+        self.open_edge = counts == 1
+        self.nonmanifold_edge = counts > 2
+        self.triangles = np.asarray(mesh.triangles)
+        self.face_normals = np.asarray(mesh.face_normals)
+        self.centers = self.triangles.mean(axis=1)
+        self.radii = np.linalg.norm(self.triangles - self.centers[:, None, :], axis=2).max(axis=1)
+
+    def faces_near(self, point: np.ndarray, radius_mm: float) -> np.ndarray:
+        """(F,) bool: faces that may come within ``radius_mm`` of ``point``."""
+        return np.linalg.norm(self.centers - point, axis=1) <= radius_mm + self.radii
+
+
 class SurfacePatch:
     """The faces of ``mesh`` under the square ``|x|, |y| <= half_size_mm`` of ``frame``.
 
@@ -32,6 +51,8 @@ class SurfacePatch:
     margin_mm : float
         The patch covers the square grown by this much, so its boundary stays clear of the
         region's edge.
+    topology : MeshTopology, optional
+        Precomputed for ``mesh``; pass it when building many patches on one mesh.
 
     Raises
     ------
@@ -41,27 +62,30 @@ class SurfacePatch:
     """
 
     def __init__(self, mesh: trimesh.Trimesh, frame: Frame, half_size_mm: float, seed_face: int,
-                 margin_mm: float):
+                 margin_mm: float, topology: MeshTopology | None = None):
         self.mesh = mesh
         self.frame = frame
+        self.topology = topology if topology is not None else MeshTopology(mesh)
         self.half_size_mm = float(half_size_mm)
         reach = self.half_size_mm + float(margin_mm)
         self.reach_mm = reach
-        local = frame.to_frame(mesh.vertices)
-        tri = local[mesh.faces]                                   # (F, 3, 3) frame coordinates
-        hits = _triangles_meet_square(tri[:, :, :2], reach)
+        # Only faces within the square's circumscribed ball (in 3D) can lie under it.
+        near = np.flatnonzero(self.topology.faces_near(frame.origin, reach * np.sqrt(2.0) * 1.5))
+        triangles = self.topology.triangles
+        tri = frame.to_frame(triangles[near].reshape(-1, 3)).reshape(-1, 3, 3)
+        hits = np.zeros(len(mesh.faces), dtype=bool)
+        hits[near] = _triangles_meet_square(tri[:, :, :2], reach)
         faces = connected_faces(mesh, hits, seed_face)
         self.faces = faces
-        self.local_vertices = local
-        self._triangles = tri[faces]
+        self._triangles = frame.to_frame(triangles[faces].reshape(-1, 3)).reshape(-1, 3, 3)
         self._validate()
 
     # -- validation -------------------------------------------------------------------------
 
     def _validate(self) -> None:
-        mesh, faces = self.mesh, self.faces
+        mesh, faces, topo = self.mesh, self.faces, self.topology
         cos_limit = np.cos(np.radians(MAX_FACE_TILT_DEG))
-        facing = mesh.face_normals[faces] @ self.frame.normal
+        facing = topo.face_normals[faces] @ self.frame.normal
         if np.any(facing < cos_limit):
             worst = faces[np.argmin(facing)]
             where = _fmt(mesh.triangles_center[worst])
@@ -69,54 +93,52 @@ class SurfacePatch:
                 f"the region folds over or runs over an edge of the model near {where} (a surface "
                 "there faces away from the scanner); choose a flatter spot or a smaller code "
                 "(smaller --module-size or --version)")
+        edge_ids = topo.face_edges[faces]
         # Every edge of the patch must be shared by two faces of the mesh: an edge used once is
         # the mesh's own boundary (a hole or an open rim) inside the region.
-        edges = mesh.edges_sorted.reshape(-1, 3, 2)[faces].reshape(-1, 2)
-        all_edges = mesh.edges_sorted
-        unique_all, counts_all = np.unique(all_edges, axis=0, return_counts=True)
-        boundary_all = unique_all[counts_all == 1]
-        if len(boundary_all):
-            inside = _rows_in(edges, boundary_all)
-            if np.any(inside):
-                where = _fmt(mesh.vertices[edges[np.flatnonzero(inside)[0]]].mean(axis=0))
-                raise PlacementError(
-                    f"the mesh has a hole or an open boundary inside the region near {where}; "
-                    "repair the mesh or move the code (--at) away from it")
-        # The patch must be a disc: one boundary loop (Euler characteristic 1).
-        unique_patch, counts_patch = np.unique(edges, axis=0, return_counts=True)
-        if np.any(counts_patch > 2):
+        if np.any(topo.open_edge[edge_ids]):
+            bad = int(edge_ids.ravel()[np.flatnonzero(topo.open_edge[edge_ids].ravel())[0]])
+            where = _fmt(mesh.vertices[mesh.edges_unique[bad]].mean(axis=0))
+            raise PlacementError(
+                f"the mesh has a hole or an open boundary inside the region near {where}; "
+                "repair the mesh or move the code (--at) away from it")
+        if np.any(topo.nonmanifold_edge[edge_ids]):
             raise PlacementError("the region contains non-manifold edges; repair the mesh first")
+        # The patch must be a disc: one boundary loop (Euler characteristic 1).
+        n_edges = len(np.unique(edge_ids))
         n_vertices = len(np.unique(mesh.faces[faces]))
-        euler = n_vertices - len(unique_patch) + len(faces)
-        if euler != 1:
+        if n_vertices - n_edges + len(faces) != 1:
             raise PlacementError(
                 "the surface under the region is not a simple patch (it has a hole or a handle); "
                 "choose a flatter spot or a smaller code")
         loop = self.boundary_loop()
-        points = self.local_vertices[loop, :2]
+        points = self.frame.to_frame(mesh.vertices[loop])[:, :2]
         if _self_intersects(points):
             raise PlacementError("the surface around the region overlaps itself when seen along "
                                  "the scanning direction; choose a flatter spot or a smaller code")
 
     def boundary_loop(self) -> np.ndarray:
         """(k,) int64 vertex indices of the patch's outer boundary, in face-winding order."""
+        if getattr(self, "_loop", None) is not None:
+            return self._loop
         faces = self.mesh.faces[self.faces]
-        directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        forward = {(int(a), int(b)) for a, b in directed}
-        nxt = {}
-        for a, b in directed:
-            a, b = int(a), int(b)
-            if (b, a) not in forward:
-                if a in nxt:
-                    raise PlacementError("the region's boundary touches itself (a pinched "
-                                         "surface); choose another spot")
-                nxt[a] = b
-        if not nxt:
+        edge_ids = self.topology.face_edges[self.faces]
+        uses = np.bincount(edge_ids.ravel())
+        on_boundary = uses[edge_ids] == 1                      # (f, 3): edge (i, i+1) of face
+        starts = faces[on_boundary]
+        ends = np.roll(faces, -1, axis=1)[on_boundary]
+        if len(starts) == 0:
             raise PlacementError("the surface under the region is closed; choose another spot")
-        start = min(nxt)
+        if len(np.unique(starts)) != len(starts):
+            raise PlacementError("the region's boundary touches itself (a pinched surface); "
+                                 "choose another spot")
+        nxt = dict(zip(starts.tolist(), ends.tolist()))
+        start = int(starts.min())
         loop = [start]
         while True:
-            following = nxt[loop[-1]]
+            following = nxt.get(loop[-1])
+            if following is None:
+                raise PlacementError("the region's boundary is broken; repair the mesh")
             if following == start:
                 break
             loop.append(following)
@@ -125,7 +147,8 @@ class SurfacePatch:
                                      "another spot")
         if len(loop) != len(nxt):
             raise PlacementError("the surface under the region has a hole; choose another spot")
-        return np.asarray(loop, dtype=np.int64)
+        self._loop = np.asarray(loop, dtype=np.int64)
+        return self._loop
 
     # -- queries ----------------------------------------------------------------------------
 
@@ -226,70 +249,82 @@ def _triangles_meet_square(tri2: np.ndarray, half: float) -> np.ndarray:
     return meets
 
 
+def _candidate_pairs(tri2: np.ndarray, x: np.ndarray, y: np.ndarray, eps: float):
+    """(face, point) index pairs whose point lies in the face's bounding box.
+
+    Points are bucketed into square bins of about four points each; a face visits the bins its
+    bounding box overlaps, so the work grows with the covered area, not with the grid's size.
+    """
+    lo = tri2.min(axis=1) - eps
+    hi = tri2.max(axis=1) + eps
+    x0, y0 = float(x.min()), float(y.min())
+    span = max(float(x.max()) - x0, float(y.max()) - y0, 1e-9)
+    bins_per_side = int(np.clip(np.sqrt(len(x) / 4.0), 1, 4096))
+    size = span / bins_per_side * (1 + 1e-9)
+    bx = np.minimum((x - x0) // size, bins_per_side - 1).astype(np.int64)
+    by = np.minimum((y - y0) // size, bins_per_side - 1).astype(np.int64)
+    key = by * bins_per_side + bx
+    order = np.argsort(key, kind="stable")
+    first = np.searchsorted(key[order], np.arange(bins_per_side * bins_per_side + 1))
+    fx0 = np.clip((lo[:, 0] - x0) // size, 0, bins_per_side - 1).astype(np.int64)
+    fx1 = np.clip((hi[:, 0] - x0) // size, 0, bins_per_side - 1).astype(np.int64)
+    fy0 = np.clip((lo[:, 1] - y0) // size, 0, bins_per_side - 1).astype(np.int64)
+    fy1 = np.clip((hi[:, 1] - y0) // size, 0, bins_per_side - 1).astype(np.int64)
+    outside = (hi[:, 0] < x0) | (hi[:, 1] < y0) | (lo[:, 0] > x0 + span) | (lo[:, 1] > y0 + span)
+    nx = np.where(outside, 0, fx1 - fx0 + 1)
+    ny = np.where(outside, 0, fy1 - fy0 + 1)
+    # Level 1: (face, bin) pairs.
+    n_bins = nx * ny
+    face_of = np.repeat(np.arange(len(tri2)), n_bins)
+    local = np.arange(len(face_of)) - np.repeat(np.cumsum(n_bins) - n_bins, n_bins)
+    bin_key = (fy0[face_of] + local // nx[face_of]) * bins_per_side + fx0[face_of] + local % nx[face_of]
+    # Level 2: (face, point) pairs.
+    counts = first[bin_key + 1] - first[bin_key]
+    face_of2 = np.repeat(face_of, counts)
+    local2 = np.arange(len(face_of2)) - np.repeat(np.cumsum(counts) - counts, counts)
+    point = order[np.repeat(first[bin_key], counts) + local2]
+    return face_of2, point
+
+
 def _rasterize(tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Heights at points (x, y) from triangles ``tri`` (T, 3, 3) in frame coordinates."""
+    """Heights at points (x, y) from triangles ``tri`` (T, 3, 3) in frame coordinates.
+
+    Raises PlacementError where a point has no surface (a hole) or two surfaces at different
+    heights (a fold).
+    """
     heights = np.full(len(x), np.nan)
     spread = np.zeros(len(x))
-    order = np.argsort(x, kind="stable")
-    xs_sorted = x[order]
+    if len(x) == 0:
+        return heights
     tri2 = tri[:, :, :2]
-    lo = tri2.min(axis=1)
-    hi = tri2.max(axis=1)
     eps = 1e-9 * max(1.0, float(np.abs(tri2).max()))
-    start = np.searchsorted(xs_sorted, lo[:, 0] - eps, side="left")
-    stop = np.searchsorted(xs_sorted, hi[:, 0] + eps, side="right")
-    lengths = stop - start
-    chunk = 2_000_000
-    t0 = 0
-    total_faces = len(tri)
-    while t0 < total_faces:
-        # Take faces until the candidate count reaches the chunk size.
-        cum = np.cumsum(lengths[t0:])
-        t1 = t0 + max(1, int(np.searchsorted(cum, chunk, side="right")))
-        t1 = min(t1, total_faces)
-        idx_faces = np.arange(t0, t1)
-        n = lengths[idx_faces]
-        face_of = np.repeat(idx_faces, n)
-        if len(face_of):
-            offsets = np.repeat(np.cumsum(n) - n, n)
-            local = np.arange(len(face_of)) - offsets
-            point = order[start[face_of] + local]
-            px, py = x[point], y[point]
-            inside_y = (py >= lo[face_of, 1] - eps) & (py <= hi[face_of, 1] + eps)
-            face_of, point, px, py = face_of[inside_y], point[inside_y], px[inside_y], py[inside_y]
-            a = tri[face_of, 0]
-            b = tri[face_of, 1]
-            c = tri[face_of, 2]
-            v0x, v0y = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-            v1x, v1y = c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
-            wx, wy = px - a[:, 0], py - a[:, 1]
-            det = v0x * v1y - v1x * v0y
-            ok = np.abs(det) > 0
-            det = np.where(ok, det, 1.0)
-            l1 = (wx * v1y - v1x * wy) / det
-            l2 = (v0x * wy - wx * v0y) / det
-            l0 = 1.0 - l1 - l2
-            tol = 1e-9
-            inside = ok & (l0 >= -tol) & (l1 >= -tol) & (l2 >= -tol)
-            h = l0 * a[:, 2] + l1 * b[:, 2] + l2 * c[:, 2]
-            point, h = point[inside], h[inside]
-            first = np.isnan(heights[point])
-            # Record the spread of heights where several faces cover a point (shared edges must
-            # agree; a fold does not).
-            seen = ~first
-            if np.any(seen):
-                np.maximum.at(spread, point[seen], np.abs(heights[point[seen]] - h[seen]))
-            # Points first hit by several faces in this chunk: fold their spread too.
-            if np.any(first):
-                uniq, inv = np.unique(point[first], return_inverse=True)
-                lo_h = np.full(len(uniq), np.inf)
-                hi_h = np.full(len(uniq), -np.inf)
-                np.minimum.at(lo_h, inv, h[first])
-                np.maximum.at(hi_h, inv, h[first])
-                np.maximum.at(spread, uniq, hi_h - lo_h)
-                heights[uniq] = lo_h
-        t0 = t1
-    missing = np.isnan(heights)
+    face_of, point = _candidate_pairs(tri2, x, y, eps)
+    px, py = x[point], y[point]
+    a = tri[face_of, 0]
+    b = tri[face_of, 1]
+    c = tri[face_of, 2]
+    v0x, v0y = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    v1x, v1y = c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
+    wx, wy = px - a[:, 0], py - a[:, 1]
+    det = v0x * v1y - v1x * v0y
+    ok = np.abs(det) > 0
+    det = np.where(ok, det, 1.0)
+    l1 = (wx * v1y - v1x * wy) / det
+    l2 = (v0x * wy - wx * v0y) / det
+    l0 = 1.0 - l1 - l2
+    tol = 1e-9
+    inside = ok & (l0 >= -tol) & (l1 >= -tol) & (l2 >= -tol)
+    h = (l0 * a[:, 2] + l1 * b[:, 2] + l2 * c[:, 2])[inside]
+    point = point[inside]
+    # Several faces cover points on shared edges and vertices: they must agree; a fold does not.
+    lo_h = np.full(len(x), np.inf)
+    hi_h = np.full(len(x), -np.inf)
+    np.minimum.at(lo_h, point, h)
+    np.maximum.at(hi_h, point, h)
+    covered = np.isfinite(lo_h)
+    heights[covered] = lo_h[covered]
+    spread[covered] = hi_h[covered] - lo_h[covered]
+    missing = ~covered
     if np.any(missing):
         i = int(np.flatnonzero(missing)[0])
         raise PlacementError(
@@ -333,14 +368,6 @@ def _self_intersects(points: np.ndarray) -> bool:
     d4 = orient(a[j], b[j], b[i])
     proper = (d1 * d2 < 0) & (d3 * d4 < 0)
     return bool(np.any(proper))
-
-
-def _rows_in(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """(len(rows),) bool: which int rows (k, 2) appear in ``table`` (m, 2)."""
-    big = np.int64(max(int(rows.max(initial=0)), int(table.max(initial=0))) + 1)
-    keys = rows[:, 0].astype(np.int64) * big + rows[:, 1]
-    table_keys = table[:, 0].astype(np.int64) * big + table[:, 1]
-    return np.isin(keys, table_keys)
 
 
 def _fmt(point) -> str:

@@ -1,0 +1,42 @@
+"""``shadowqr demo``: carve the bundled bunny with a default payload into out/demo/."""
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import resources
+from pathlib import Path
+
+from ..config import Options
+from ..pipeline import embed
+from .embed import summary, write_outputs
+from .progress import stage_progress
+
+HELP = "carve the bundled Stanford bunny (200 mm) and write mesh, report and previews"
+
+#: The demo's payload, spot (on the bunny's back) and code settings.
+DEMO_TEXT = "https://github.com/shadowqr/shadowqr"
+DEMO_AT = (76.3, 8.6, 69.9)
+DEMO_OPTIONS = dict(module_size_mm=1.5, ecc="L", version=2)
+
+
+def bundled_model() -> Path:
+    return Path(str(resources.files("shadowqr") / "data" / "bunny.ply"))
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="out/demo", metavar="DIR",
+                        help="output folder (default out/demo)")
+    parser.add_argument("--format", default="stl", choices=["stl", "3mf", "obj", "ply"],
+                        help="mesh format (default stl)")
+
+
+def run(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    options = Options(**DEMO_OPTIONS)
+    with stage_progress("demo") as progress:
+        result = embed(bundled_model(), DEMO_TEXT, DEMO_AT, options, progress=progress)
+    mesh_path = out / f"bunny_qr.{args.format}"
+    write_outputs(result, mesh_path, out / "report.json", out)
+    print(f"wrote {out}/: {summary(result.report)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,455 @@
+"""Physically based renders of the final triangle mesh with Mitsuba 3 (the independent check).
+
+Nothing here shares code with the project's height-field light simulation: the carved mesh is
+handed to a Monte-Carlo path tracer as triangles, so cast shadows, ambient occlusion and diffuse
+inter-reflections (lit walls bouncing light onto pit floors) come from 3D ray tracing.
+
+Light model (matching the paper's eq. 3 up to one global factor)
+----------------------------------------------------------------
+A Lambertian surface of albedo rho under a ``constant`` environment of radiance ``L_a`` and a
+``directional`` emitter of irradiance ``E_d`` has outgoing radiance
+
+    L = rho * L_a * O_a + rho / pi * E_d * O_d,
+
+with ``O_a``, ``O_d`` the paper's eq. 1 and 2 (plus whatever inter-reflections add). Multiplying by
+pi gives ``I = I_a * rho * pi * O_a + I_d * rho * O_d`` (eq. 3) with ``L_a = I_a`` and
+``E_d = I_d``. So the defaults ``ambient_radiance = 32.6`` and ``directional_irradiance = 1227.6``
+reproduce the paper's ambient : directional balance; the global factor pi is irrelevant because
+the camera auto-exposes (see :mod:`shadowqr.camera`).
+
+Image convention
+----------------
+Every render is an ``(H, W)`` float64 array of linear radiance, rows from the image top to
+bottom = the code's ``v`` direction, columns left to right = the code's ``u`` direction, i.e. the
+code as it is read from outside, unmirrored. The orthographic camera looks along ``-normal`` at the
+frame origin and covers the symbol with its quiet zone (side ``total_modules * module_size_mm``)
+plus ``margin_modules`` on every side. The perspective camera sits at ``distance_mm`` from the
+origin, rotated about the frame's ``u`` axis by ``tilt_deg`` (positive tilt moves it toward
+``+v``, the code's bottom edge) and looks at the origin with the same field of view across ``u``.
+
+Variants
+--------
+``llvm_ad_rgb`` (vectorised JIT) is used when it works, else ``scalar_rgb``. Whether it works is
+tested once per process in a subprocess, because a broken LLVM set-up aborts the whole process
+(Dr.Jit >= 1.5 with LLVM 15 dies with "Cannot select: fminimum"; installing a newer libLLVM,
+e.g. Debian's ``libllvm19``, fixes it). Override with :func:`set_variant` before any other use of
+Mitsuba, or with the environment variable ``SHADOWQR_MITSUBA_VARIANT``.
+
+Example
+-------
+>>> import trimesh
+>>> plate = trimesh.creation.box((60, 60, 5)).apply_translation((0, 0, -2.5))
+>>> report = {"frame": {"origin": [0, 0, 0], "normal": [0, 0, 1], "u": [1, 0, 0],
+...                     "v": [0, -1, 0]},
+...           "light": {"direction": [0, 0.966, 0.259], "elevation_deg": 15.0,
+...                     "azimuth_deg": 90.0},
+...           "qr": {"modules": 25, "module_size_mm": 1.5, "quiet_zone_modules": 4}}
+>>> image = render(plate, report, spp=4)
+>>> image.shape
+(280, 280)
+"""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+__all__ = [
+    "RenderSettings",
+    "Renderer",
+    "render",
+    "select_variant",
+    "set_variant",
+    "rotate_light",
+    "frame_from_report",
+]
+
+_REC709 = np.array([0.2126, 0.7152, 0.0722])
+_SUPPORTED = ("llvm_ad_rgb", "scalar_rgb", "llvm_ad_mono", "scalar_mono")
+_PREFERRED = ("llvm_ad_rgb", "scalar_rgb")
+
+# The variant chosen for this process. Mitsuba's variant is process-global, so the choice is too.
+_variant_choice: str | None = None
+
+_PROBE = r"""
+import sys
+import numpy as np
+import mitsuba as mi
+mi.set_variant(sys.argv[1])
+scene = mi.load_dict({
+    "type": "scene",
+    "integrator": {"type": "path", "max_depth": 4},
+    "shape": {"type": "rectangle",
+              "to_world": mi.ScalarTransform4f().translate([0, 0, 5])},
+    "sensor": {"type": "orthographic",
+               "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+    "sun": {"type": "directional", "direction": [0.3, 0.2, 1.0]},
+    "env": {"type": "constant"},
+})
+image = np.array(mi.render(scene, spp=4, seed=1))
+assert np.all(np.isfinite(image))
+print("shadowqr-probe-ok")
+"""
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How a verification render is set up (units: mm, pixels, samples)."""
+
+    px_per_module: float = 8.0
+    """Image resolution across one module."""
+    margin_modules: float = 1.0
+    """Extra border beyond the quiet zone, in modules, on each side."""
+    spp: int = 64
+    """Samples per pixel (per emitter: ambient and directional are rendered separately)."""
+    max_depth: int = 5
+    """Path length; 2 = direct light only, each extra unit one diffuse inter-reflection."""
+    albedo: float = 0.36
+    """rho of the Lambertian material (the paper's SLA resin)."""
+    ambient_radiance: float = 32.6
+    """Radiance of the constant environment = the paper's I_a (see module docstring)."""
+    directional_irradiance: float = 1227.6
+    """Irradiance of the directional light = the paper's I_d."""
+    projection: str = "orthographic"
+    """'orthographic' or 'perspective'."""
+    tilt_deg: float = 0.0
+    """Perspective only: camera rotation about the frame's u axis (+ toward +v)."""
+    distance_mm: float | None = None
+    """Perspective only: camera distance from the origin; None = 4 x the viewed side."""
+
+    def __post_init__(self):
+        if self.px_per_module <= 0:
+            raise ValueError(f"px_per_module must be positive, got {self.px_per_module}")
+        if self.spp < 1:
+            raise ValueError(f"spp must be >= 1, got {self.spp}")
+        if self.max_depth < 2:
+            raise ValueError(f"max_depth must be >= 2, got {self.max_depth}")
+        if self.projection not in ("orthographic", "perspective"):
+            raise ValueError(f"projection must be 'orthographic' or 'perspective', "
+                             f"got {self.projection!r}")
+        if not abs(self.tilt_deg) < 89.0:
+            raise ValueError(f"tilt_deg must be within (-89, 89), got {self.tilt_deg}")
+
+
+# -- Mitsuba variant ------------------------------------------------------------------------
+
+
+def _probe(variant: str, timeout_s: float = 180.0) -> bool:
+    try:
+        done = subprocess.run([sys.executable, "-c", _PROBE, variant], capture_output=True,
+                              text=True, timeout=timeout_s)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return done.returncode == 0 and "shadowqr-probe-ok" in done.stdout
+
+
+def set_variant(name: str) -> str:
+    """Use this Mitsuba variant for every render in this process (call before other use)."""
+    global _variant_choice
+    if name not in _SUPPORTED:
+        raise ValueError(f"unsupported Mitsuba variant {name!r}; use one of {_SUPPORTED}")
+    import mitsuba as mi
+
+    mi.set_variant(name)
+    _variant_choice = name
+    return name
+
+
+def select_variant() -> str:
+    """The variant renders use: chosen once per process, then cached.
+
+    Order: an earlier :func:`set_variant`; ``$SHADOWQR_MITSUBA_VARIANT``; a supported variant
+    someone already set in this process; ``llvm_ad_rgb`` if a subprocess render with it works;
+    ``scalar_rgb``.
+    """
+    if _variant_choice is not None:
+        return _variant_choice
+    wanted = os.environ.get("SHADOWQR_MITSUBA_VARIANT")
+    if wanted:
+        return set_variant(wanted)
+    if "mitsuba" in sys.modules:
+        current = sys.modules["mitsuba"].variant()
+        if current in _SUPPORTED:
+            return set_variant(current)
+    for name in _PREFERRED[:-1]:
+        if _probe(name):
+            return set_variant(name)
+    return set_variant(_PREFERRED[-1])
+
+
+def _mitsuba():
+    select_variant()
+    import mitsuba as mi
+
+    return mi
+
+
+# -- geometry helpers -----------------------------------------------------------------------
+
+
+def _unit(vector, name: str) -> np.ndarray:
+    a = np.asarray(vector, dtype=np.float64).reshape(3)
+    n = float(np.linalg.norm(a))
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError(f"{name} must be a non-zero finite 3-vector, got {vector}")
+    return a / n
+
+
+@dataclass(frozen=True)
+class _View:
+    origin: np.ndarray
+    normal: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    light: np.ndarray
+    elevation_deg: float
+    azimuth_deg: float
+    module_size_mm: float
+    total_modules: int
+
+
+def frame_from_report(report: dict) -> _View:
+    """Frame, light and code size from a report dict (the report.json contract)."""
+    try:
+        frame, light, qr = report["frame"], report["light"], report["qr"]
+        origin = np.asarray(frame["origin"], dtype=np.float64).reshape(3)
+        normal = _unit(frame["normal"], "frame.normal")
+        u = _unit(frame["u"], "frame.u")
+        v = _unit(frame["v"], "frame.v")
+        direction = _unit(light["direction"], "light.direction")
+        quiet = int(qr.get("quiet_zone_modules", 4))
+        total = int(qr["modules"]) + 2 * quiet
+        module = float(qr["module_size_mm"])
+    except KeyError as missing:
+        raise ValueError(f"report lacks key {missing} (needs frame, light, qr)") from None
+    # Re-orthogonalise: u exactly in the tangent plane, v = u x N so that u x v = -N.
+    u = _unit(u - (u @ normal) * normal, "frame.u")
+    v_ortho = np.cross(u, normal)
+    if v_ortho @ v < 0:
+        raise ValueError("frame axes must satisfy u x v = -normal (u right, v down as read)")
+    elevation = math.degrees(math.asin(float(np.clip(direction @ normal, -1, 1))))
+    return _View(origin=origin, normal=normal, u=u, v=v_ortho, light=direction,
+                 elevation_deg=float(light.get("elevation_deg", elevation)),
+                 azimuth_deg=float(light.get("azimuth_deg", float("nan"))),
+                 module_size_mm=module, total_modules=total)
+
+
+def _rotate(vector: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rodrigues: right-handed rotation of ``vector`` about the unit ``axis``."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return vector * c + np.cross(axis, vector) * s + axis * (axis @ vector) * (1.0 - c)
+
+
+def rotate_light(direction, normal, elevation_offset_deg: float = 0.0,
+                 azimuth_offset_deg: float = 0.0, reference_u=None) -> np.ndarray:
+    """Light direction with its elevation and azimuth changed (both relative to ``normal``).
+
+    The azimuth offset rotates the direction about the normal (counter-clockwise as seen from
+    outside); the elevation offset tilts it toward the normal (+) or away from it (-), keeping
+    its azimuth. A light along the normal has no azimuth: ``reference_u`` (tangent) is used.
+
+    Returns (3,) float64 unit vector from the surface toward the light.
+    """
+    d = _unit(direction, "light direction")
+    n = _unit(normal, "normal")
+    tangent = d - (d @ n) * n
+    if np.linalg.norm(tangent) < 1e-9:
+        if reference_u is None:
+            reference_u = np.eye(3)[int(np.argmin(np.abs(n)))]
+        tangent = np.asarray(reference_u, dtype=np.float64)
+        tangent = tangent - (tangent @ n) * n
+    tangent = _unit(tangent, "light tangent")
+    elevation = math.asin(float(np.clip(d @ n, -1.0, 1.0)))
+    tangent = _rotate(tangent, n, math.radians(azimuth_offset_deg))
+    elevation += math.radians(elevation_offset_deg)
+    return _unit(math.cos(elevation) * tangent + math.sin(elevation) * n, "light direction")
+
+
+# -- renderer -------------------------------------------------------------------------------
+
+
+def _arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(mesh, tuple) and len(mesh) == 2:
+        vertices, faces = mesh
+    else:
+        vertices, faces = mesh.vertices, mesh.faces
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError("mesh must have (n, 3) vertices and (f, 3) triangle faces")
+    if len(faces) == 0:
+        raise ValueError("mesh has no faces")
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError("mesh vertices contain NaN or infinity")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError("mesh faces index vertices that do not exist")
+    return vertices, faces.astype(np.uint32)
+
+
+class Renderer:
+    """A mesh loaded into Mitsuba once, rendered under several lights.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh or (vertices (n, 3) float, faces (f, 3) int) in mesh coordinates (mm)
+    report : dict with ``frame``, ``light`` and ``qr`` as in report.json
+    settings : :class:`RenderSettings`
+    """
+
+    def __init__(self, mesh, report: dict, settings: RenderSettings = RenderSettings()):
+        self.settings = settings
+        self.view = frame_from_report(report)
+        self.variant = select_variant()
+        mi = _mitsuba()
+        vertices, faces = _arrays(mesh)
+        # Work relative to the frame origin: Mitsuba is single precision.
+        local = (vertices - self.view.origin).astype(np.float32)
+        heights = local.astype(np.float64) @ self.view.normal
+        self._height_range = (float(heights.min()), float(heights.max()))
+        self._extent = float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
+        props = mi.Properties()
+        props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": {
+            "type": "rgb", "value": [settings.albedo] * 3}})
+        shape = mi.Mesh("shadowqr_mesh", len(local), len(faces), props=props,
+                        has_vertex_normals=False)
+        params = mi.traverse(shape)
+        params["vertex_positions"] = type(params["vertex_positions"])(local.ravel())
+        params["faces"] = type(params["faces"])(faces.ravel())
+        params.update()
+        self._shape = shape
+        self.face_count = int(len(faces))
+
+    # -- geometry of the view --
+
+    @property
+    def view_side_mm(self) -> float:
+        """Side of the square the orthographic camera sees (code + quiet zone + margins)."""
+        v = self.view
+        return (v.total_modules + 2.0 * self.settings.margin_modules) * v.module_size_mm
+
+    @property
+    def resolution_px(self) -> int:
+        v = self.view
+        modules = v.total_modules + 2.0 * self.settings.margin_modules
+        return max(8, int(round(modules * self.settings.px_per_module)))
+
+    def code_box_px(self) -> tuple[int, int, int, int]:
+        """(row0, row1, col0, col1) pixel box of the symbol with quiet zone (orthographic)."""
+        res = self.resolution_px
+        scale = res / self.view_side_mm
+        border = self.settings.margin_modules * self.view.module_size_mm * scale
+        a, b = int(round(border)), int(round(res - border))
+        return a, b, a, b
+
+    def light_direction(self, elevation_offset_deg: float = 0.0,
+                        azimuth_offset_deg: float = 0.0) -> np.ndarray:
+        """The report's light with offsets (see :func:`rotate_light`)."""
+        return rotate_light(self.view.light, self.view.normal, elevation_offset_deg,
+                            azimuth_offset_deg, reference_u=self.view.u)
+
+    def _sensor(self, spp: int) -> dict:
+        mi = _mitsuba()
+        s, v = self.settings, self.view
+        res = self.resolution_px
+        film = {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
+                "pixel_format": "rgb" if self.variant.endswith("rgb") else "luminance"}
+        sampler = {"type": "independent", "sample_count": int(spp)}
+        half = 0.5 * self.view_side_mm
+        T = mi.ScalarTransform4f
+        up = -v.v  # image top = -v, so that rows run along +v and columns along +u
+        if s.projection == "orthographic":
+            lift = max(self._height_range[1], 0.0) + 1.0 + 0.01 * self._extent
+            to_world = T().look_at(origin=(v.normal * lift).tolist(), target=[0, 0, 0],
+                                   up=up.tolist()) @ T().scale([half, half, 1.0])
+            far = lift - min(self._height_range[0], 0.0) + 1.0 + self._extent
+            return {"type": "orthographic", "to_world": to_world, "near_clip": 1e-3,
+                    "far_clip": float(far), "film": film, "sampler": sampler}
+        distance = s.distance_mm if s.distance_mm is not None else 4.0 * self.view_side_mm
+        tilt = math.radians(s.tilt_deg)
+        eye = _rotate(v.normal, v.u, tilt) * distance
+        up_tilted = _rotate(up, v.u, tilt)
+        fov = math.degrees(2.0 * math.atan(half / distance))
+        to_world = T().look_at(origin=eye.tolist(), target=[0, 0, 0], up=up_tilted.tolist())
+        return {"type": "perspective", "to_world": to_world, "fov": fov, "fov_axis": "x",
+                "near_clip": max(1e-3, 1e-3 * distance),
+                "far_clip": float(distance + 2.0 * self._extent + 1.0),
+                "film": film, "sampler": sampler}
+
+    def _render(self, emitters: dict, spp: int | None, seed: int) -> np.ndarray:
+        mi = _mitsuba()
+        spp = int(self.settings.spp if spp is None else spp)
+        depth = int(self.settings.max_depth)
+        scene = mi.load_dict({
+            "type": "scene",
+            # No Russian roulette (rr_depth = max_depth): its extra noise buys nothing here.
+            "integrator": {"type": "path", "max_depth": depth, "rr_depth": depth,
+                           "hide_emitters": True},
+            "sensor": self._sensor(spp),
+            "mesh": self._shape,
+            **emitters,
+        })
+        image = np.array(mi.render(scene, seed=int(seed) & 0xFFFFFFFF, spp=spp),
+                         dtype=np.float64)
+        if image.ndim == 3:
+            image = image[..., :3] @ _REC709 if image.shape[2] >= 3 else image[..., 0]
+        return np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0)
+
+    def render_ambient(self, *, seed: int = 0, spp: int | None = None) -> np.ndarray:
+        """(H, W) float64 linear radiance under the constant environment alone (I_d = 0)."""
+        value = float(self.settings.ambient_radiance)
+        return self._render({"ambient": {"type": "constant", "radiance": {
+            "type": "rgb", "value": [value] * 3}}}, spp, seed)
+
+    def render_directional(self, direction=None, *, elevation_offset_deg: float = 0.0,
+                           azimuth_offset_deg: float = 0.0, seed: int = 0,
+                           spp: int | None = None) -> np.ndarray:
+        """(H, W) float64 linear radiance under the directional light alone.
+
+        ``direction`` (unit, surface -> light, mesh coordinates) overrides the report's light;
+        otherwise the report's light is used with the given offsets.
+        """
+        if direction is None:
+            direction = self.light_direction(elevation_offset_deg, azimuth_offset_deg)
+        d = _unit(direction, "light direction")
+        value = float(self.settings.directional_irradiance)
+        # Mitsuba's directional emitter is given the direction the light travels: -d.
+        return self._render({"sun": {"type": "directional", "direction": (-d).tolist(),
+                                     "irradiance": {"type": "rgb", "value": [value] * 3}}},
+                            spp, seed)
+
+    def render(self, *, ambient: bool = True, directional: bool = True, direction=None,
+               elevation_offset_deg: float = 0.0, azimuth_offset_deg: float = 0.0,
+               seed: int = 0, spp: int | None = None) -> np.ndarray:
+        """(H, W) float64 linear radiance under the chosen lights.
+
+        Ambient and directional light are rendered as two separate passes and added (light is
+        linear); each pass then samples its only emitter every time, which is much less noisy
+        than one pass that picks one of the two emitters at random.
+        """
+        if not (ambient or directional):
+            raise ValueError("render needs at least one of ambient / directional light")
+        total = 0.0
+        if ambient:
+            total = total + self.render_ambient(seed=seed, spp=spp)
+        if directional:
+            total = total + self.render_directional(
+                direction, elevation_offset_deg=elevation_offset_deg,
+                azimuth_offset_deg=azimuth_offset_deg, seed=seed + 0x9E37, spp=spp)
+        return total
+
+
+def render(mesh, report: dict, *, settings: RenderSettings | None = None,
+           ambient: bool = True, directional: bool = True, direction=None,
+           elevation_offset_deg: float = 0.0, azimuth_offset_deg: float = 0.0,
+           seed: int = 0, spp: int | None = None, **overrides) -> np.ndarray:
+    """One-shot :meth:`Renderer.render`; ``overrides`` replace :class:`RenderSettings` fields
+    (e.g. ``px_per_module=6, projection='perspective', tilt_deg=30``)."""
+    settings = replace(settings or RenderSettings(), **overrides)
+    return Renderer(mesh, report, settings).render(
+        ambient=ambient, directional=directional, direction=direction,
+        elevation_offset_deg=elevation_offset_deg, azimuth_offset_deg=azimuth_offset_deg,
+        seed=seed, spp=spp)

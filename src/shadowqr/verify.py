@@ -1,0 +1,272 @@
+"""Independent verification: path-trace the final mesh, photograph it, try real decoders.
+
+The check a phone would make, done without any of the project's own light simulation: the
+triangle mesh is rendered in 3D by Mitsuba (:mod:`shadowqr.render`), turned into an 8-bit photo
+by a phone-camera model (:mod:`shadowqr.camera`) and read by zxing-cpp and OpenCV
+(:mod:`shadowqr.decode`).
+
+The verdict (a JSON-ready dict) passes when the photo under the design light (ambient +
+directional at the report's elevation) decodes to the payload with at least one decoder and, if
+``with_ambient_check``, the photo under ambient light alone decodes with neither (the code must be
+unobtrusive). Extra light conditions (elevation / azimuth offsets) are reported but do not decide.
+
+Example
+-------
+>>> verdict = verify(carved_mesh, report, spp=32)          # doctest: +SKIP
+>>> verdict["passed"], verdict["reason"]                     # doctest: +SKIP
+(True, 'decoded under the design light (elevation 15.0°) by zxing and opencv; ...')
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from shadowqr.camera import PhoneCamera
+from shadowqr.decode import decode_opencv, read_zxing
+from shadowqr.render import Renderer, RenderSettings
+
+__all__ = ["Verification", "run_verification", "verify", "save_images"]
+
+
+@dataclass
+class Verification:
+    """What :func:`run_verification` returns."""
+
+    verdict: dict
+    """The JSON-ready verdict (see :func:`verify`)."""
+    images: dict = field(default_factory=dict)
+    """name -> (H, W) array: ``radiance_*`` float64 linear renders, ``photo_*`` uint8 captures,
+    ``ambient_difference`` float64 (carved - original, developed grey, only with an original)."""
+
+
+def _tag(elevation_offset: float, azimuth_offset: float) -> str:
+    return f"e{elevation_offset:+.1f}_a{azimuth_offset:+.1f}"
+
+
+def _contrast(photo: np.ndarray, box: tuple[int, int, int, int], quiet_px: int) -> float:
+    """The paper's symbol contrast phi on a photo: mean of the 10 % lightest minus the 10 %
+    darkest pixels of the symbol area (quiet zone excluded), on a 0-1 scale."""
+    r0, r1, c0, c1 = box
+    area = photo[r0 + quiet_px:r1 - quiet_px, c0 + quiet_px:c1 - quiet_px].astype(np.float64)
+    if area.size < 10:
+        area = photo.astype(np.float64)
+    values = np.sort(area.ravel()) / 255.0
+    k = max(1, values.size // 10)
+    return float(values[-k:].mean() - values[:k].mean())
+
+
+def _read(photo: np.ndarray) -> tuple[dict, bool | None]:
+    z = read_zxing(photo)
+    decoded = {"zxing": None if z is None else z.text, "opencv": decode_opencv(photo)}
+    return decoded, (None if z is None else z.mirrored)
+
+
+def _names(decoded: dict, payload: str) -> list[str]:
+    return [name for name, text in decoded.items() if text == payload]
+
+
+def _fmt(decoded: dict) -> str:
+    return ", ".join(f"{name}={text!r}" for name, text in decoded.items())
+
+
+def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
+                     camera: PhoneCamera = PhoneCamera(),
+                     elevation_offsets_deg: Sequence[float] = (0.0,),
+                     azimuth_offsets_deg: Sequence[float] = (),
+                     with_ambient_check: bool = True, original_mesh=None,
+                     settings: RenderSettings | None = None) -> Verification:
+    """Render, photograph and decode the mesh under each light condition.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh or (vertices, faces): the final (carved) mesh, mm
+    report : dict with ``payload``, ``frame``, ``light``, ``qr`` (report.json contract)
+    seed : seeds Mitsuba's sampler and the camera noise (results are deterministic for it)
+    spp : samples per pixel per light pass (None = ``settings.spp``)
+    camera : the phone model applied to every render
+    elevation_offsets_deg : extra elevations to try, relative to the design light (0 is always
+        included and is the one that decides)
+    azimuth_offsets_deg : extra azimuths to try at the design elevation (e.g. 180 = light from
+        the opposite side)
+    with_ambient_check : also require that ambient light alone does not decode
+    original_mesh : the uncarved mesh; if given, ``unobtrusiveness`` compares ambient photos
+    settings : render settings (resolution, albedo, light levels, projection...)
+    """
+    t_start = time.perf_counter()
+    settings = settings or RenderSettings()
+    if spp is not None:
+        settings = replace(settings, spp=int(spp))
+    if "payload" not in report:
+        raise ValueError("report lacks 'payload'")
+    payload = str(report["payload"])
+    timings = {"setup": 0.0, "render": 0.0, "capture": 0.0, "decode": 0.0}
+
+    renderer = Renderer(mesh, report, settings)
+    view = renderer.view
+    box = renderer.code_box_px()
+    quiet_px = int(round(float(report["qr"].get("quiet_zone_modules", 4))
+                         * settings.px_per_module))
+    timings["setup"] += time.perf_counter() - t_start
+
+    images: dict[str, np.ndarray] = {}
+    t = time.perf_counter()
+    ambient_radiance = renderer.render_ambient(seed=seed)
+    timings["render"] += time.perf_counter() - t
+
+    offsets = [(0.0, 0.0)]
+    offsets += [(float(e), 0.0) for e in elevation_offsets_deg if float(e) != 0.0]
+    offsets += [(0.0, float(a)) for a in azimuth_offsets_deg if float(a) % 360.0 != 0.0]
+    conditions = []
+    for index, (d_elev, d_azim) in enumerate(offsets):
+        direction = renderer.light_direction(d_elev, d_azim)
+        t = time.perf_counter()
+        radiance = ambient_radiance + renderer.render_directional(
+            direction, seed=seed + 1 + index)
+        timings["render"] += time.perf_counter() - t
+        t = time.perf_counter()
+        photo = camera.capture(radiance, np.random.default_rng([seed, index]))
+        timings["capture"] += time.perf_counter() - t
+        t = time.perf_counter()
+        decoded, mirrored = _read(photo)
+        timings["decode"] += time.perf_counter() - t
+        tag = _tag(d_elev, d_azim)
+        images[f"radiance_lit_{tag}"] = radiance
+        images[f"photo_lit_{tag}"] = photo
+        conditions.append({
+            "elevation_deg": view.elevation_deg + d_elev,
+            "elevation_offset_deg": d_elev,
+            "azimuth_offset_deg": d_azim,
+            "direction": [float(x) for x in direction],
+            "decoded": decoded,
+            "ok": bool(_names(decoded, payload)),
+            "mirrored": mirrored,
+            "contrast": _contrast(photo, box, quiet_px),
+        })
+
+    ambient = None
+    if with_ambient_check:
+        t = time.perf_counter()
+        photo = camera.capture(ambient_radiance, np.random.default_rng([seed, len(offsets)]))
+        timings["capture"] += time.perf_counter() - t
+        t = time.perf_counter()
+        decoded, _ = _read(photo)
+        timings["decode"] += time.perf_counter() - t
+        images["photo_ambient"] = photo
+        ambient = {"decoded": decoded, "ok": all(text is None for text in decoded.values()),
+                   "contrast": _contrast(photo, box, quiet_px)}
+    images["radiance_ambient"] = ambient_radiance
+
+    unobtrusiveness = None
+    if original_mesh is not None:
+        t = time.perf_counter()
+        original = Renderer(original_mesh, report, settings).render_ambient(seed=seed)
+        timings["render"] += time.perf_counter() - t
+        # One fixed exposure, the one the camera picks for the original: both photos are then
+        # comparable pixel by pixel (same seed, so identical surfaces give identical noise).
+        exposure = camera.auto_exposure(original)
+        r0, r1, c0, c1 = box
+        difference = (camera.develop(ambient_radiance, exposure)
+                      - camera.develop(original, exposure))[r0:r1, c0:c1]
+        images["radiance_original_ambient"] = original
+        images["ambient_difference"] = difference
+        magnitude = np.abs(difference)
+        unobtrusiveness = {"rms": float(np.sqrt(np.mean(difference ** 2))),
+                           "p99": float(np.percentile(magnitude, 99)),
+                           "mean": float(np.mean(difference)),
+                           "exposure": float(exposure)}
+
+    design = conditions[0]
+    lit_ok = design["ok"]
+    ambient_ok = ambient is None or ambient["ok"]
+    elevation = f"elevation {view.elevation_deg:.1f}°"
+    if not lit_ok:
+        wrong = {n: x for n, x in design["decoded"].items() if x is not None and x != payload}
+        if wrong:
+            reason = (f"decoders read the wrong text under the design light ({elevation}): "
+                      f"{_fmt(design['decoded'])}, expected {payload!r}")
+        else:
+            reason = (f"no decoder read the code under the design light ({elevation}): "
+                      f"{_fmt(design['decoded'])}; photo contrast {design['contrast']:.2f}")
+    elif not ambient_ok:
+        readers = [n for n, x in ambient["decoded"].items() if x is not None]
+        reason = (f"the code is readable under ambient light alone ({' and '.join(readers)} read "
+                  f"it): it is not unobtrusive; ambient photo contrast {ambient['contrast']:.2f}")
+    else:
+        reason = (f"decoded under the design light ({elevation}) by "
+                  f"{' and '.join(_names(design['decoded'], payload))}"
+                  + ("; unreadable under ambient light alone" if ambient is not None else ""))
+    if design["mirrored"]:
+        reason += "; warning: the code reads mirrored"
+
+    timings["total"] = time.perf_counter() - t_start
+    verdict = {
+        "passed": bool(lit_ok and ambient_ok),
+        "reason": reason,
+        "payload": payload,
+        "conditions": conditions,
+        "ambient": ambient,
+        "unobtrusiveness": unobtrusiveness,
+        "render": {"variant": renderer.variant, "spp": settings.spp,
+                   "max_depth": settings.max_depth, "resolution_px": renderer.resolution_px,
+                   "px_per_module": settings.px_per_module, "projection": settings.projection,
+                   "tilt_deg": settings.tilt_deg, "faces": renderer.face_count},
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+    if unobtrusiveness is None:
+        del verdict["unobtrusiveness"]
+    return Verification(verdict=verdict, images=images)
+
+
+def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
+           camera: PhoneCamera = PhoneCamera(),
+           elevation_offsets_deg: Sequence[float] = (0.0,),
+           azimuth_offsets_deg: Sequence[float] = (),
+           with_ambient_check: bool = True, original_mesh=None,
+           settings: RenderSettings | None = None) -> dict:
+    """The verdict dict of :func:`run_verification`:
+
+    ``{"passed", "reason", "payload", "conditions": [{"elevation_deg", "elevation_offset_deg",
+    "azimuth_offset_deg", "direction", "decoded": {"zxing", "opencv"}, "ok", "mirrored",
+    "contrast"}], "ambient": {"decoded", "ok", "contrast"} | None, "unobtrusiveness": {"rms",
+    "p99", "mean", "exposure"} (only with ``original_mesh``), "render": {...}, "timings_s"}``.
+    """
+    return run_verification(mesh, report, seed=seed, spp=spp, camera=camera,
+                            elevation_offsets_deg=elevation_offsets_deg,
+                            azimuth_offsets_deg=azimuth_offsets_deg,
+                            with_ambient_check=with_ambient_check,
+                            original_mesh=original_mesh, settings=settings).verdict
+
+
+def _to_png_array(name: str, image: np.ndarray) -> np.ndarray:
+    a = np.asarray(image)
+    if a.dtype == np.uint8:
+        return a
+    a = np.nan_to_num(a.astype(np.float64))
+    if name == "ambient_difference":
+        # Signed difference: mid-grey = no change, +-0.25 grey levels span the range.
+        return np.round(np.clip(0.5 + 2.0 * a, 0.0, 1.0) * 255.0).astype(np.uint8)
+    top = float(np.percentile(a, 99.5)) if a.size else 0.0
+    scaled = np.clip(a / top, 0.0, 1.0) if top > 0 else np.zeros_like(a)
+    return np.round(np.power(scaled, 1.0 / 2.2) * 255.0).astype(np.uint8)
+
+
+def save_images(images: dict, directory, prefix: str = "") -> list[Path]:
+    """Write each image as ``<directory>/<prefix><name>.png``; returns the paths.
+
+    uint8 photos are written as they are; float radiance renders are previewed with their
+    99.5th percentile as white and a 1/2.2 gamma; ``ambient_difference`` as mid-grey +- change.
+    """
+    from PIL import Image
+
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, image in images.items():
+        path = folder / f"{prefix}{name}.png"
+        Image.fromarray(_to_png_array(name, image)).save(path)
+        paths.append(path)
+    return paths
