@@ -120,3 +120,20 @@ def test_large_faces_are_stitched():
     out, *_ = _carved(mesh, (0, 0, 5))
     assert len(mesh.faces) == 12
     assert out.is_watertight and out.is_winding_consistent
+
+
+def test_seam_hugs_a_curved_surface():
+    """Outside the carved symbol (quiet zone, seam, untouched rest) the output stays on the
+    sphere to within the input's chord error: no slivers cutting under the surface."""
+    radius = 40.0
+    mesh = smooth_sphere(radius)
+    out, frame, field, patch, carving, grid = _carved(mesh, (0, 0, radius), module=1.0,
+                                                        elevation=30.0)
+    local = frame.to_frame(out.triangles_center)
+    symbol_half = 0.5 * grid.size * 1.0
+    outside = np.maximum(np.abs(local[:, 0]), np.abs(local[:, 1])) > symbol_half + 0.01
+    deviation = np.abs(np.linalg.norm(out.triangles_center[outside], axis=1) - radius)
+    assert deviation.max() < 0.05
+    normals_radial = out.triangles_center[outside] / np.linalg.norm(
+        out.triangles_center[outside], axis=1)[:, None]
+    assert np.min(np.sum(out.face_normals[outside] * normals_radial, axis=1)) > np.cos(np.radians(10))

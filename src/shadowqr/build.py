@@ -88,16 +88,89 @@ def _annulus(outer_xy: np.ndarray, inner_xy: np.ndarray, outer_ids: np.ndarray,
                             "returned nothing); please report this mesh")
     rings = [np.arange(n_outer), np.arange(n_outer, len(points))]
     tri = _restore_dropped(tri, rings, points)
-    # Orient every triangle to face +N: clockwise in the (x, y) frame plane (y runs down).
-    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
-    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     scale = float(np.ptp(points, axis=0).max()) ** 2
+    cross = _orient(points, tri)
     if np.any(np.abs(cross) <= 1e-14 * scale):
         raise ShadowQRError("the seam around the code has a degenerate triangle; please report "
                             "this mesh")
-    flip = cross > 0
+    flip = cross < 0
     tri[flip] = tri[flip][:, [0, 2, 1]]
-    return ids[tri]
+    # Ear clipping and the fans above leave long slivers that cut under a curved surface;
+    # Lawson flips turn them into the constrained Delaunay triangulation: short edges between
+    # neighbouring ring and loop vertices, so the seam hugs the original surface.
+    tri = _delaunay_flips(points, tri)
+    # Face +N: clockwise in the (x, y) frame plane (y runs down).
+    return ids[tri[:, [0, 2, 1]]]
+
+
+def _orient(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+
+
+def _delaunay_flips(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Lawson's edge flips on counter-clockwise triangles until every interior edge is locally
+    Delaunay; boundary edges (both rings) are never flipped, so the result is the constrained
+    Delaunay triangulation of the annulus."""
+    p = points.tolist()
+
+    def orient(a, b, c):
+        return (p[b][0] - p[a][0]) * (p[c][1] - p[a][1]) - (p[b][1] - p[a][1]) * (p[c][0] - p[a][0])
+
+    def in_circle(a, b, c, d):
+        ax, ay = p[a][0] - p[d][0], p[a][1] - p[d][1]
+        bx, by = p[b][0] - p[d][0], p[b][1] - p[d][1]
+        cx, cy = p[c][0] - p[d][0], p[c][1] - p[d][1]
+        det = ((ax * ax + ay * ay) * (bx * cy - cx * by) - (bx * bx + by * by) * (ax * cy - cx * ay)
+               + (cx * cx + cy * cy) * (ax * by - bx * ay))
+        size = ax * ax + ay * ay + bx * bx + by * by + cx * cx + cy * cy
+        return det > 1e-12 * size * size
+
+    triangles = [list(map(int, t)) for t in tri]
+    owners: dict[tuple[int, int], list[int]] = {}
+    for index, (a, b, c) in enumerate(triangles):
+        for e in ((a, b), (b, c), (c, a)):
+            owners.setdefault((min(e), max(e)), []).append(index)
+    stack = [e for e, o in owners.items() if len(o) == 2]
+    budget = 50 * len(triangles) + 1000
+    while stack and budget > 0:
+        budget -= 1
+        e = stack.pop()
+        owner = owners.get(e)
+        if owner is None or len(owner) != 2:
+            continue
+        t1, t2 = owner
+        a, b = e
+        tri1, tri2 = triangles[t1], triangles[t2]
+        # Rotate t1 to (a, b, c) and t2 to (b, a, d), both counter-clockwise.
+        while not (tri1[0] == a and tri1[1] == b):
+            if tri1[0] == b and tri1[1] == a:
+                a, b = b, a
+                continue
+            tri1 = tri1[1:] + tri1[:1]
+        c = tri1[2]
+        d = [v for v in tri2 if v not in (a, b)][0]
+        if not in_circle(a, b, c, d):
+            continue
+        if orient(c, a, d) <= 0 or orient(d, b, c) <= 0:
+            continue
+        for (x, y), t in (((a, b), t1), ((b, c), t1), ((c, a), t1),
+                          ((a, d), t2), ((d, b), t2)):
+            owners[(min(x, y), max(x, y))].remove(t)
+        del owners[(min(a, b), max(a, b))]
+        triangles[t1] = [c, a, d]
+        triangles[t2] = [d, b, c]
+        for (x, y), t in (((c, a), t1), ((a, d), t1), ((d, c), t1),
+                          ((d, b), t2), ((b, c), t2), ((c, d), t2)):
+            key = (min(x, y), max(x, y))
+            lst = owners.setdefault(key, [])
+            if t not in lst:
+                lst.append(t)
+        for x, y in ((a, d), (d, b), (b, c), (c, a)):
+            key = (min(x, y), max(x, y))
+            if len(owners.get(key, ())) == 2:
+                stack.append(key)
+    return np.asarray(triangles, dtype=np.int64)
 
 
 def _restore_dropped(tri: np.ndarray, rings: list[np.ndarray], points: np.ndarray) -> np.ndarray:

@@ -1,0 +1,166 @@
+"""Figures of a robustness sweep, like the paper's Figure 18 b-d (matplotlib, Agg, no pyplot).
+
+:func:`sweep_figure` draws the four curves of :func:`shadowqr.sweep.sweep` in one 2 x 2 figure:
+(a) light elevation with the decode window shaded (Fig. 18 d), (b) light azimuth, (c) ambient
+light level with the ambient-only rate (Fig. 18 b), (d) scanning tilt with the 2D code as the
+reference (Fig. 18 c). PNGs are deterministic (no software / date metadata).
+
+Example
+-------
+>>> write_sweep_png(result, "out/sweep.png")                  # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["sweep_figure", "sweep_png", "write_sweep_png"]
+
+#: name -> (label, matplotlib style). "any" is drawn first and largest so overlapping curves
+#: (all at 100 %) stay visible as nested markers.
+_STYLES = {
+    "any": ("any decoder", dict(color="black", lw=2.4, marker="o", ms=9, mfc="none", mew=1.8,
+                                zorder=3)),
+    "zxing": ("zxing-cpp", dict(color="#1f77b4", lw=1.5, ls="--", marker="s", ms=5, zorder=4)),
+    "opencv": ("OpenCV", dict(color="#ff7f0e", lw=1.5, ls=":", marker="^", ms=5, zorder=5)),
+}
+_REFERENCE = ("original 2D code, any decoder", dict(color="#2ca02c", lw=1.8, ls="-.",
+                                                    marker="D", ms=4, zorder=6))
+
+
+def _percent(values) -> np.ndarray:
+    return 100.0 * np.asarray(values, dtype=np.float64)
+
+
+def _rates(ax, x, rates: dict, reference: dict | None = None) -> None:
+    for name in ("any", "zxing", "opencv"):
+        if name in rates:
+            label, style = _STYLES[name]
+            ax.plot(x, _percent(rates[name]), label=label, **style)
+    if reference is not None:
+        label, style = _REFERENCE
+        ax.plot(x, _percent(reference["any"]), label=label, **style)
+
+
+def _frame(ax, xlabel: str, title: str) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("decoding success rate [%]")
+    ax.set_ylim(-5, 108)
+    ax.set_yticks(range(0, 101, 20))
+    ax.set_title(title, fontsize=11)
+    ax.grid(True, alpha=0.3)
+
+
+def sweep_figure(result: dict):
+    """A ``matplotlib.figure.Figure`` (2 x 2 panels) of a :func:`shadowqr.sweep.sweep` result."""
+    from matplotlib.figure import Figure
+
+    curves = result["curves"]
+    design = result["design"]
+    fig = Figure(figsize=(12.0, 9.0), dpi=110)
+    axes = fig.subplots(2, 2)
+
+    # (a) light elevation, with the decode window.
+    ax = axes[0, 0]
+    c = curves["elevation"]
+    window = result["decode_window"]
+    if window["low_deg"] is not None:
+        ax.axvspan(window["low_deg"], window["high_deg"], color="#2ca02c", alpha=0.12,
+                   label=f"decode window (≥ {100 * window['threshold']:.0f} %)")
+    ax.axvline(design["elevation_deg"], color="grey", ls="--", lw=1,
+               label=f"design {design['elevation_deg']:.1f}°")
+    _rates(ax, c["x"], c["rates"])
+    _frame(ax, "light elevation above the surface [°]",
+           "(a) light elevation (cf. paper Fig. 18 d)")
+    ax.text(0.02, 0.04, _window_text(window), transform=ax.transAxes, fontsize=9,
+            bbox=dict(facecolor="white", edgecolor="0.8", alpha=0.9))
+    ax.legend(loc="lower right", fontsize=8.5)
+
+    # (b) light azimuth.
+    ax = axes[0, 1]
+    c = curves["azimuth"]
+    ax.axvline(0.0, color="grey", ls="--", lw=1,
+               label=f"design azimuth {design['azimuth_deg']:.0f}°")
+    _rates(ax, c["x"], c["rates"])
+    _frame(ax, "light azimuth offset from design [°]",
+           f"(b) light azimuth (elevation {design['elevation_deg']:.1f}°)")
+    ax.legend(loc="lower right", fontsize=8.5)
+
+    # (c) ambient light level, log scale, with ambient light alone at the right.
+    ax = axes[1, 0]
+    c = curves["ambient"]
+    x = np.asarray(c["x"], dtype=np.float64)
+    ax.axvline(1.0, color="grey", ls="--", lw=1,
+               label=f"design (flat-surface irradiance ambient : directional = "
+                     f"{design['ambient_to_directional']:.2f})")
+    _rates(ax, x, c["rates"], c.get("reference_2d"))
+    alone = result.get("ambient_only")
+    ticks = list(x)
+    labels = [f"{v:g}×" for v in x]
+    if alone is not None:
+        x_alone = float(x.max()) * 2.0
+        ax.plot([x_alone], [100.0 * alone["rates"]["any"]], ls="none", marker="X", ms=10,
+                color="#d62728", label="ambient light alone, any decoder (should be 0 %)")
+        ticks.append(x_alone)
+        labels.append("ambient\nonly")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(ticks)
+    ax.set_xticklabels(labels)
+    ax.minorticks_off()
+    _frame(ax, "ambient light level [× design]  (dim room → bright room)",
+           "(c) ambient light (cf. paper Fig. 18 b)")
+    ax.legend(loc="lower left", fontsize=8.5)
+
+    # (d) scanning tilt, 2D reference.
+    ax = axes[1, 1]
+    c = curves["tilt"]
+    _rates(ax, c["x"], c["rates"], c.get("reference_2d"))
+    _frame(ax, "scanning tilt from the surface normal [°]",
+           "(d) scanning angle, perspective camera (cf. paper Fig. 18 c)")
+    ax.legend(loc="lower left", fontsize=8.5)
+
+    qr = result.get("qr", {})
+    code = (f"version {qr.get('version', '?')}-{qr.get('ecc', '?')}, "
+            f"{qr.get('module_size_mm', '?')} mm modules")
+    fig.suptitle(f"Decoding success over {result['trials']} noisy captures per point: "
+                 f"{result['payload']!r} ({code})\n"
+                 f"design light {design['elevation_deg']:.1f}° elevation, "
+                 f"{design['azimuth_deg']:.0f}° azimuth; path-traced renders "
+                 f"({result['render']['spp']} spp), emulated phone camera", fontsize=12)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return fig
+
+
+def _window_text(window: dict) -> str:
+    if window["low_deg"] is None:
+        return f"no decode window: the design elevation decodes in < " \
+               f"{100 * window['threshold']:.0f} % of trials"
+    low = ("≤ " if not window["bounded_below"] else "") + f"{window['low_deg']:.1f}°"
+    high = ("≥ " if not window["bounded_above"] else "") + f"{window['high_deg']:.1f}°"
+    text = (f"decode window {low} to {high}\n"
+            f"(design {window['low_offset_deg']:+.1f}° / {window['high_offset_deg']:+.1f}°)")
+    if not (window["bounded_below"] and window["bounded_above"]):
+        text += "\n≤ / ≥: the window reaches the end of the sweep"
+    return text
+
+
+def sweep_png(result: dict) -> bytes:
+    """PNG bytes of :func:`sweep_figure` (deterministic: no metadata)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = sweep_figure(result)
+    FigureCanvasAgg(fig)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", metadata={"Software": None})
+    return buffer.getvalue()
+
+
+def write_sweep_png(result: dict, path) -> Path:
+    """Write :func:`sweep_png` to ``path`` (through a temporary file); returns the path."""
+    from .meshfile import atomic_write_bytes
+
+    path = Path(path)
+    atomic_write_bytes(path, sweep_png(result))
+    return path
