@@ -40,7 +40,23 @@ def test_sphere_heights_match_the_sphere():
 
 def test_region_over_an_edge_is_refused():
     with pytest.raises(PlacementError, match="folds over|edge"):
-        _patch(box_mesh((30, 30, 10)), (0, 0, 5), 20.0)
+        patch, _ = _patch(box_mesh((30, 30, 10)), (0, 0, 5), 20.0)
+        sample.sample(patch, total_modules=20, module_size_mm=2.0)
+
+
+def test_engraved_letters_are_filled():
+    """The calibration cube's faces carry engraved letters (steps with undercut walls): the
+    region sees the face's plane across them, and the carved lattice replaces them."""
+    from conftest import DATA
+    cube = trimesh.load(DATA / "cube_20mm_xyz_calibration.stl")
+    cube.apply_scale(4.0)
+    lo, hi = cube.bounds
+    centre = cube.bounds.mean(axis=0)
+    patch, frame = _patch(cube, (centre[0], centre[1], hi[2]), 25.0)
+    assert patch.filled_faces > 0
+    assert np.allclose(frame.normal, [0, 0, 1])
+    xs = np.linspace(-24, 24, 49)
+    assert np.abs(patch.grid_heights(xs, xs)).max() < 1e-6
 
 
 def test_hole_in_region_is_refused():

@@ -110,7 +110,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
         # Refine N over the actual square region (§4.1: mean normal of the region).
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
                                     topology=topology)
-        normal = _area_weighted_normal(model, patch.faces)
+        normal = _area_weighted_normal(model, patch.faces, normal)
         frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
     with timer.stage("sample"):
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
@@ -149,7 +149,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     displacement = carving.displacement(field)
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
-                     model, carved)
+                     model, carved, patch.filled_faces)
     return EmbedResult(mesh=carved, report=report,
                        images={"U": images.U, "Qa": images.Qa, "Qad": images.Qad,
                                "depth": displacement})
@@ -177,7 +177,8 @@ def _lit_targets(dark: np.ndarray, s: int) -> np.ndarray:
     return _expand(~dark, s) & within[:, None] & within[None, :]
 
 
-def _area_weighted_normal(model: trimesh.Trimesh, faces: np.ndarray) -> np.ndarray:
+def _area_weighted_normal(model: trimesh.Trimesh, faces: np.ndarray, current) -> np.ndarray:
+    faces = faces[model.face_normals[faces] @ current > place.FACING_FOR_NORMAL]
     weighted = (model.face_normals[faces] * model.area_faces[faces, None]).sum(axis=0)
     return weighted / np.linalg.norm(weighted)
 
@@ -300,7 +301,7 @@ def _check_visibility(model, frame: Frame, field, patch, direction, white_sample
 
 def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Frame, direction,
             elevation, azimuth, min_elevation, searched, displacement, images, readable,
-            ambient, timer: _Timer, model, carved) -> dict:
+            ambient, timer: _Timer, model, carved, filled_faces: int) -> dict:
     carved_mask = np.abs(displacement) > 1e-9
     mean_depth = float(np.abs(displacement[carved_mask]).mean()) if carved_mask.any() else 0.0
     disparity = float(np.sqrt(np.mean((images.Qa - images.U) ** 2)))
@@ -341,6 +342,7 @@ def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Fram
             "decoded": bool(readable.decoded),
             "ambient_decoded": bool(ambient.decoded),
             "ambient_symbol_contrast": round(ambient.symbol_contrast, 5),
+            "filled_feature_faces": int(filled_faces),
             "volume_change_mm3": round(float(carved.volume - model.volume), 4)
             if model.is_watertight else None,
         },

@@ -13,6 +13,10 @@ import trimesh
 from .errors import OptionError, PlacementError
 from .types import Frame
 
+#: Faces tilted more than ~75° from the current normal (walls, steps) are left out of the mean
+#: normal of the region.
+FACING_FOR_NORMAL = 0.25
+
 
 def reference_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """In-plane (right, up) axes that light azimuths are measured against.
@@ -112,15 +116,24 @@ def region_normal(mesh: trimesh.Trimesh, origin: np.ndarray, seed_face: int, rad
     estimate of N falls within ``radius_mm`` of the origin; the estimate is refined a few times
     because the patch depends on N.
     """
-    normal = _unit(mesh.face_normals[seed_face])
     centers = mesh.triangles_center
     areas = mesh.area_faces
+    # First estimate: every face connected to the seed within a ball, so a seed face on a small
+    # step (a letter's wall) does not decide the direction.
+    ball = np.linalg.norm(centers - origin, axis=1) <= radius_mm
+    patch = connected_faces(mesh, ball, seed_face)
+    weighted = (mesh.face_normals[patch] * areas[patch, None]).sum(axis=0)
+    normal = _unit(weighted) if np.linalg.norm(weighted) > 1e-12 else \
+        _unit(mesh.face_normals[seed_face])
     for _ in range(iterations):
         offset = centers - origin
         along = offset @ normal
         lateral = np.linalg.norm(offset - along[:, None] * normal, axis=1)
         candidate = (lateral <= radius_mm) & (np.abs(along) <= 2.0 * radius_mm)
         patch = connected_faces(mesh, candidate, seed_face)
+        # Steps (engraved lettering, walls) do not tilt the code: only faces that face the
+        # scanner count toward the mean.
+        patch = patch[mesh.face_normals[patch] @ normal > FACING_FOR_NORMAL]
         weighted = (mesh.face_normals[patch] * areas[patch, None]).sum(axis=0)
         if np.linalg.norm(weighted) < 1e-12:
             raise PlacementError("the surface around --at has no common facing direction (a thin "

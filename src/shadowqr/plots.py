@@ -35,13 +35,12 @@ def _percent(values) -> np.ndarray:
 
 
 def _rates(ax, x, rates: dict, reference: dict | None = None) -> None:
+    # Curves carry no label: one legend for the whole figure names them (see sweep_figure).
     for name in ("any", "zxing", "opencv"):
         if name in rates:
-            label, style = _STYLES[name]
-            ax.plot(x, _percent(rates[name]), label=label, **style)
+            ax.plot(x, _percent(rates[name]), **_STYLES[name][1])
     if reference is not None:
-        label, style = _REFERENCE
-        ax.plot(x, _percent(reference["any"]), label=label, **style)
+        ax.plot(x, _percent(reference["any"]), **_REFERENCE[1])
 
 
 def _frame(ax, xlabel: str, title: str) -> None:
@@ -59,7 +58,7 @@ def sweep_figure(result: dict):
 
     curves = result["curves"]
     design = result["design"]
-    fig = Figure(figsize=(12.0, 9.0), dpi=110)
+    fig = Figure(figsize=(12.0, 9.5), dpi=110)
     axes = fig.subplots(2, 2)
 
     # (a) light elevation, with the decode window.
@@ -73,10 +72,8 @@ def sweep_figure(result: dict):
                label=f"design {design['elevation_deg']:.1f}°")
     _rates(ax, c["x"], c["rates"])
     _frame(ax, "light elevation above the surface [°]",
-           "(a) light elevation (cf. paper Fig. 18 d)")
-    ax.text(0.02, 0.04, _window_text(window), transform=ax.transAxes, fontsize=9,
-            bbox=dict(facecolor="white", edgecolor="0.8", alpha=0.9))
-    ax.legend(loc="lower right", fontsize=8.5)
+           f"(a) light elevation (cf. paper Fig. 18 d)\n{_window_text(window)}")
+    _legend(ax)
 
     # (b) light azimuth.
     ax = axes[0, 1]
@@ -86,15 +83,15 @@ def sweep_figure(result: dict):
     _rates(ax, c["x"], c["rates"])
     _frame(ax, "light azimuth offset from design [°]",
            f"(b) light azimuth (elevation {design['elevation_deg']:.1f}°)")
-    ax.legend(loc="lower right", fontsize=8.5)
+    _legend(ax)
 
     # (c) ambient light level, log scale, with ambient light alone at the right.
     ax = axes[1, 0]
     c = curves["ambient"]
     x = np.asarray(c["x"], dtype=np.float64)
     ax.axvline(1.0, color="grey", ls="--", lw=1,
-               label=f"design (flat-surface irradiance ambient : directional = "
-                     f"{design['ambient_to_directional']:.2f})")
+               label=f"design: ambient / directional irradiance "
+                     f"{design['ambient_to_directional']:.2f} on the flat surface")
     _rates(ax, x, c["rates"], c.get("reference_2d"))
     alone = result.get("ambient_only")
     ticks = list(x)
@@ -102,7 +99,7 @@ def sweep_figure(result: dict):
     if alone is not None:
         x_alone = float(x.max()) * 2.0
         ax.plot([x_alone], [100.0 * alone["rates"]["any"]], ls="none", marker="X", ms=10,
-                color="#d62728", label="ambient light alone, any decoder (should be 0 %)")
+                color="#d62728", label="ambient light alone (should be 0 %)")
         ticks.append(x_alone)
         labels.append("ambient\nonly")
     ax.set_xscale("log", base=2)
@@ -111,7 +108,7 @@ def sweep_figure(result: dict):
     ax.minorticks_off()
     _frame(ax, "ambient light level [× design]  (dim room → bright room)",
            "(c) ambient light (cf. paper Fig. 18 b)")
-    ax.legend(loc="lower left", fontsize=8.5)
+    _legend(ax)
 
     # (d) scanning tilt, 2D reference.
     ax = axes[1, 1]
@@ -119,7 +116,16 @@ def sweep_figure(result: dict):
     _rates(ax, c["x"], c["rates"], c.get("reference_2d"))
     _frame(ax, "scanning tilt from the surface normal [°]",
            "(d) scanning angle, perspective camera (cf. paper Fig. 18 c)")
-    ax.legend(loc="lower left", fontsize=8.5)
+    _legend(ax)
+
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], **style) for _, style in
+               (*(_STYLES[n] for n in ("any", "zxing", "opencv")), _REFERENCE)]
+    labels = [label for label, _ in (*(_STYLES[n] for n in ("any", "zxing", "opencv")),
+                                     _REFERENCE)]
+    fig.legend(handles, labels, loc="upper center", ncol=4, fontsize=10, frameon=False,
+               bbox_to_anchor=(0.5, 0.945))
 
     qr = result.get("qr", {})
     code = (f"version {qr.get('version', '?')}-{qr.get('ecc', '?')}, "
@@ -129,21 +135,25 @@ def sweep_figure(result: dict):
                  f"design light {design['elevation_deg']:.1f}° elevation, "
                  f"{design['azimuth_deg']:.0f}° azimuth; path-traced renders "
                  f"({result['render']['spp']} spp), emulated phone camera", fontsize=12)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.tight_layout(rect=(0, 0, 1, 0.925))
     return fig
+
+
+def _legend(ax) -> None:
+    """The panel's own entries (design line, window...), where they hide the least."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8.5, framealpha=0.85)
 
 
 def _window_text(window: dict) -> str:
     if window["low_deg"] is None:
-        return f"no decode window: the design elevation decodes in < " \
-               f"{100 * window['threshold']:.0f} % of trials"
+        return (f"no decode window: the design elevation decodes in < "
+                f"{100 * window['threshold']:.0f} % of trials")
+    # "<=" / ">=": the window reaches the end of the sweep and may be wider.
     low = ("≤ " if not window["bounded_below"] else "") + f"{window['low_deg']:.1f}°"
     high = ("≥ " if not window["bounded_above"] else "") + f"{window['high_deg']:.1f}°"
-    text = (f"decode window {low} to {high}\n"
-            f"(design {window['low_offset_deg']:+.1f}° / {window['high_offset_deg']:+.1f}°)")
-    if not (window["bounded_below"] and window["bounded_above"]):
-        text += "\n≤ / ≥: the window reaches the end of the sweep"
-    return text
+    return (f"decode window {low} to {high} (design {window['low_offset_deg']:+.1f}° / "
+            f"{window['high_offset_deg']:+.1f}°)")
 
 
 def sweep_png(result: dict) -> bytes:

@@ -14,8 +14,11 @@ from .errors import PlacementError
 from .place import connected_faces
 from .types import Frame, Heightfield
 
-#: A face counts as facing the scanner when its normal is within this angle of N.
-MAX_FACE_TILT_DEG = 87.0
+#: Faces whose normal tilts away from N by more than 90° plus this are undercuts. Steps and
+#: undercuts enclosed by the region (engraved lettering, say) are allowed: the scanner sees the
+#: top surface, which is what the height field holds, and the carved lattice replaces them.
+#: Where such a face reaches the region's border the surface folds over: refused.
+UNDERCUT_TOLERANCE = 1e-6
 
 
 class MeshTopology:
@@ -76,18 +79,131 @@ class SurfacePatch:
         hits = np.zeros(len(mesh.faces), dtype=bool)
         hits[near] = _triangles_meet_square(tri[:, :, :2], reach)
         faces = connected_faces(mesh, hits, seed_face)
+        faces = self._fill_enclosed(faces)
         self.faces = faces
-        self._triangles = frame.to_frame(triangles[faces].reshape(-1, 3)).reshape(-1, 3, 3)
+        facing = self.topology.face_normals[faces] @ frame.normal
+        # Only faces with a footprint carry heights; vertical steps have none.
+        self._triangles = frame.to_frame(
+            triangles[faces[facing > 1e-9]].reshape(-1, 3)).reshape(-1, 3, 3)
+        self._fill = None
+        self.filled_faces = 0
         self._validate()
+        if self.hidden_faces:
+            self._prepare_fill(facing)
+
+    def _fill_enclosed(self, faces: np.ndarray) -> np.ndarray:
+        """Add faces that the patch surrounds although they miss the square (long slivers of a
+        coarse mesh reaching around it), so the patch has no holes."""
+        import scipy.sparse
+        from scipy.sparse.csgraph import connected_components
+
+        mesh = self.mesh
+        n = len(mesh.faces)
+        in_patch = np.zeros(n, dtype=bool)
+        in_patch[faces] = True
+        pairs = mesh.face_adjacency
+        rest = ~in_patch[pairs[:, 0]] & ~in_patch[pairs[:, 1]]
+        pairs = pairs[rest]
+        graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                                        shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
+        # Outer boundary loop of the patch: the one enclosing the largest projected area. A
+        # component of the other faces that does not touch it is a hole of the patch.
+        patch_faces = mesh.faces[faces]
+        edge_ids = self.topology.face_edges[faces]
+        uses = np.bincount(edge_ids.ravel())
+        on_boundary = uses[edge_ids] == 1
+        starts = patch_faces[on_boundary]
+        ends = np.roll(patch_faces, -1, axis=1)[on_boundary]
+        if len(starts) == 0:
+            return faces
+        nxt = dict(zip(starts.tolist(), ends.tolist()))
+        loops, seen = [], set()
+        for start in starts.tolist():
+            if start in seen:
+                continue
+            loop = [start]
+            seen.add(start)
+            while nxt.get(loop[-1]) is not None and nxt[loop[-1]] != start and len(loop) <= len(nxt):
+                loop.append(nxt[loop[-1]])
+                seen.add(loop[-1])
+            loops.append(loop)
+        if len(loops) == 1:
+            return faces
+        xy = self.frame.to_frame(mesh.vertices)[:, :2]
+
+        def area(loop):
+            p = xy[loop]
+            return abs(0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+
+        outer = set(max(loops, key=area))
+        labels = np.where(in_patch, -1, labels)
+        touching = np.zeros(len(mesh.faces), dtype=bool)
+        touching[~in_patch] = np.isin(mesh.faces[~in_patch], list(outer)).any(axis=1)
+        outside = np.unique(labels[touching & (labels >= 0)])
+        enclosed = (labels >= 0) & ~np.isin(labels, outside)
+        if not enclosed.any():
+            return faces
+        return np.flatnonzero(in_patch | enclosed)
+
+    def _prepare_fill(self, facing: np.ndarray) -> None:
+        """Fill engraved or embossed features enclosed by steps (lettering on a face).
+
+        The faces reachable from the patch's border without crossing a step (a vertical or
+        undercut face) are the surface the code sits on; features enclosed by steps are
+        replaced by the harmonic (Laplace) interpolation of that surface across them, which is
+        exact for planar and linear surfaces. The carved lattice then replaces them.
+        """
+        import scipy.sparse
+        import scipy.sparse.linalg
+        from scipy.sparse.csgraph import connected_components
+
+        mesh, faces = self.mesh, self.faces
+        front = facing > 1e-9
+        index = -np.ones(len(mesh.faces), dtype=np.int64)
+        index[faces[front]] = np.arange(int(front.sum()))
+        pairs = mesh.face_adjacency
+        both = (index[pairs[:, 0]] >= 0) & (index[pairs[:, 1]] >= 0)
+        a, b = index[pairs[both, 0]], index[pairs[both, 1]]
+        count = int(front.sum())
+        graph = scipy.sparse.coo_matrix((np.ones(len(a)), (a, b)), shape=(count, count))
+        _, labels = connected_components(graph, directed=False)
+        loop = set(self.boundary_loop().tolist())
+        front_faces = faces[front]
+        touches = np.array([bool(loop.intersection(f)) for f in mesh.faces[front_faces].tolist()])
+        outer = np.isin(labels, np.unique(labels[touches]))
+        if outer.all():
+            return
+        self.filled_faces = int((~outer).sum())
+        outer_tri = self._triangles[outer]
+        step = max(0.1, self.reach_mm / 200.0)
+        coords = np.arange(-self.reach_mm, self.reach_mm + step, step)
+        gx, gy = np.meshgrid(coords, coords)
+        raw = _rasterize(outer_tri, gx.ravel(), gy.ravel(), allow_overlap=True,
+                         allow_missing=True).reshape(gx.shape)
+        unknown = np.isnan(raw)
+        if unknown.any():
+            raw[unknown] = _harmonic_fill(raw, unknown)
+        from scipy.interpolate import RegularGridInterpolator
+        self._fill = (RegularGridInterpolator((coords, coords), raw, method="linear"),
+                      outer_tri)
+
+    def _local_faces(self) -> np.ndarray:
+        """(f, 3, 3) the patch faces in frame coordinates."""
+        tri = self.topology.triangles[self.faces]
+        return self.frame.to_frame(tri.reshape(-1, 3)).reshape(-1, 3, 3)
 
     # -- validation -------------------------------------------------------------------------
 
     def _validate(self) -> None:
         mesh, faces, topo = self.mesh, self.faces, self.topology
-        cos_limit = np.cos(np.radians(MAX_FACE_TILT_DEG))
         facing = topo.face_normals[faces] @ self.frame.normal
-        if np.any(facing < cos_limit):
-            worst = faces[np.argmin(facing)]
+        local = self._local_faces()
+        enclosed = np.all(np.abs(local[:, :, :2]).max(axis=2) < self.half_size_mm, axis=1)
+        undercut = facing < -UNDERCUT_TOLERANCE
+        self.hidden_faces = int(np.count_nonzero(facing <= 1e-9))
+        if np.any(undercut & ~enclosed):
+            worst = faces[np.flatnonzero(undercut & ~enclosed)[np.argmin(facing[undercut & ~enclosed])]]
             where = _fmt(mesh.triangles_center[worst])
             raise PlacementError(
                 f"the region folds over or runs over an edge of the model near {where} (a surface "
@@ -172,7 +288,14 @@ class SurfacePatch:
         """
         x = np.asarray(x_mm, dtype=np.float64).ravel()
         y = np.asarray(y_mm, dtype=np.float64).ravel()
-        return _rasterize(self._triangles, x, y)
+        if self._fill is None:
+            return _rasterize(self._triangles, x, y, allow_overlap=self.hidden_faces > 0)
+        interpolate, outer_tri = self._fill
+        h = _rasterize(outer_tri, x, y, allow_overlap=True, allow_missing=True)
+        missing = np.isnan(h)
+        if missing.any():
+            h[missing] = interpolate(np.stack([y[missing], x[missing]], axis=1))
+        return h
 
     def grid_heights(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         """(len(ys), len(xs)) heights on the tensor grid of sorted coordinates ``xs``, ``ys``."""
@@ -286,11 +409,44 @@ def _candidate_pairs(tri2: np.ndarray, x: np.ndarray, y: np.ndarray, eps: float)
     return face_of2, point
 
 
-def _rasterize(tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """Solve Laplace's equation for the ``unknown`` cells of a grid, the known cells fixed."""
+    import scipy.sparse
+    import scipy.sparse.linalg
+
+    rows, cols = values.shape
+    ids = -np.ones(values.shape, dtype=np.int64)
+    ids[unknown] = np.arange(int(unknown.sum()))
+    r, c = np.nonzero(unknown)
+    n = len(r)
+    diag = np.zeros(n)
+    rhs = np.zeros(n)
+    ii, jj = [], []
+    for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        rr, cc = r + dr, c + dc
+        valid = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+        diag[valid] += 1
+        rv, cv = rr[valid], cc[valid]
+        neighbour_unknown = unknown[rv, cv]
+        src = np.flatnonzero(valid)
+        ii.append(src[neighbour_unknown])
+        jj.append(ids[rv[neighbour_unknown], cv[neighbour_unknown]])
+        np.add.at(rhs, src[~neighbour_unknown], values[rv[~neighbour_unknown], cv[~neighbour_unknown]])
+    ii = np.concatenate(ii)
+    jj = np.concatenate(jj)
+    matrix = scipy.sparse.csr_matrix((np.concatenate([diag, -np.ones(len(ii))]),
+                                      (np.concatenate([np.arange(n), ii]),
+                                       np.concatenate([np.arange(n), jj]))), shape=(n, n))
+    return scipy.sparse.linalg.spsolve(matrix.tocsc(), rhs)
+
+
+def _rasterize(tri: np.ndarray, x: np.ndarray, y: np.ndarray,
+               allow_overlap: bool = False, allow_missing: bool = False) -> np.ndarray:
     """Heights at points (x, y) from triangles ``tri`` (T, 3, 3) in frame coordinates.
 
-    Raises PlacementError where a point has no surface (a hole) or two surfaces at different
-    heights (a fold).
+    Heights are the top surface, as the scanner sees it. Raises PlacementError where a point has
+    no surface (a hole) or, unless ``allow_overlap`` (enclosed undercuts), two surfaces at
+    different heights (a fold).
     """
     heights = np.full(len(x), np.nan)
     spread = np.zeros(len(x))
@@ -314,25 +470,30 @@ def _rasterize(tri: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     l0 = 1.0 - l1 - l2
     tol = 1e-9
     inside = ok & (l0 >= -tol) & (l1 >= -tol) & (l2 >= -tol)
+    strictly = (np.minimum(np.minimum(l0, l1), l2) > 1e-6)[inside]
     h = (l0 * a[:, 2] + l1 * b[:, 2] + l2 * c[:, 2])[inside]
     point = point[inside]
-    # Several faces cover points on shared edges and vertices: they must agree; a fold does not.
-    lo_h = np.full(len(x), np.inf)
+    # On an edge or vertex several faces meet (at one height, or at a step's top and bottom:
+    # the top is kept). Two faces covering the same point in their interiors are a fold.
+    top = np.full(len(x), -np.inf)
+    np.maximum.at(top, point, h)
+    covered = np.isfinite(top)
+    heights[covered] = top[covered]
     hi_h = np.full(len(x), -np.inf)
-    np.minimum.at(lo_h, point, h)
-    np.maximum.at(hi_h, point, h)
-    covered = np.isfinite(lo_h)
-    heights[covered] = lo_h[covered]
-    spread[covered] = hi_h[covered] - lo_h[covered]
+    lo_h = np.full(len(x), np.inf)
+    np.maximum.at(hi_h, point[strictly], h[strictly])
+    np.minimum.at(lo_h, point[strictly], h[strictly])
+    twice = np.bincount(point[strictly], minlength=len(x)) > 1
+    spread[twice] = hi_h[twice] - lo_h[twice]
     missing = ~covered
-    if np.any(missing):
+    if np.any(missing) and not allow_missing:
         i = int(np.flatnonzero(missing)[0])
         raise PlacementError(
             f"the surface has a gap under the region (no surface at in-plane point "
             f"{x[i]:.2f}, {y[i]:.2f} mm from the centre); choose a spot away from holes and "
             "edges, or a smaller code")
     scale = max(1.0, float(np.abs(tri[:, :, 2]).max()))
-    if np.any(spread > 1e-6 * scale + 1e-6):
+    if not allow_overlap and np.any(spread > 1e-6 * scale + 1e-6):
         i = int(np.argmax(spread))
         raise PlacementError(
             f"the surface overlaps itself under the region (two layers {spread[i]:.2f} mm apart "

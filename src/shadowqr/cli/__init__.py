@@ -10,9 +10,9 @@ import sys
 
 from .. import __version__
 from ..errors import UserError
-from . import demo, embed
+from . import demo, embed, sweep, verify
 
-COMMANDS = {"embed": embed, "demo": demo}
+COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,92 @@
+"""``shadowqr sweep``: decoding success rates while the light, the room and the phone change.
+
+A thin shell over :func:`shadowqr.sweep.sweep` (see there for the method): writes ``sweep.json``
+(every curve, the decode window) and ``sweep.png`` (the paper's Figure 18 b-d style panels).
+Each light condition is path-traced once and the trials vary the camera noise only; rendering
+every trial would be far too slow.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from ..errors import InputError, OptionError
+from ..meshfile import atomic_write_bytes, load_mesh
+from .verify import load_report, output_folder, step_bar
+
+HELP = ("measure decoding success rates over many noisy trials while light elevation, light "
+        "azimuth, ambient level and scanning tilt vary (JSON + plots)")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mesh", help="the carved mesh (STL, OBJ, PLY, OFF, 3MF)")
+    parser.add_argument("--report", required=True, metavar="FILE",
+                        help="the report.json shadowqr embed wrote for this mesh")
+    parser.add_argument("--trials", type=int, default=50, metavar="N",
+                        help="noisy captures per point (default 50, as in the paper)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="folder for sweep.json and sweep.png "
+                             "(default: MESH's folder, <mesh stem>.sweep/)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the renders and the camera noise (default 0)")
+    parser.add_argument("--quick", action="store_true",
+                        help="a few points, low spp and at most 8 trials (a first look, tests)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+                        help="decoding processes (default: min(2, CPU count); 1 = none)")
+
+
+def summary(result: dict) -> str:
+    window = result["decode_window"]
+    design = result["design"]["elevation_deg"]
+    if window["low_deg"] is None:
+        text = (f"no decode window: the design elevation {design:.1f}° decodes in "
+                f"{100 * result['curves']['elevation']['rates']['any'][_design_index(result)]:.0f} "
+                f"% of trials")
+    else:
+        low = ("<=" if not window["bounded_below"] else "") + f"{window['low_deg']:.1f}°"
+        high = (">=" if not window["bounded_above"] else "") + f"{window['high_deg']:.1f}°"
+        text = (f"decode window {low} to {high} around the design {design:.1f}° "
+                f"(>= {100 * window['threshold']:.0f} % of {result['trials']} trials, any decoder)")
+    alone = result["ambient_only"]["rates"]["any"]
+    tilt = result["curves"]["tilt"]
+    return (f"{text}; ambient light alone decodes {100 * alone:.0f} %; at {tilt['x'][-1]:.0f}° "
+            f"tilt {100 * tilt['rates']['any'][-1]:.0f} % (2D code "
+            f"{100 * tilt['reference_2d']['any'][-1]:.0f} %); {result['timings_s']['total']:.0f} s")
+
+
+def _design_index(result: dict) -> int:
+    offsets = result["curves"]["elevation"]["offset_deg"]
+    return min(range(len(offsets)), key=lambda i: abs(offsets[i]))
+
+
+def run(args) -> int:
+    from ..plots import sweep_png
+    from ..sweep import reference_code, sweep
+
+    if args.trials < 1:
+        raise OptionError(f"--trials must be at least 1, got {args.trials}")
+    if args.workers < 1:
+        raise OptionError(f"--workers must be at least 1, got {args.workers}")
+    mesh_path = Path(args.mesh)
+    report = load_report(args.report, sweep=True)
+    try:
+        reference_code(report)
+    except Exception as exc:  # segno's errors for a version / mask / payload that do not fit
+        raise InputError(f"report {args.report}: cannot rebuild its QR symbol from payload, "
+                         f"qr.version, qr.ecc and qr.mask ({exc})") from None
+    mesh = load_mesh(mesh_path)
+    folder = output_folder(args.out, mesh_path, ".sweep")
+    with step_bar("sweeping") as progress:
+        result = sweep(mesh, report, trials=args.trials, seed=args.seed, quick=args.quick,
+                       progress=progress, workers=args.workers)
+    result["mesh"] = str(mesh_path)
+    result["report"] = str(args.report)
+    png = sweep_png(result)
+    folder.mkdir(exist_ok=True)
+    result["plots"] = ["sweep.png"]
+    atomic_write_bytes(folder / "sweep.png", png)
+    atomic_write_bytes(folder / "sweep.json", (json.dumps(result, indent=2) + "\n").encode())
+    print(f"sweep: {summary(result)} [{folder / 'sweep.json'}, {folder / 'sweep.png'}]")
+    return 0

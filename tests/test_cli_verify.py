@@ -1,0 +1,159 @@
+"""``shadowqr verify`` end to end, in process: a carved box passes, a wrong light or an uncarved
+box fails with exit 1 and a reason, user errors exit 2 with one line and write nothing."""
+import json
+
+import pytest
+import trimesh
+
+from shadowqr.cli import main
+from shadowqr.cli.verify import verify_result
+from shadowqr.meshfile import mesh_bytes
+from shadowqr.pipeline import embed
+
+PAYLOAD = "hello"
+FAST = ["--spp", "16"]
+
+
+@pytest.fixture(scope="module")
+def carved(tmp_path_factory):
+    """(folder, embed result): the box carved with the pipeline, written as STL + report, and
+    the uncarved box beside it."""
+    folder = tmp_path_factory.mktemp("verify")
+    box = trimesh.creation.box((80.0, 80.0, 20.0))
+    result = embed(box, PAYLOAD, (0.0, 0.0, 10.0), version=2)
+    (folder / "box_qr.stl").write_bytes(mesh_bytes(result.mesh, ".stl"))
+    (folder / "box.stl").write_bytes(mesh_bytes(box, ".stl"))
+    (folder / "box_qr.report.json").write_text(json.dumps(result.report))
+    return folder, result
+
+
+def _report(folder, path, change):
+    """Write the carved box's report, changed by ``change(report)``, to ``path``."""
+    report = json.loads((folder / "box_qr.report.json").read_text())
+    change(report)
+    path.write_text(json.dumps(report))
+    return path
+
+
+def test_verify_passes_and_measures_unobtrusiveness(carved, tmp_path, capsys):
+    folder, _ = carved
+    out = tmp_path / "out"
+    code = main(["verify", str(folder / "box_qr.stl"), "--report",
+                 str(folder / "box_qr.report.json"), "--out", str(out),
+                 "--original", str(folder / "box.stl"), *FAST])
+    stdout = capsys.readouterr().out
+    assert code == 0, stdout
+    assert stdout.startswith("verify: PASSED") and stdout.count("\n") == 1
+    verdict = json.loads((out / "verdict.json").read_text())
+    assert {"passed", "reason", "payload", "conditions", "ambient", "unobtrusiveness", "render",
+            "timings_s", "images", "mesh", "report", "seed",
+            "elevation_offsets_deg"} <= set(verdict)
+    assert verdict["passed"] is True
+    assert verdict["elevation_offsets_deg"] == [-2.5, 0.0, 2.5]
+    design = verdict["conditions"][0]
+    assert design["elevation_offset_deg"] == 0.0 and design["azimuth_offset_deg"] == 0.0
+    assert PAYLOAD in design["decoded"].values()
+    assert all(text in (None, PAYLOAD) for text in design["decoded"].values())
+    assert len(verdict["conditions"]) == 3
+    # Unobtrusive: ambient light alone reads nothing, and the carved and original surfaces
+    # differ by a measured (non-zero, bounded) amount.
+    assert verdict["ambient"]["ok"] is True
+    assert all(text is None for text in verdict["ambient"]["decoded"].values())
+    unobtrusive = verdict["unobtrusiveness"]
+    assert 0.0 < unobtrusive["rms"] <= unobtrusive["p99"] <= 1.0
+    for name in verdict["images"]:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "photo_lit_e+0.0_a+0.0.png" in verdict["images"]
+    assert "ambient_difference.png" in verdict["images"]
+
+
+def test_verify_default_output_folder(carved, tmp_path, capsys):
+    folder, _ = carved
+    mesh = tmp_path / "part.stl"
+    mesh.write_bytes((folder / "box_qr.stl").read_bytes())
+    code = main(["verify", str(mesh), "--report", str(folder / "box_qr.report.json"),
+                 "--elevation-offsets", "-1,0", *FAST])
+    assert code == 0, capsys.readouterr()
+    verdict = json.loads((tmp_path / "part.verify" / "verdict.json").read_text())
+    assert verdict["elevation_offsets_deg"] == [-1.0, 0.0]
+
+
+def test_verify_fails_when_the_light_comes_from_the_other_side(carved, tmp_path, capsys):
+    folder, _ = carved
+
+    def flip(report):
+        # 180 degrees about the normal (+z): the in-plane component reverses.
+        x, y, z = report["light"]["direction"]
+        report["light"]["direction"] = [-x, -y, z]
+        report["light"]["azimuth_deg"] = (report["light"]["azimuth_deg"] + 180.0) % 360.0
+
+    report = _report(folder, tmp_path / "flipped.json", flip)
+    out = tmp_path / "out"
+    code = main(["verify", str(folder / "box_qr.stl"), "--report", str(report), "--out",
+                 str(out), *FAST])
+    stdout = capsys.readouterr().out
+    assert code == 1
+    assert stdout.startswith("verify: FAILED: no decoder read the code under the design light")
+    verdict = json.loads((out / "verdict.json").read_text())
+    assert verdict["passed"] is False
+    assert all(text is None for text in verdict["conditions"][0]["decoded"].values())
+
+
+def test_verify_fails_on_the_uncarved_box(carved, tmp_path, capsys):
+    folder, _ = carved
+    code = main(["verify", str(folder / "box.stl"), "--report",
+                 str(folder / "box_qr.report.json"), "--out", str(tmp_path / "out"), *FAST])
+    stdout = capsys.readouterr().out
+    assert code == 1
+    assert "FAILED: no decoder read the code" in stdout
+
+
+@pytest.mark.parametrize("case", ["missing mesh", "missing report", "no frame", "no payload",
+                                  "bad frame", "not json", "bad offsets", "bad spp"])
+def test_verify_user_errors(carved, tmp_path, capsys, case):
+    folder, _ = carved
+    mesh = str(folder / "box_qr.stl")
+    report = str(folder / "box_qr.report.json")
+    extra = []
+    if case == "missing mesh":
+        mesh = str(tmp_path / "nope.stl")
+    elif case == "missing report":
+        report = str(tmp_path / "nope.json")
+    elif case == "no frame":
+        report = str(_report(folder, tmp_path / "r.json", lambda r: r.pop("frame")))
+    elif case == "no payload":
+        report = str(_report(folder, tmp_path / "r.json", lambda r: r.pop("payload")))
+    elif case == "bad frame":
+        report = str(_report(folder, tmp_path / "r.json",
+                             lambda r: r["frame"].update(normal=[0, 0])))
+    elif case == "not json":
+        (tmp_path / "r.json").write_text("{not json")
+        report = str(tmp_path / "r.json")
+    elif case == "bad offsets":
+        extra = ["--elevation-offsets", "1,a"]
+    elif case == "bad spp":
+        extra = ["--spp", "0"]
+    out = tmp_path / "out"
+    code = main(["verify", mesh, "--report", report, "--out", str(out), *extra])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("shadowqr: error: "), captured.err
+    assert "Traceback" not in captured.err
+    assert not out.exists()
+    expected = {"missing mesh": "not found", "missing report": "report not found",
+                "no frame": "lacks 'frame'", "no payload": "lacks 'payload'",
+                "bad frame": "'frame.normal' must be three numbers", "not json": "not valid JSON",
+                "bad offsets": "--elevation-offsets", "bad spp": "--spp"}[case]
+    assert expected in lines[0]
+
+
+def test_verify_result_for_embed(carved, tmp_path):
+    folder, result = carved
+    verdict = verify_result(result, 3, spp=16, out_dir=tmp_path / "v")
+    assert verdict["passed"] is True, verdict["reason"]
+    assert verdict["payload"] == PAYLOAD
+    assert PAYLOAD in verdict["conditions"][0]["decoded"].values()
+    written = json.loads((tmp_path / "v" / "verdict.json").read_text())
+    assert written["seed"] == 3 and written["passed"] is True

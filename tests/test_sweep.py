@@ -1,0 +1,165 @@
+"""The robustness sweep: curves, decode window, the 2D reference and the plots."""
+import io
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from shadowqr.camera import PhoneCamera
+from shadowqr.cli import main
+from shadowqr.meshfile import mesh_bytes
+from shadowqr.pipeline import embed
+from shadowqr.plots import sweep_png
+from shadowqr.qr import encode
+from shadowqr.render import Renderer, RenderSettings
+from shadowqr.sweep import SweepPlan, decode_window, reference_code, reference_reflectance, sweep
+
+PAYLOAD = "hello"
+DECODERS = ("zxing", "opencv", "any")
+
+
+@pytest.fixture(scope="module")
+def carved(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sweep")
+    result = embed(trimesh.creation.box((80.0, 80.0, 20.0)), PAYLOAD, (0.0, 0.0, 10.0),
+                   version=2)
+    (folder / "box_qr.stl").write_bytes(mesh_bytes(result.mesh, ".stl"))
+    (folder / "box_qr.report.json").write_text(json.dumps(result.report))
+    return folder, result
+
+
+@pytest.fixture(scope="module")
+def quick_sweep(carved):
+    """(folder, exit code, stdout, sweep.json) of ``shadowqr sweep --quick``."""
+    folder, _ = carved
+    out = folder / "quick"
+    import contextlib
+
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = main(["sweep", str(folder / "box_qr.stl"), "--report",
+                     str(folder / "box_qr.report.json"), "--quick", "--workers", "1",
+                     "--out", str(out)])
+    return out, code, stdout.getvalue(), json.loads((out / "sweep.json").read_text())
+
+
+def test_quick_sweep_curves(quick_sweep, carved):
+    out, code, stdout, result = quick_sweep
+    report = carved[1].report
+    assert code == 0
+    assert stdout.startswith("sweep: decode window") and stdout.count("\n") == 1
+    assert result["quick"] is True and result["trials"] == 8
+    assert set(result["curves"]) == {"elevation", "azimuth", "ambient", "tilt"}
+    for name, curve in result["curves"].items():
+        assert curve["unit"] and curve["label"]
+        assert set(curve["rates"]) == set(DECODERS)
+        for rates in [curve["rates"]] + ([curve["reference_2d"]] if "reference_2d" in curve
+                                         else []):
+            for decoder in DECODERS:
+                values = rates[decoder]
+                assert len(values) == len(curve["x"]) >= 2, name
+                assert all(0.0 <= v <= 1.0 for v in values)
+                # "any" succeeds whenever one decoder does.
+                if decoder != "any":
+                    assert all(a >= v for a, v in zip(rates["any"], values))
+    design = report["light"]["elevation_deg"]
+    elevation = result["curves"]["elevation"]
+    assert design in elevation["x"]
+    assert elevation["rates"]["any"][elevation["x"].index(design)] >= 0.9
+    # The design point is shared: azimuth offset 0 and ambient 1x are the same photos.
+    azimuth = result["curves"]["azimuth"]
+    assert azimuth["rates"]["any"][azimuth["x"].index(0.0)] >= 0.9
+    tilt = result["curves"]["tilt"]
+    assert tilt["x"][0] == 0.0 and tilt["reference_2d"]["any"][0] == 1.0
+    assert result["curves"]["ambient"]["reference_2d"]["any"] == [1.0] * 3
+    assert set(result["ambient_only"]["rates"]) == set(DECODERS)
+    assert result["ambient_only"]["rates"]["any"] <= 0.1  # unobtrusive: ambient alone fails
+    window = result["decode_window"]
+    assert window["design_elevation_deg"] == design
+    assert window["low_deg"] <= design <= window["high_deg"]
+    assert result["timings_s"]["total"] > 0
+
+
+def test_quick_sweep_plot(quick_sweep):
+    out, _, _, result = quick_sweep
+    png = (out / "sweep.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    image = Image.open(io.BytesIO(png))
+    image.verify()
+    assert image.size[0] >= 1000 and image.size[1] >= 800
+    assert b"Software" not in png and b"matplotlib" not in png
+    assert result["plots"] == ["sweep.png"]
+    assert sweep_png(result) == sweep_png(result)  # deterministic
+
+
+def test_decode_window():
+    x = [6, 7, 8, 9, 10, 11, 12]
+    window = decode_window(x, [0.0, 0.95, 1.0, 1.0, 0.5, 1.0, 1.0], 8.0)
+    assert (window["low_deg"], window["high_deg"], window["width_deg"]) == (7.0, 9.0, 2.0)
+    assert (window["low_offset_deg"], window["high_offset_deg"]) == (-1.0, 1.0)
+    assert window["bounded_below"] and window["bounded_above"]
+    open_ended = decode_window(x, [1.0] * 7, 9.0)
+    assert (open_ended["low_deg"], open_ended["high_deg"]) == (6.0, 12.0)
+    assert not open_ended["bounded_below"] and not open_ended["bounded_above"]
+    assert decode_window(x, [1, 1, 1, 0.8, 1, 1, 1], 9.0)["low_deg"] is None
+
+
+def test_reference_code_is_the_pipeline_symbol(carved):
+    report = carved[1].report
+    qr = report["qr"]
+    dark = reference_code(report)
+    quiet = qr["quiet_zone_modules"]
+    grid = encode(PAYLOAD, version=qr["version"], ecc=qr["ecc"], mask=qr["mask"])
+    assert dark.shape == (qr["modules"] + 2 * quiet,) * 2
+    assert np.array_equal(dark[quiet:-quiet, quiet:-quiet], grid.dark)
+    assert not dark[:quiet].any() and not dark[-quiet:].any()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tilt", [0.0, 30.0])
+def test_reference_geometry_matches_the_renderer(carved, tilt):
+    """The 2D reference is projected with the renderer's camera: the path-traced photo of the
+    carved code lines up with it best at zero shift, and both decode."""
+    _, result = carved
+    renderer = Renderer(result.mesh, result.report,
+                        RenderSettings(spp=8, projection="perspective", tilt_deg=tilt))
+    photo = PhoneCamera().capture(renderer.render_ambient(seed=1)
+                                  + renderer.render_directional(seed=2), 0).astype(np.float64)
+    paper = reference_reflectance(result.report, renderer)
+    assert paper.shape == photo.shape
+
+    def correlation(dr, dc):
+        return np.corrcoef(np.roll(photo, (dr, dc), (0, 1)).ravel(), paper.ravel())[0, 1]
+
+    assert correlation(0, 0) > 0.85
+    for shift in (-2, 2):
+        assert correlation(0, shift) < correlation(0, 0)
+        assert correlation(shift, 0) < correlation(0, 0)
+
+
+@pytest.mark.slow
+def test_parallel_decoding_gives_the_same_rates(carved):
+    _, result = carved
+    plan = SweepPlan(elevation_offsets_deg=(0.0,), azimuth_offsets_deg=(0.0,),
+                     ambient_scales=(1.0,), tilts_deg=(0.0,), trials=3, spp=8)
+    serial = sweep(result.mesh, result.report, plan=plan, trials=3, workers=1)
+    parallel = sweep(result.mesh, result.report, plan=plan, trials=3, workers=2)
+    assert serial["curves"] == parallel["curves"]
+    assert serial["ambient_only"] == parallel["ambient_only"]
+
+
+def test_sweep_user_errors(carved, tmp_path, capsys):
+    folder, result = carved
+    report = dict(result.report, qr={k: v for k, v in result.report["qr"].items()
+                                     if k != "mask"})
+    (tmp_path / "r.json").write_text(json.dumps(report))
+    out = tmp_path / "out"
+    code = main(["sweep", str(folder / "box_qr.stl"), "--report", str(tmp_path / "r.json"),
+                 "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "lacks 'qr.mask'" in err[0]
+    assert not out.exists()
+    assert main(["sweep", str(folder / "box_qr.stl"), "--report",
+                 str(folder / "box_qr.report.json"), "--trials", "0"]) == 2
