@@ -109,7 +109,8 @@ def test_verify_fails_on_the_uncarved_box(carved, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("case", ["missing mesh", "missing report", "no frame", "no payload",
-                                  "bad frame", "not json", "bad offsets", "bad spp"])
+                                  "bad frame", "not json", "bad offsets", "bad spp",
+                                  "bad seed"])
 def test_verify_user_errors(carved, tmp_path, capsys, case):
     folder, _ = carved
     mesh = str(folder / "box_qr.stl")
@@ -133,6 +134,8 @@ def test_verify_user_errors(carved, tmp_path, capsys, case):
         extra = ["--elevation-offsets", "1,a"]
     elif case == "bad spp":
         extra = ["--spp", "0"]
+    elif case == "bad seed":
+        extra = ["--seed", "-1"]
     out = tmp_path / "out"
     code = main(["verify", mesh, "--report", report, "--out", str(out), *extra])
     captured = capsys.readouterr()
@@ -145,15 +148,29 @@ def test_verify_user_errors(carved, tmp_path, capsys, case):
     expected = {"missing mesh": "not found", "missing report": "report not found",
                 "no frame": "lacks 'frame'", "no payload": "lacks 'payload'",
                 "bad frame": "'frame.normal' must be three numbers", "not json": "not valid JSON",
-                "bad offsets": "--elevation-offsets", "bad spp": "--spp"}[case]
+                "bad offsets": "--elevation-offsets", "bad spp": "--spp",
+                "bad seed": "--seed"}[case]
     assert expected in lines[0]
 
 
 def test_verify_result_for_embed(carved, tmp_path):
     folder, result = carved
-    verdict = verify_result(result, 3, spp=16, out_dir=tmp_path / "v")
+    calls = []
+    verdict = verify_result(result, 3, spp=16, out_dir=tmp_path / "v",
+                            progress=lambda what, done, total: calls.append((done, total)))
+    # One step per light condition (design, -2.5, +2.5) and one for the ambient photo.
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert verdict["passed"] is True, verdict["reason"]
     assert verdict["payload"] == PAYLOAD
     assert PAYLOAD in verdict["conditions"][0]["decoded"].values()
     written = json.loads((tmp_path / "v" / "verdict.json").read_text())
     assert written["seed"] == 3 and written["passed"] is True
+
+
+def test_progress_bar_on_a_terminal(monkeypatch):
+    import shadowqr.cli.verify as cli_verify
+
+    monkeypatch.setattr(cli_verify, "interactive", lambda: True)
+    with cli_verify.step_bar("verifying") as update:
+        update("light conditions", 1, 2)
+        update("light conditions", 2, 2)

@@ -1,4 +1,5 @@
 """The robustness sweep: curves, decode window, the 2D reference and the plots."""
+import contextlib
 import io
 import json
 
@@ -35,8 +36,6 @@ def quick_sweep(carved):
     """(folder, exit code, stdout, sweep.json) of ``shadowqr sweep --quick``."""
     folder, _ = carved
     out = folder / "quick"
-    import contextlib
-
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
         code = main(["sweep", str(folder / "box_qr.stl"), "--report",
@@ -45,6 +44,7 @@ def quick_sweep(carved):
     return out, code, stdout.getvalue(), json.loads((out / "sweep.json").read_text())
 
 
+@pytest.mark.slow
 def test_quick_sweep_curves(quick_sweep, carved):
     out, code, stdout, result = quick_sweep
     report = carved[1].report
@@ -82,6 +82,7 @@ def test_quick_sweep_curves(quick_sweep, carved):
     assert result["timings_s"]["total"] > 0
 
 
+@pytest.mark.slow
 def test_quick_sweep_plot(quick_sweep):
     out, _, _, result = quick_sweep
     png = (out / "sweep.png").read_bytes()

@@ -1,2 +1,15 @@
-"""shadowqr: embed QR codes into 3D-printable meshes that read under a directional light."""
+"""shadowqr: embed QR codes into 3D-printable meshes that read under a directional light.
+
+>>> import shadowqr, trimesh
+>>> result = shadowqr.embed(trimesh.creation.box((80, 80, 20)), "hello", at=(0, 0, 10))
+>>> result.mesh.is_watertight, result.report["metrics"]["decoded"]
+(True, True)
+"""
 __version__ = "0.1.0"
+
+from .config import Options  # noqa: E402
+from .errors import ShadowQRError, UserError  # noqa: E402
+from .pipeline import embed  # noqa: E402
+from .types import EmbedResult  # noqa: E402
+
+__all__ = ["embed", "Options", "EmbedResult", "ShadowQRError", "UserError", "__version__"]

@@ -147,15 +147,33 @@ def embed(mesh, text: str, at, options: Options | None = None,
             raise PlacementError("internal error: the carved mesh is not watertight although the "
                                  "input is; please report this model and --at")
     displacement = carving.displacement(field)
+    warnings = _warnings(model, options, ambient, elevation)
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
                      model, carved, patch.filled_faces)
+    report["warnings"] = warnings
     return EmbedResult(mesh=carved, report=report,
                        images={"U": images.U, "Qa": images.Qa, "Qad": images.Qad,
                                "depth": displacement})
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:
+    """Things the user should know although the code was made."""
+    out = []
+    if not model.is_watertight:
+        out.append("the input mesh is not watertight (open or non-manifold); the region itself "
+                   "is sound, but the output is only as closed as the input")
+    if options.module_size_mm < 1.2:
+        out.append(f"module size {options.module_size_mm} mm is below 1.2 mm, where printed codes "
+                   "read reliably (paper, Figure 19)")
+    if ambient.decoded:
+        out.append(f"the code also reads under ambient light alone in the simulation (the light "
+                   f"needs {elevation:.0f}° and the carving is deep): it will be visible; try a "
+                   "flatter spot or a smaller code")
+    return out
 
 
 def _margin(options: Options) -> float:

@@ -149,11 +149,10 @@ def _window_text(window: dict) -> str:
     if window["low_deg"] is None:
         return (f"no decode window: the design elevation decodes in < "
                 f"{100 * window['threshold']:.0f} % of trials")
-    # "<=" / ">=": the window reaches the end of the sweep and may be wider.
-    low = ("≤ " if not window["bounded_below"] else "") + f"{window['low_deg']:.1f}°"
-    high = ("≥ " if not window["bounded_above"] else "") + f"{window['high_deg']:.1f}°"
-    return (f"decode window {low} to {high} (design {window['low_offset_deg']:+.1f}° / "
-            f"{window['high_offset_deg']:+.1f}°)")
+    from .sweep import describe_window
+
+    return (f"decode window {describe_window(window)} (design {window['low_offset_deg']:+.1f}° "
+            f"/ {window['high_offset_deg']:+.1f}°)").replace("<=", "≤ ").replace(">=", "≥ ")
 
 
 def sweep_png(result: dict) -> bytes:

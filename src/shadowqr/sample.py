@@ -225,7 +225,8 @@ class SurfacePatch:
         n_vertices = len(np.unique(mesh.faces[faces]))
         if n_vertices - n_edges + len(faces) != 1:
             raise PlacementError(
-                "the surface under the region is not a simple patch (it has a hole or a handle); "
+                "the surface under the region is not a simple patch (too curved: it wraps around, or it "
+                "has a hole or a handle); "
                 "choose a flatter spot or a smaller code")
         loop = self.boundary_loop()
         points = self.frame.to_frame(mesh.vertices[loop])[:, :2]

@@ -19,8 +19,8 @@ Speed: path tracing every trial would cost minutes per point. Light is linear, s
 condition is rendered once (at a good ``spp``) and the trials differ only in the camera: every
 trial captures the same radiance with its own sensor noise (seeded by ``seed``, condition and
 trial) and is decoded by zxing-cpp and OpenCV. The ambient curve needs no extra renders at all
-(``k * ambient + directional``). Decoding, the other half of the cost, runs in worker processes
-while Mitsuba renders the next condition.
+(``k * ambient + directional``). Decoding, the other half of the cost, can run in worker
+processes while Mitsuba renders the next condition (``workers``).
 
 The reference curve (``reference_2d``) is the original 2D code: a perfect black (0) / white
 (the mesh's albedo) segno image of the payload with the report's version, ECC level and mask,
@@ -38,7 +38,6 @@ Example
 from __future__ import annotations
 
 import math
-import os
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -50,7 +49,7 @@ from shadowqr.camera import PhoneCamera
 from shadowqr.decode import decode_opencv, decode_zxing
 from shadowqr.render import Renderer, RenderSettings, frame_from_report
 
-__all__ = ["SweepPlan", "DEFAULT_PLAN", "QUICK_PLAN", "sweep", "decode_window",
+__all__ = ["SweepPlan", "DEFAULT_PLAN", "QUICK_PLAN", "sweep", "decode_window", "describe_window",
            "reference_code", "reference_reflectance"]
 
 DECODERS = ("zxing", "opencv")
@@ -230,13 +229,23 @@ def decode_window(elevations_deg, any_rates, design_elevation_deg: float,
     return window
 
 
+def describe_window(window: dict) -> str:
+    """'7.0° to 15.0°' for a :func:`decode_window`; '<=' / '>=' mark an end that reaches the end
+    of the sweep (the window may be wider); 'none' when the design elevation fails."""
+    if window["low_deg"] is None:
+        return "none"
+    low = ("<=" if not window["bounded_below"] else "") + f"{window['low_deg']:.1f}°"
+    high = (">=" if not window["bounded_above"] else "") + f"{window['high_deg']:.1f}°"
+    return f"{low} to {high}"
+
+
 # -- the sweep ------------------------------------------------------------------------------
 
 
 def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = False,
           progress: Callable[[str, int, int], None] | None = None,
           plan: SweepPlan | None = None, camera: PhoneCamera = PhoneCamera(),
-          settings: RenderSettings | None = None, workers: int | None = None) -> dict:
+          settings: RenderSettings | None = None, workers: int = 1) -> dict:
     """Success rates of the decoders over ``trials`` noisy captures per point of every curve.
 
     Parameters
@@ -254,7 +263,10 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
     camera : the phone model (its blur is applied once per condition, noise per trial)
     settings : render settings (resolution, albedo, light levels); projection and tilt are set
         per curve, spp by the plan
-    workers : decoding processes; None = min(2, CPU count), 1 = decode in this process
+    workers : decoding processes; 1 (default) decodes in this process. With more, decoding
+        runs in spawned worker processes while Mitsuba renders the next condition (the CLI uses
+        2); as with any multiprocessing code, a calling script needs the
+        ``if __name__ == "__main__":`` guard, because the workers import the main module.
 
     Returns
     -------
@@ -270,8 +282,7 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
         trials = min(trials, QUICK_PLAN.trials)
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
-    if workers is None:
-        workers = min(2, os.cpu_count() or 1)
+    workers = max(1, int(workers))
     settings = replace(settings or RenderSettings(), spp=int(plan.spp),
                        projection="orthographic", tilt_deg=0.0)
     payload = str(report["payload"])

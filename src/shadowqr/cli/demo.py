@@ -14,9 +14,9 @@ from .progress import stage_progress
 HELP = "carve the bundled Stanford bunny (200 mm) and write mesh, report and previews"
 
 #: The demo's payload, spot (on the bunny's back) and code settings.
-DEMO_TEXT = "https://github.com/shadowqr/shadowqr"
-DEMO_AT = (76.3, 8.6, 69.9)
-DEMO_OPTIONS = dict(module_size_mm=1.5, ecc="L", version=2)
+DEMO_TEXT = "https://example.com/shadowqr"
+DEMO_AT = (1.6, -25.3, 123.8)
+DEMO_OPTIONS = dict(module_size_mm=1.2, ecc="L", version=2)
 
 
 def bundled_model() -> Path:

@@ -127,6 +127,8 @@ def run(args) -> int:
     with stage_progress("embedding") as progress:
         result = embed(args.input, args.text, at, options, progress=progress)
     result.report["input"]["path"] = str(args.input)
+    for warning in result.report.get("warnings", []):
+        print(f"shadowqr: warning: {warning}", file=sys.stderr)
     write_outputs(result, output, report_path, preview_dir)
     print(f"wrote {output}: {summary(result.report)}", file=sys.stderr)
     return 0

@@ -38,6 +38,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def summary(result: dict) -> str:
+    from ..sweep import describe_window
+
     window = result["decode_window"]
     design = result["design"]["elevation_deg"]
     if window["low_deg"] is None:
@@ -45,9 +47,7 @@ def summary(result: dict) -> str:
                 f"{100 * result['curves']['elevation']['rates']['any'][_design_index(result)]:.0f} "
                 f"% of trials")
     else:
-        low = ("<=" if not window["bounded_below"] else "") + f"{window['low_deg']:.1f}°"
-        high = (">=" if not window["bounded_above"] else "") + f"{window['high_deg']:.1f}°"
-        text = (f"decode window {low} to {high} around the design {design:.1f}° "
+        text = (f"decode window {describe_window(window)} around the design {design:.1f}° "
                 f"(>= {100 * window['threshold']:.0f} % of {result['trials']} trials, any decoder)")
     alone = result["ambient_only"]["rates"]["any"]
     tilt = result["curves"]["tilt"]
@@ -67,6 +67,8 @@ def run(args) -> int:
 
     if args.trials < 1:
         raise OptionError(f"--trials must be at least 1, got {args.trials}")
+    if args.seed < 0:
+        raise OptionError(f"--seed must be 0 or more, got {args.seed}")
     if args.workers < 1:
         raise OptionError(f"--workers must be at least 1, got {args.workers}")
     mesh_path = Path(args.mesh)

@@ -232,13 +232,17 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
     dict: ``{"passed", "reason", "payload", "conditions", "ambient", "render", "timings_s"}``
     (+ ``unobtrusiveness`` with an original), see :func:`shadowqr.verify.verify`.
     """
+    folder = None
+    if out_dir is not None:
+        folder = Path(out_dir)
+        if folder.exists() and not folder.is_dir():
+            raise OptionError(f"output {folder} exists and is not a folder")
+        check_folder(folder.parent if str(folder.parent) else Path("."))
     verification = _run(result.mesh, result.report, seed=seed, spp=spp,
                         elevation_offsets_deg=elevation_offsets_deg,
                         original_mesh=original_mesh, progress=progress)
     verdict = dict(verification.verdict)
-    if out_dir is not None:
-        folder = Path(out_dir)
-        check_folder(folder.parent if str(folder.parent) else Path("."))
+    if folder is not None:
         verdict["verdict_path"] = str(_write(verification, folder, {"seed": int(seed)}))
     return verdict
 
@@ -256,6 +260,8 @@ def summary(verdict: dict) -> str:
 def run(args) -> int:
     if args.spp < 1:
         raise OptionError(f"--spp must be at least 1, got {args.spp}")
+    if args.seed < 0:
+        raise OptionError(f"--seed must be 0 or more, got {args.seed}")
     offsets = parse_offsets(args.elevation_offsets)
     mesh_path = Path(args.mesh)
     report = load_report(args.report)

@@ -1,0 +1,334 @@
+"""Printability checks of a carved mesh: is it a clean solid, how small are its features, how
+thick are its walls.
+
+* ``check_mesh``: watertight, consistent winding, manifold (manifold3d), no degenerate or
+  duplicate faces and no self-intersections (every edge tested against every face with
+  embree, see ``self_intersections``).
+* ``min_feature_mm``: the narrowest carved plateau, ridge or groove between two steps of the
+  carved lattice, and the steepest side wall of raised features.
+* ``wall_thickness_mm``: distance from surface points to the next surface inward (the inner
+  wall of a shell).
+
+All lengths are millimetres.
+"""
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+#: Faces with an area at or below this (mm²) are degenerate.
+DEGENERATE_AREA_MM2 = 1e-12
+#: Height changes (mm) of the carved displacement below this are not steps.
+STEP_TOLERANCE_MM = 0.01
+#: A lattice interval is a step (a wall) when its slope |dh| / dx exceeds this (45°).
+STEP_SLOPE = 1.0
+#: Hits closer than this (mm) to the start point are the start surface itself.
+WALL_MIN_HIT_MM = 1e-4
+
+# Ray casting for self-intersections happens in a copy of the mesh scaled to ~100 units, in
+# float32 (embree). Segment ends are trimmed by this fraction of the edge length (and at least
+# this many scaled units) so the faces around the edge's own vertices are not reported.
+_SCALED_EXTENT = 100.0
+_END_TRIM_FRACTION = 1e-3
+_END_TRIM_MIN = 1e-5
+_MAX_RECASTS = 8
+
+
+# -- the solid --------------------------------------------------------------------------------
+
+
+def check_mesh(mesh: trimesh.Trimesh, input_watertight: bool) -> dict:
+    """Check that ``mesh`` is a clean, printable solid.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    input_watertight : bool
+        Whether the mesh it was made from was watertight. If not, the output cannot be either,
+        and ``ok`` does not ask for it (nor for a manifold status, nor for a volume).
+
+    Returns
+    -------
+    dict
+        ``watertight`` (bool), ``winding_consistent`` (bool), ``manifold_status`` (str, the
+        manifold3d ``Error`` name, ``"NoError"`` for a valid manifold, ``"unavailable"`` when
+        manifold3d is not installed), ``degenerate_faces`` (int, area <= 1e-12 mm²),
+        ``duplicate_faces`` (int, faces repeating another's vertex set), ``self_intersections``
+        (int, edges that pierce a face they do not touch), ``volume_mm3`` (float) and ``ok``
+        (bool, every check passed).
+    """
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    watertight = bool(mesh.is_watertight)
+    winding = bool(mesh.is_winding_consistent)
+    status = manifold_status(vertices, faces)
+    if len(faces):
+        areas = 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                                              vertices[faces[:, 2]] - vertices[faces[:, 0]]),
+                                     axis=1)
+        degenerate = int(np.count_nonzero(~(areas > DEGENERATE_AREA_MM2)))
+        ids = _canonical_ids(vertices)[faces]
+        unique = int(_row_ids(np.sort(ids, axis=1)).max()) + 1
+        duplicate = int(len(faces) - unique)
+    else:
+        degenerate = duplicate = 0
+    crossings = self_intersections(vertices, faces)
+    volume = float(mesh.volume) if len(faces) else 0.0
+    ok = degenerate == 0 and duplicate == 0 and crossings == 0 and len(faces) > 0
+    if input_watertight:
+        ok = ok and watertight and winding and status in ("NoError", "unavailable") \
+            and volume > 0
+    return {"watertight": watertight, "winding_consistent": winding, "manifold_status": status,
+            "degenerate_faces": degenerate, "duplicate_faces": duplicate,
+            "self_intersections": int(crossings), "volume_mm3": volume, "ok": bool(ok)}
+
+
+def manifold_status(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """The manifold3d status name of the mesh (``"NoError"`` for a valid 2-manifold)."""
+    try:
+        import manifold3d
+    except ImportError:  # an optional (test) dependency
+        return "unavailable"
+    if len(faces) == 0:
+        return "EmptyMesh"
+    solid = manifold3d.Manifold(manifold3d.Mesh(
+        vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
+        tri_verts=np.ascontiguousarray(faces, dtype=np.uint32)))
+    return str(solid.status()).split(".")[-1]
+
+
+def _canonical_ids(vertices: np.ndarray) -> np.ndarray:
+    """(n,) int64: one id per distinct vertex position (exact), so unmerged copies agree."""
+    return _row_ids(np.asarray(vertices, dtype=np.float64) + 0.0)  # + 0.0: -0.0 becomes 0.0
+
+
+def _row_ids(rows: np.ndarray) -> np.ndarray:
+    """(n,) int64 ids of the distinct rows of a 2D array, numbered in sorted order."""
+    if len(rows) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort(rows.T[::-1])
+    ordered = rows[order]
+    new = np.ones(len(rows), dtype=bool)
+    new[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    ids = np.empty(len(rows), dtype=np.int64)
+    ids[order] = np.cumsum(new) - 1
+    return ids
+
+
+def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
+    """Number of mesh edges that pierce a face sharing no vertex with them.
+
+    If two triangles intersect other than along shared vertices or edges, an edge of one of
+    them crosses the other, so testing every edge segment against every face finds every
+    self-intersection except coplanar overlaps and mere touching (which no ray test sees).
+    Each unique edge becomes a ray from its first vertex, limited to its length and trimmed
+    at both ends; hits on faces sharing a vertex with the edge (position-wise) are skipped by
+    recasting past them.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    int
+        Edges with at least one crossing (a lower bound of crossing pairs).
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) < 2:
+        return 0
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    ids = _canonical_ids(vertices)
+    canon_faces = ids[faces]
+    # Representative position per canonical id.
+    positions = np.zeros((ids.max() + 1, 3))
+    positions[ids] = vertices
+    lo = positions.min(axis=0)
+    extent = float(np.max(positions.max(axis=0) - lo))
+    if not np.isfinite(extent) or extent <= 0:
+        return 0
+    scale = _SCALED_EXTENT / extent
+    scaled = ((positions - lo) * scale).astype(np.float32)
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene=scene, vertices=scaled, indices=canon_faces.astype(np.int32))
+
+    edges = np.sort(canon_faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    key = edges[:, 0] * (int(ids.max()) + 1) + edges[:, 1]
+    edges = edges[np.unique(key, return_index=True)[1]]
+    a = scaled[edges[:, 0]].astype(np.float64)
+    b = scaled[edges[:, 1]].astype(np.float64)
+    length = np.linalg.norm(b - a, axis=1)
+    keep = length > 0
+    edges, a, b, length = edges[keep], a[keep], b[keep], length[keep]
+    direction = (b - a) / length[:, None]
+    trim = np.maximum(_END_TRIM_FRACTION * length, _END_TRIM_MIN)
+    keep = length > 2.0 * trim
+    edges, a, direction, length, trim = edges[keep], a[keep], direction[keep], length[keep], \
+        trim[keep]
+    start = trim.copy()          # current ray start, distance from a
+    stop = length - trim
+    live = np.arange(len(edges))
+    crossing = np.zeros(len(edges), dtype=bool)
+    for _ in range(_MAX_RECASTS):
+        if len(live) == 0:
+            break
+        origins = (a[live] + start[live, None] * direction[live]).astype(np.float32)
+        dists = (stop[live] - start[live]).astype(np.float32)
+        hit = scene.run(origins, direction[live].astype(np.float32), dists=dists, output=1)
+        prim = np.asarray(hit["primID"], dtype=np.int64)
+        tfar = np.asarray(hit["tfar"], dtype=np.float64)
+        got = prim >= 0
+        if not got.any():
+            break
+        rays = live[got]
+        tri = canon_faces[prim[got]]
+        touches = np.any((tri == edges[rays, 0:1]) | (tri == edges[rays, 1:2]), axis=1)
+        crossing[rays[~touches]] = True
+        # Recast the rays that only hit a face around their own vertices, just past that hit.
+        again = rays[touches]
+        start[again] = start[again] + tfar[got][touches] + trim[again]
+        live = again[start[again] < stop[again]]
+    return int(np.count_nonzero(crossing))
+
+
+# -- carved features --------------------------------------------------------------------------
+
+
+def min_feature_mm(heights_mm: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray,
+                   original_heights: np.ndarray, tolerance_mm: float = STEP_TOLERANCE_MM,
+                   step_slope: float = STEP_SLOPE) -> dict:
+    """The narrowest carved feature and the steepest side of raised features.
+
+    Rows and columns of the carved displacement ``d = heights - original`` are scanned for
+    *steps*: neighbouring lattice points whose displacement differs by more than
+    ``tolerance_mm`` at a slope steeper than ``step_slope`` (the near-vertical walls between
+    modules; a sloped groove bottom is not a step). A *feature* is the stretch between two
+    consecutive steps of a row or column (a plateau, ridge, groove or terrace); its width is
+    the horizontal distance from the top of one wall to the foot of the next, so the walls
+    themselves (``wall_mm`` wide) never count as features.
+
+    Parameters
+    ----------
+    heights_mm : (H, W) float
+        Carved heights of the lattice (``Carving.vertex_heights_mm``).
+    x_mm : (W,) float
+        Frame x of the lattice columns.
+    y_mm : (H,) float
+        Frame y of the lattice rows.
+    original_heights : (H, W) float
+        Heights of the uncarved surface on the same lattice.
+    tolerance_mm, step_slope : float
+
+    Returns
+    -------
+    dict
+        ``min_feature_mm`` (float, None when nothing is carved), ``where`` ([row, col] of the
+        feature's first lattice point, None likewise), ``max_overhang_deg`` (float: the
+        steepest side wall of raised features, degrees from the frame plane = the build plate;
+        90 is a vertical wall, 0.0 when nothing is raised) and ``features`` (int, how many).
+    """
+    h = np.asarray(heights_mm, dtype=np.float64)
+    d = h - np.asarray(original_heights, dtype=np.float64)
+    x = np.asarray(x_mm, dtype=np.float64)
+    y = np.asarray(y_mm, dtype=np.float64)
+    if d.ndim != 2 or d.shape != (len(y), len(x)):
+        raise ValueError(f"heights {d.shape} do not match the lattice ({len(y)}, {len(x)})")
+    best = (np.inf, None)
+    count = 0
+    # Rows (along x), then columns (along y) via the transpose.
+    for disp, coords, transpose in ((d, x, False), (d.T, y, True)):
+        width, where, n = _narrowest_run(disp, coords, tolerance_mm, step_slope)
+        count += n
+        if where is not None and width < best[0]:
+            best = (width, [int(where[1]), int(where[0])] if transpose else
+                    [int(where[0]), int(where[1])])
+    overhang = max(_raised_wall_angle(h, d, x, tolerance_mm),
+                   _raised_wall_angle(h.T, d.T, y, tolerance_mm))
+    return {"min_feature_mm": None if best[1] is None else float(best[0]),
+            "where": best[1], "max_overhang_deg": float(overhang), "features": int(count)}
+
+
+def _narrowest_run(disp: np.ndarray, coords: np.ndarray, tol: float, slope: float):
+    """(width, (row, col) of the run's first point, number of runs) over the rows of ``disp``."""
+    if disp.shape[1] < 2:
+        return np.inf, None, 0
+    dx = np.diff(coords)
+    dd = np.diff(disp, axis=1)
+    step = (np.abs(dd) > tol) & (np.abs(dd) > slope * np.abs(dx)[None, :])
+    best_width, best_where, count = np.inf, None, 0
+    for row in np.flatnonzero(step.any(axis=1)):
+        s = np.flatnonzero(step[row])           # step k lies between points k and k + 1
+        if len(s) < 2:
+            continue
+        first = s[:-1] + 1                      # a run starts after one step ...
+        last = s[1:]                            # ... and ends where the next one begins
+        widths = coords[last] - coords[first]
+        count += len(widths)
+        k = int(np.argmin(widths))
+        if widths[k] < best_width:
+            best_width, best_where = float(widths[k]), (int(row), int(first[k]))
+    return best_width, best_where, count
+
+
+def _raised_wall_angle(h: np.ndarray, d: np.ndarray, coords: np.ndarray, tol: float) -> float:
+    """Steepest slope (degrees) of the lattice intervals that descend from a raised point."""
+    if h.shape[1] < 2:
+        return 0.0
+    dx = np.abs(np.diff(coords))[None, :]
+    dh = np.diff(h, axis=1)
+    raised_left = d[:, :-1] > tol
+    raised_right = d[:, 1:] > tol
+    # Side walls of raised features: intervals leaving a raised point toward a lower one.
+    sides = (raised_left & (dh < -tol)) | (raised_right & (dh > tol))
+    if not sides.any():
+        return 0.0
+    angles = np.degrees(np.arctan2(np.abs(dh), np.broadcast_to(dx, dh.shape)))
+    return float(angles[sides].max())
+
+
+# -- shells -----------------------------------------------------------------------------------
+
+
+def wall_thickness_mm(mesh: trimesh.Trimesh, points: np.ndarray, inward_dirs: np.ndarray
+                      ) -> np.ndarray:
+    """Distance from each surface point along its inward direction to the next surface.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    points : (k, 3) float
+        Points on the surface.
+    inward_dirs : (k, 3) float
+        Inward directions (``-N``), need not be unit length.
+
+    Returns
+    -------
+    (k,) float64
+        Distance to the first hit farther than 1e-4 mm (the inner wall of a shell); ``inf``
+        where the ray leaves the mesh without a hit.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    dirs = np.asarray(inward_dirs, dtype=np.float64).reshape(-1, 3)
+    norms = np.linalg.norm(dirs, axis=1)
+    out = np.full(len(points), np.inf)
+    valid = norms > 0
+    if not valid.any():
+        return out
+    dirs = np.where(valid[:, None], dirs / np.where(valid, norms, 1.0)[:, None], 0.0)
+    index = np.flatnonzero(valid)
+    locations, ray, _ = mesh.ray.intersects_location(points[index], dirs[index],
+                                                     multiple_hits=True)
+    if len(ray) == 0:
+        return out
+    ray = np.asarray(ray, dtype=np.int64)
+    distance = np.einsum("ij,ij->i", np.asarray(locations) - points[index][ray], dirs[index][ray])
+    ahead = distance > WALL_MIN_HIT_MM
+    nearest = np.full(len(index), np.inf)
+    np.minimum.at(nearest, ray[ahead], distance[ahead])
+    out[index] = nearest
+    return out

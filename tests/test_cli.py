@@ -1,0 +1,81 @@
+"""The command line: a thin shell over the library; files, report contract, errors."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from shadowqr import decode
+from shadowqr.cli import main
+
+CONTRACT = {"tool", "input", "payload", "qr", "frame", "light", "metrics", "timings_s", "outputs"}
+
+
+@pytest.fixture(scope="module")
+def box_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("in") / "box.stl"
+    trimesh.creation.box((80, 80, 20)).export(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def embedded(box_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    code = main(["embed", str(box_file), "-o", str(out / "box_qr.stl"), "--text", "hello shadowqr",
+                 "--at", "0,0,10", "--version", "2", "--preview", str(out / "prev"),
+                 "--report", str(out / "report.json")])
+    return code, out
+
+
+def test_embed_writes_mesh_report_previews(embedded):
+    code, out = embedded
+    assert code == 0
+    mesh = trimesh.load(out / "box_qr.stl")
+    assert mesh.is_watertight
+    report = json.loads((out / "report.json").read_text())
+    assert CONTRACT <= set(report)
+    for key in ("mean_depth_mm", "max_inward_mm", "max_outward_mm", "visual_disparity",
+                "symbol_contrast", "flipped_modules", "decoded"):
+        assert key in report["metrics"]
+    for key in ("qr", "sample", "shade", "carve", "build", "check", "total"):
+        assert key in report["timings_s"]
+    assert report["payload"] == "hello shadowqr"
+    assert report["metrics"]["decoded"] is True
+    assert set(report["outputs"]["previews"]) == {"U.png", "Qa.png", "Qad.png", "depth.png"}
+    lit = np.asarray(Image.open(out / "prev" / "Qad.png").convert("L"), dtype=np.float64) / 255
+    assert decode.decode_zxing(lit) == "hello shadowqr"
+    assert np.allclose(np.linalg.norm(report["light"]["direction"]), 1.0)
+
+
+@pytest.mark.parametrize("ext", ["3mf", "obj", "ply"])
+def test_output_formats(box_file, tmp_path, ext):
+    target = tmp_path / f"out.{ext}"
+    assert main(["embed", str(box_file), "-o", str(target), "--text", "x", "--at", "0,0,10",
+                 "--version", "1"]) == 0
+    loaded = trimesh.load(target, force="mesh")
+    assert loaded.is_watertight
+    assert (tmp_path / "out.report.json").exists()
+
+
+def test_user_error_is_one_line_and_writes_nothing(box_file, tmp_path, capsys):
+    target = tmp_path / "never.stl"
+    code = main(["embed", str(box_file), "-o", str(target), "--text", "x", "--at", "0,0,30"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("shadowqr: error:")
+    assert "from the surface" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_demo(tmp_path):
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["metrics"]["decoded"]
+    assert trimesh.load(tmp_path / "bunny_qr.stl").is_watertight
+    for name in ("U.png", "Qa.png", "Qad.png", "depth.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    lit = np.asarray(Image.open(tmp_path / "Qad.png").convert("L"), dtype=np.float64) / 255
+    assert decode.decode_zxing(lit) == report["payload"]
