@@ -97,6 +97,13 @@ def carve(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan_elevatio
     return Carving(sample_heights_mm=sample_h, vertex_heights_mm=vertex_h)
 
 
+def carve_samples(field: Heightfield, patch: SurfacePatch, plan: CarvePlan,
+                  tan_elevation: float) -> np.ndarray:
+    """(H, W) carved heights on the shading grid only (what the optimizer evaluates)."""
+    return _carve_lattice(field, patch, plan, tan_elevation, field.sample_x_mm,
+                          field.heights_mm, field.samples_per_module)
+
+
 def canonical_points(x_mm: np.ndarray, y_mm: np.ndarray, light_axis: int):
     """Frame (x, y) -> canonical (col, row) coordinates, matching ``canonical`` on arrays.
 
@@ -177,10 +184,21 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
     y_grid = np.broadcast_to(ys[:, None], h.shape)
     line = h_k_dark - (y_grid[need_dark] - y_k[need_dark]) * tan_e - plan.shadow_margin_mm
     h[need_dark] = np.minimum(h[need_dark], line)
-    # Outward ramp on the occluder: 0 at its front edge, reaching the line at its back edge.
+    # Outward ramp on the occluder: 0 at its front edge, reaching the line (plus Delta, so the
+    # black samples just before k are strictly in shadow) half a shading sample before its back
+    # edge and level from there, so the occluding edge is a plateau as wide as a sample: the
+    # image-space simulator, which treats each sample as a flat cell, sees the same edge height
+    # as the mesh has.
     raise_at_edge = np.maximum(0.0, h_k_occ + (y_k_occ[need_occ] - y_t_occ[need_occ]) * tan_e
-                               - h_t_occ)
+                               + plan.shadow_margin_mm - h_t_occ)
     y_w = y_t_occ[need_occ] - m
-    ramp = np.clip((y_grid[need_occ] - y_w) / m, 0.0, 1.0)
+    plateau = 0.5 * field.sample_spacing_mm
+    ramp = np.clip((y_grid[need_occ] - y_w) / (m - plateau), 0.0, 1.0)
     h[need_occ] = h[need_occ] + raise_at_edge * ramp
+    if plan.tilts is not None:
+        # Brightness compensation (§5.4): white modules turned toward the light about their
+        # centre line, so the decoder's sample point keeps its height.
+        tilts = canonical(plan.tilts, k)[row_mod, col_mod]
+        centre = (r_idx + 0.5) * m - half
+        h = h + np.where(is_dark, 0.0, tilts * (y_grid - centre))
     return uncanonical(h, k)

@@ -40,7 +40,7 @@ class Options:
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
     """... but never below this, so white modules are bright enough to read."""
-    method: str = "initial"
+    method: str = "optimized"
     """'optimized' (paper §5) or 'initial' (the §4.1 carving only)."""
     alpha: float = 0.5
     """Weight of visual disparity in eq. 5."""

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from . import __version__, build, carve, check, light, place, qr, sample, shade
+from . import __version__, build, carve, check, light, optimize, place, qr, sample, shade
 from .config import Options
 from .errors import OptionError, PlacementError, UnreadableError
 from .meshfile import load_mesh
@@ -128,14 +128,68 @@ def embed(mesh, text: str, at, options: Options | None = None,
     tan_e = np.tan(np.radians(elevation))
     light_frame = np.array([direction @ frame.u, direction @ frame.v, direction @ frame.normal])
     shader = shade.Shader(field.sample_spacing_mm, options.samples_per_module, options.shade)
-    with timer.stage("carve"):
-        carving = carve.carve(field, patch, plan, tan_e)
-    with timer.stage("shade"):
-        images = shader.images(field.heights_mm, carving.sample_heights_mm, light_frame)
+    q = grid.quiet_zone
+    stages: dict[str, dict] = {}
+    depths: dict[str, np.ndarray] = {}
+
+    def evaluate(trial: CarvePlan, label: str):
+        with timer.stage("carve" if label != "post" else "post"):
+            result = carve.carve(field, patch, trial, tan_e)
+        with timer.stage("shade"):
+            lit = shader.images(field.heights_mm, result.sample_heights_mm, light_frame)
+        d = result.displacement(field)
+        phi, _ = check.contrast_and_threshold(lit.Qad)
+        stages[label] = _depth_metrics(d, lit, phi)
+        depths[label] = d
+        return result, lit
+
+    def readable_check(trial: CarvePlan, lit):
+        with timer.stage("check"):
+            return check.readability(lit.Qad, grid, options.samples_per_module,
+                                     intended_dark=trial.dark[q:-q, q:-q])
+
+    carving, images = evaluate(plan, "initial")
+    module_plan = None
+    history: list = []
+    notes: list[str] = []
+    compensated = 0
+    if options.method == "optimized":
+        with timer.stage("modules"):
+            module_plan = optimize.optimize_modules(grid, light_axis, options.ecc_budget)
+        flipped_plan = replace(plan, dark=module_plan.dark)
+        evaluate(flipped_plan, "modules")
+        with timer.stage("carve"):
+            rates = optimize.optimize_rates(field, patch, flipped_plan, tan_e, shader,
+                                            options.alpha, options.beta)
+        history = rates.history
+        rated = replace(flipped_plan, rates=rates.rates)
+        carving_opt, images_opt = evaluate(rated, "carve")
+        final_plan = rated
+        with timer.stage("post"):
+            # Brightness compensation (§5.4, eq. 10), twice: a tilt changes the neighbours' AO.
+            for _ in range(2):
+                _, psi = check.contrast_and_threshold(images_opt.Qad)
+                tilts, count = optimize.compensate_brightness(
+                    field, final_plan, images_opt, psi, light_frame, options.shade, q)
+                if count == 0:
+                    break
+                compensated = max(compensated, count)
+                final_plan = replace(final_plan, tilts=tilts)
+                carving_opt, images_opt = evaluate(final_plan, "post")
+        if "post" not in stages:
+            stages["post"] = stages["carve"]
+            depths["post"] = depths["carve"]
+        readable = readable_check(final_plan, images_opt)
+        if check.failure_reason(readable) is None:
+            plan, carving, images = final_plan, carving_opt, images_opt
+        else:
+            notes.append("the optimized carving would not decode "
+                         f"({check.failure_reason(readable)}); fell back to the initial carving")
+            module_plan = None
+            readable = readable_check(plan, images)
+    else:
+        readable = readable_check(plan, images)
     with timer.stage("check"):
-        readable = check.readability(images.Qad, grid, options.samples_per_module,
-                                     intended_dark=plan.dark[grid.quiet_zone:-grid.quiet_zone,
-                                                             grid.quiet_zone:-grid.quiet_zone])
         ambient = check.readability(images.Qa, grid, options.samples_per_module)
     reason = check.failure_reason(readable)
     if reason is not None and not options.force:
@@ -147,17 +201,59 @@ def embed(mesh, text: str, at, options: Options | None = None,
             raise PlacementError("internal error: the carved mesh is not watertight although the "
                                  "input is; please report this model and --at")
     displacement = carving.displacement(field)
-    warnings = _warnings(model, options, ambient, elevation)
+    warnings = notes + _warnings(model, options, ambient, elevation)
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
                      model, carved, patch.filled_faces)
     report["warnings"] = warnings
-    return EmbedResult(mesh=carved, report=report,
-                       images={"U": images.U, "Qa": images.Qa, "Qad": images.Qad,
-                               "depth": displacement})
+    metrics = report["metrics"]
+    metrics["method"] = options.method if module_plan is not None or options.method == "initial" \
+        else "initial (fallback)"
+    metrics["flipped_modules"] = len(module_plan.flipped) if module_plan is not None else 0
+    metrics["compensated_modules"] = compensated
+    metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
+    metrics["stages"] = stages
+    report["optimization"] = {
+        "history": history,
+        "flipped": [list(rc) for rc in module_plan.flipped] if module_plan else [],
+        "budget_used_per_block": module_plan.budget_used.tolist() if module_plan else [],
+        "budget_allowed_per_block": module_plan.budget_allowed.tolist() if module_plan else [],
+        "block_capacity": grid.block_capacity.tolist(),
+    }
+    images_out = {"U": images.U, "Qa": images.Qa, "Qad": images.Qad, "depth": displacement}
+    for label, d in depths.items():
+        images_out[f"depth_{label}"] = d
+    return EmbedResult(mesh=carved, report=report, images=images_out)
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _depth_metrics(displacement: np.ndarray, images, contrast: float) -> dict:
+    carved = np.abs(displacement) > 1e-9
+    return {"mean_depth_mm": round(float(np.abs(displacement[carved]).mean()) if carved.any()
+                                   else 0.0, 5),
+            "max_inward_mm": round(float(max(0.0, -displacement.min())), 5),
+            "max_outward_mm": round(float(max(0.0, displacement.max())), 5),
+            "visual_disparity": round(float(np.sqrt(np.mean((images.Qa - images.U) ** 2))), 5),
+            "symbol_contrast": round(float(contrast), 5)}
+
+
+def _min_wall_angle(vertex_heights: np.ndarray, field) -> float:
+    """Steepest-first: the least steep wall between modules, in degrees from the plane (the
+    reflection elimination of §5.4 wants walls at tau = 90°, so lit walls send light out)."""
+    step = field.samples_per_module + 1
+    rise = []
+    for axis in (0, 1):
+        h = np.moveaxis(vertex_heights, axis, 0)
+        a = h[step - 1:-1:step]
+        b = h[step::step]
+        rise.append(np.abs(a - b).ravel())
+    rise = np.concatenate(rise)
+    walls = rise[rise > 0.05]
+    if len(walls) == 0:
+        return 90.0
+    return round(float(np.degrees(np.arctan(walls.min() / field.wall_mm))), 3)
 
 
 def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:

@@ -32,6 +32,10 @@ _SCALED_EXTENT = 100.0
 _END_TRIM_FRACTION = 1e-3
 _END_TRIM_MIN = 1e-5
 _MAX_RECASTS = 8
+# Float64 confirmation of embree's hits: the sine of the smallest angle between an edge and a
+# face plane it can be said to cross, and the slack on barycentric coordinates.
+_PARALLEL_SINE = 1e-7
+_BARYCENTRIC_TOLERANCE = 1e-9
 
 
 # -- the solid --------------------------------------------------------------------------------
@@ -188,12 +192,41 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
         rays = live[got]
         tri = canon_faces[prim[got]]
         touches = np.any((tri == edges[rays, 0:1]) | (tri == edges[rays, 1:2]), axis=1)
-        crossing[rays[~touches]] = True
-        # Recast the rays that only hit a face around their own vertices, just past that hit.
-        again = rays[touches]
-        start[again] = start[again] + tfar[got][touches] + trim[again]
+        # Embree (float32) proposes, float64 decides: a ray lying in the plane of a distant
+        # coplanar face (a sloped groove bottom) can report a hit that is not there.
+        real = ~touches
+        real[real] = _segment_crosses(positions[edges[rays[real], 0]],
+                                      positions[edges[rays[real], 1]],
+                                      positions[tri[real]], trim[rays[real]] / length[rays[real]])
+        crossing[rays[real]] = True
+        # Recast the other rays just past their hit.
+        again = rays[~real]
+        start[again] = start[again] + tfar[got][~real] + trim[again]
         live = again[start[again] < stop[again]]
     return int(np.count_nonzero(crossing))
+
+
+def _segment_crosses(a: np.ndarray, b: np.ndarray, triangles: np.ndarray,
+                     end_fraction: np.ndarray) -> np.ndarray:
+    """(k,) bool: segment ``a -> b`` crosses triangle (k, 3, 3) at a fraction of its length in
+    ``(end_fraction, 1 - end_fraction)``, not parallel to its plane (float64 Möller-Trumbore)."""
+    d = b - a
+    e1 = triangles[:, 1] - triangles[:, 0]
+    e2 = triangles[:, 2] - triangles[:, 0]
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    # Parallel (coplanar) within ~1e-7 rad: the edge test cannot decide; not a crossing.
+    scale = np.linalg.norm(d, axis=1) * np.linalg.norm(np.cross(e1, e2), axis=1)
+    ok = np.abs(det) > _PARALLEL_SINE * scale
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    t_vec = a - triangles[:, 0]
+    u = np.einsum("ij,ij->i", t_vec, p) * inv
+    q = np.cross(t_vec, e1)
+    v = np.einsum("ij,ij->i", d, q) * inv
+    s = np.einsum("ij,ij->i", e2, q) * inv
+    tol = _BARYCENTRIC_TOLERANCE
+    return ok & (u >= -tol) & (v >= -tol) & (u + v <= 1.0 + tol) & (s > end_fraction) & \
+        (s < 1.0 - end_fraction)
 
 
 # -- carved features --------------------------------------------------------------------------

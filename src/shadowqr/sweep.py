@@ -25,9 +25,10 @@ processes while Mitsuba renders the next condition (``workers``).
 The reference curve (``reference_2d``) is the original 2D code: a perfect black (0) / white
 (the mesh's albedo) segno image of the payload with the report's version, ECC level and mask,
 lit like the model and seen through the same camera geometry (orthographic or tilted
-perspective) and the same phone model. On a flat print, light direction and ambient level only
-rescale the image uniformly, which auto-exposure cancels: the reference is flat there by
-physics, so it is given for the tilt and ambient curves only (computed, not assumed).
+perspective) and the same phone model. On a flat print the light direction only rescales the
+image uniformly, which auto-exposure cancels, so the light curves have no reference; the ambient
+curve carries it for comparison (flat for the same reason, but computed, not assumed) and the
+tilt curve, where perspective degrades both codes, is the paper's Figure 18 c comparison.
 
 Example
 -------

@@ -213,6 +213,10 @@ class CarvePlan:
     right (+u), 2 = from the bottom (+v), 3 = from the left (-u)."""
     shadow_margin_mm: float
     """Delta of §4.1: how far below the shadow line black samples are carved."""
+    tilts: np.ndarray | None = None
+    """(N, N) float64 or None: extra slope (mm per mm, along the light axis, rising away from
+    the light, pivoting on the module's centre) given to white modules by the brightness
+    compensation of §5.4."""
 
 
 @dataclass(frozen=True)

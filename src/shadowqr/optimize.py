@@ -1,0 +1,318 @@
+"""Unobtrusive carving (paper §5): module optimization, carving optimization, post-processing.
+
+* ``optimize_modules`` (§5.2, eq. 7): greedy black-module suppression. Each step flips the
+  data/EC module whose flip shortens the black runs along the light the most; the depth a run
+  needs grows with its length (§4.1), so its cost is the run's carved-depth integral, which is
+  proportional to ``L**2`` for a run of ``L`` modules. The readability loss of eq. 7 is replaced
+  by a hard budget: at most ``ecc_budget`` of each Reed-Solomon block's correction capacity may
+  be spent (a flipped codeword costs one; more flips in the same codeword are free), so a real
+  camera keeps the rest. Function patterns, format and version information are never flipped.
+* ``optimize_rates`` (§5.3, eqs. 8-9): one carving rate ``t`` per carving subregion, all
+  subregions solved together: the separable objective is evaluated for every subregion at once
+  on a grid of rates, then refined by a vectorised golden-section search. The occlusion of every
+  black module is kept by construction (``carve``), so readability is not part of this step.
+* ``compensate_brightness`` (§5.4, eq. 10): white modules that curvature darkens below the
+  binarisation threshold are turned toward the light about their centre line.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import carve as carving_stage
+from .carve import canonical, subregions, uncanonical
+from .types import CarvePlan, Heightfield, ModuleGrid
+
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+@dataclass(frozen=True)
+class ModulePlan:
+    """Result of the module optimization."""
+
+    dark: np.ndarray
+    """(N, N) bool: the colours to carve (quiet zone included)."""
+    flipped: list
+    """[(row, col)] symbol coordinates (no quiet zone) of the flipped modules, in flip order."""
+    budget_used: np.ndarray
+    """(b,) int: codewords flipped per Reed-Solomon block."""
+    budget_allowed: np.ndarray
+    """(b,) int: floor(ecc_budget * capacity) per block."""
+
+
+def optimize_modules(grid: ModuleGrid, light_axis: int, ecc_budget: float,
+                     min_run: int = 2) -> ModulePlan:
+    """Greedy black-module suppression (§5.2) within the Reed-Solomon budget.
+
+    Parameters
+    ----------
+    grid : ModuleGrid
+    light_axis : int
+        Side the light comes from (``CarvePlan.light_axis``).
+    ecc_budget : float
+        Share of each block's correction capacity the flips may use.
+    min_run : int
+        Only runs at least this long are broken (flipping a lone black module saves little).
+    """
+    q = grid.quiet_zone
+    dark = canonical(grid.padded_dark(), light_axis).copy()
+    flippable = canonical(~grid.padded_function(), light_axis)
+    codeword = canonical(np.pad(grid.codeword_index, q, constant_values=-1), light_axis)
+    block = canonical(np.pad(grid.block_index, q, constant_values=-1), light_axis)
+    flippable = flippable & (codeword >= 0)
+    allowed = np.floor(ecc_budget * grid.block_capacity).astype(np.int64)
+    used = np.zeros_like(allowed)
+    touched: set[int] = set()
+    flipped = []
+    n = dark.shape[0]
+    rows = np.arange(n)[:, None]
+    while True:
+        sub = subregions(dark)
+        start, end = sub.run_start, sub.run_end
+        length = end - start + 1
+        a = rows - start
+        b = end - rows
+        gain = np.where(dark & flippable & (length >= min_run),
+                        length ** 2 - a ** 2 - b ** 2, 0)
+        free = np.isin(codeword, list(touched)) if touched else np.zeros_like(dark)
+        has_budget = np.zeros_like(dark)
+        valid_block = block >= 0
+        has_budget[valid_block] = used[block[valid_block]] < allowed[block[valid_block]]
+        feasible = (gain > 0) & (free | has_budget)
+        if not feasible.any():
+            break
+        score = np.where(feasible, gain, -1)
+        best = int(np.argmax(score))          # first maximum in row-major order: deterministic
+        r, c = divmod(best, n)
+        dark[r, c] = False
+        cw = int(codeword[r, c])
+        if cw not in touched:
+            touched.add(cw)
+            used[block[r, c]] += 1
+        flipped.append((r, c))
+    plan_dark = uncanonical(dark, light_axis)
+    # Report flips in symbol coordinates of the code as read.
+    original = grid.padded_dark()
+    changed = np.argwhere(original != plan_dark)
+    order = {tuple(uncanonical_index(rc, n, light_axis)): i for i, rc in enumerate(flipped)}
+    changed = sorted((tuple(rc) for rc in changed), key=lambda rc: order.get(rc, 0))
+    return ModulePlan(dark=plan_dark, flipped=[(int(r - q), int(c - q)) for r, c in changed],
+                      budget_used=used, budget_allowed=allowed)
+
+
+def uncanonical_index(rc, n: int, light_axis: int) -> tuple[int, int]:
+    """Position in the unrotated array of element ``rc`` of ``canonical(array, light_axis)``."""
+    marker = np.zeros((n, n), dtype=bool)
+    marker[rc[0], rc[1]] = True
+    r, c = np.argwhere(uncanonical(marker, light_axis))[0]
+    return int(r), int(c)
+
+
+@dataclass(frozen=True)
+class RateResult:
+    rates: np.ndarray
+    """(N, N) float64 carving rates (frame orientation)."""
+    history: list
+    """[{iteration, objective, mean_depth_mm, visual_disparity}] one entry per evaluation round."""
+    subregions: int
+
+
+def subregion_ids(dark: np.ndarray, light_axis: int, quiet_zone: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(N, N) int id of the carving subregion each module belongs to (-1 none), and (N, N) bool
+    marking the occluders whose rate may vary (not in the quiet zone, which stays uncarved)."""
+    n = dark.shape[0]
+    dk = canonical(dark, light_axis)
+    sub = subregions(dk)
+    occluder = (~dk) & (sub.occluder_run_length > 0)
+    ids = -np.ones((n, n), dtype=np.int64)
+    occ_index = -np.ones((n, n), dtype=np.int64)
+    occ_index[occluder] = np.arange(int(occluder.sum()))
+    ids[occluder] = occ_index[occluder]
+    cols = np.broadcast_to(np.arange(n)[None, :], (n, n))
+    black = dk & (sub.run_start > 0)
+    ids[black] = occ_index[sub.run_start[black] - 1, cols[black]]
+    inner = np.zeros((n, n), dtype=bool)
+    inner[quiet_zone:n - quiet_zone, quiet_zone:n - quiet_zone] = True
+    variable = occluder & canonical(inner, light_axis)
+    return uncanonical(ids, light_axis), uncanonical(variable, light_axis)
+
+
+def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
+                   alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4
+                   ) -> RateResult:
+    """Carving rates minimising eq. 9 for every subregion at once.
+
+    The objective of subregion i is ``alpha * disp_i(t) / sum(disp(0)) + beta * D_i(t)**2 /
+    sum(D(0)**2)`` with ``disp_i`` the squared ambient difference ``Q_a - U`` over its samples
+    and ``D_i`` its mean carving depth; both normalised by their initial values (§5.5).
+    """
+    s = field.samples_per_module
+    n = field.total_modules
+    quiet = _quiet_zone(n, plan)
+    ids, variable = subregion_ids(plan.dark, plan.light_axis, quiet)
+    count = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
+    if count == 0 or not variable.any():
+        return RateResult(rates=np.zeros((n, n)), history=[], subregions=count)
+    sample_ids = np.repeat(np.repeat(ids, s, axis=0), s, axis=1).ravel()
+    inside = sample_ids >= 0
+    sid = sample_ids[inside]
+    members = np.bincount(sid, minlength=count).astype(np.float64)
+    U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
+    occ_ids = ids[variable]                       # subregion id of each variable occluder
+    var_mask = np.zeros(count, dtype=bool)
+    var_mask[occ_ids] = True
+
+    def evaluate(t_sub: np.ndarray):
+        """Per-subregion (disparity, depth) for rates t_sub (count,)."""
+        rates = np.zeros((n, n))
+        rates[variable] = t_sub[occ_ids]
+        trial = replace(plan, rates=rates)
+        heights = carving_stage.carve_samples(field, patch, trial, tan_elevation)
+        Qa = shader.tone_map(shader.illumination(heights, None), None)
+        diff2 = ((Qa - U) ** 2).ravel()[inside]
+        depth = np.abs(heights - field.heights_mm).ravel()[inside]
+        disp = np.bincount(sid, weights=diff2, minlength=count)
+        dbar = np.bincount(sid, weights=depth, minlength=count) / np.maximum(members, 1)
+        return disp, dbar, heights, Qa
+
+    disp0, dbar0, h0, qa0 = evaluate(np.zeros(count))
+    norm_disp = max(float(disp0.sum()), 1e-12)
+    norm_depth = max(float((dbar0 ** 2).sum()), 1e-12)
+
+    def objective(disp, dbar):
+        return alpha * disp / norm_disp + beta * dbar ** 2 / norm_depth
+
+    history = []
+
+    def record(iteration, t_sub):
+        disp, dbar, heights, Qa = evaluate(t_sub)
+        d = heights - field.heights_mm
+        carved = np.abs(d) > 1e-9
+        history.append({"iteration": iteration,
+                        "objective": round(float(objective(disp, dbar).sum()), 6),
+                        "mean_depth_mm": round(float(np.abs(d[carved]).mean()) if carved.any()
+                                               else 0.0, 5),
+                        "visual_disparity": round(float(np.sqrt(np.mean((Qa - U) ** 2))), 5)})
+
+    record(0, np.zeros(count))
+    grid_t = np.linspace(0.0, 1.0, grid_points)
+    values = np.empty((grid_points, count))
+    for i, t in enumerate(grid_t):
+        disp, dbar, _, _ = evaluate(np.full(count, t))
+        values[i] = objective(disp, dbar)
+    best = np.argmin(values, axis=0)
+    t_best = np.where(var_mask, grid_t[best], 0.0)
+    record(1, t_best)
+    # Golden-section refinement inside the bracket around each subregion's best grid point.
+    step = 1.0 / (grid_points - 1)
+    lo = np.clip(t_best - step, 0, 1)
+    hi = np.clip(t_best + step, 0, 1)
+    x1 = hi - GOLDEN * (hi - lo)
+    x2 = lo + GOLDEN * (hi - lo)
+    f1 = objective(*evaluate(x1)[:2])
+    f2 = objective(*evaluate(x2)[:2])
+    for k in range(refine_steps):
+        left = f1 < f2
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+        new_x1 = np.where(left, hi - GOLDEN * (hi - lo), x2)
+        new_x2 = np.where(left, x1, lo + GOLDEN * (hi - lo))
+        f_new = objective(*evaluate(np.where(left, new_x1, new_x2))[:2])
+        f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
+        x1, x2 = new_x1, new_x2
+    candidate = np.where(f1 < f2, x1, x2)
+    final_disp, final_dbar, _, _ = evaluate(candidate)
+    # Keep a subregion's grid optimum where the refinement did not improve on it.
+    grid_best = values[best, np.arange(count)]
+    t_final = np.where(objective(final_disp, final_dbar) <= grid_best, candidate, t_best)
+    t_final = np.where(var_mask, t_final, 0.0)
+    record(2, t_final)
+    rates = np.zeros((n, n))
+    rates[variable] = t_final[occ_ids]
+    return RateResult(rates=rates, history=history, subregions=count)
+
+
+def _quiet_zone(total_modules: int, plan: CarvePlan) -> int:
+    """The quiet zone is the light border of the padded matrix (4 modules, ISO 18004 6.3.8)."""
+    dark = plan.dark
+    q = 0
+    while q < total_modules // 2 and not dark[q].any() and not dark[:, q].any() \
+            and not dark[-1 - q].any() and not dark[:, -1 - q].any():
+        q += 1
+    return min(q, 4)
+
+
+def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold: float,
+                          light_frame: np.ndarray, shade_config, quiet_zone: int,
+                          margin: float = 0.03) -> tuple[np.ndarray, int]:
+    """Tilts (N, N) for white modules that read darker than ``threshold + margin`` (eq. 10).
+
+    For a white module with ambient occlusion ``Oa`` and current slope ``g`` along the light
+    (rising away from it), the lit grey value is ``G = ((Ia rho pi Oa + Id rho n.l) / I_ref)**gamma``
+    with ``n.l = (g cos(theta) + sin(theta)) / sqrt(1 + g**2)``; the smallest extra slope that
+    lifts ``G`` to the threshold is found by bisection, for all dark white modules at once. The
+    tilt is capped at 0.6 tan(theta) so the raised back edge never shadows the next module's
+    centre.
+    """
+    s = field.samples_per_module
+    n = field.total_modules
+    k = plan.light_axis
+    cfg = shade_config
+    lz = float(light_frame[2])
+    theta = np.arcsin(lz)
+    tan_e = np.tan(theta)
+    i_ref = cfg.ambient_lux * cfg.albedo * np.pi + cfg.directional_lux * cfg.albedo * lz
+    need = (threshold + margin) ** (1.0 / cfg.gamma) * i_ref
+    lo3 = s // 3
+
+    def blocks(a):
+        return a.reshape(n, s, n, s)[:, lo3:s - lo3, :, lo3:s - lo3].mean(axis=(1, 3))
+
+    value = blocks(images.Qad)
+    oa = blocks(images.ambient_occlusion)
+    white = ~plan.dark
+    inner = np.zeros((n, n), dtype=bool)
+    inner[quiet_zone:n - quiet_zone, quiet_zone:n - quiet_zone] = True
+    target = white & inner & (value < threshold + margin)
+    tilts = np.zeros((n, n)) if plan.tilts is None else plan.tilts.copy()
+    if not target.any():
+        return tilts, 0
+    required_nl = np.clip((need - cfg.ambient_lux * cfg.albedo * np.pi * oa)
+                          / (cfg.directional_lux * cfg.albedo), -1.0, 1.0)
+    # Present n.l of the module from its lit value (inverting eq. 3 and 4).
+    present = ((value ** (1.0 / cfg.gamma)) * i_ref - cfg.ambient_lux * cfg.albedo * np.pi * oa) \
+        / (cfg.directional_lux * cfg.albedo)
+    present = np.clip(present, -1.0, 1.0)
+    # Slope equivalent of the present n.l, then bisection on the added slope.
+    cap = 0.6 * tan_e
+
+    def nl(g):
+        return (g * np.cos(theta) + np.sin(theta)) / np.sqrt(1.0 + g * g)
+
+    g0 = _slope_for(present, theta)
+    lo = np.zeros((n, n))
+    hi = np.full((n, n), cap)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        ok = nl(g0 + mid) >= required_nl
+        hi = np.where(ok, mid, hi)
+        lo = np.where(ok, lo, mid)
+    add = np.where(target, hi, 0.0)
+    # Tilts rise away from the light (``carve`` applies them in canonical orientation); like
+    # every (N, N) array of a plan they are stored in the code's own orientation.
+    tilts = tilts + add
+    return tilts, int(target.sum())
+
+
+def _slope_for(nl_value: np.ndarray, theta: float) -> np.ndarray:
+    """Slope g along the light (rising away from it) with n.l = nl_value, on [-cot, cot]."""
+    lo = np.full(nl_value.shape, -1.0 / np.tan(theta) * 0.999)
+    hi = np.full(nl_value.shape, 1.0 / np.tan(theta))
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        val = (mid * np.cos(theta) + np.sin(theta)) / np.sqrt(1.0 + mid * mid)
+        lo = np.where(val < nl_value, mid, lo)
+        hi = np.where(val < nl_value, hi, mid)
+    return 0.5 * (lo + hi)
