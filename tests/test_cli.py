@@ -40,11 +40,12 @@ def test_embed_writes_mesh_report_previews(embedded):
     for key in ("mean_depth_mm", "max_inward_mm", "max_outward_mm", "visual_disparity",
                 "symbol_contrast", "flipped_modules", "decoded"):
         assert key in report["metrics"]
-    for key in ("qr", "sample", "shade", "carve", "build", "check", "total"):
+    for key in ("qr", "sample", "shade", "modules", "carve", "post", "build", "check", "total"):
         assert key in report["timings_s"]
     assert report["payload"] == "hello shadowqr"
     assert report["metrics"]["decoded"] is True
-    assert set(report["outputs"]["previews"]) == {"U.png", "Qa.png", "Qad.png", "depth.png"}
+    assert {"U.png", "Qa.png", "Qad.png", "depth.png", "depth_initial.png", "depth_modules.png",
+            "depth_carve.png"} <= set(report["outputs"]["previews"])
     lit = np.asarray(Image.open(out / "prev" / "Qad.png").convert("L"), dtype=np.float64) / 255
     assert decode.decode_zxing(lit) == "hello shadowqr"
     assert np.allclose(np.linalg.norm(report["light"]["direction"]), 1.0)

@@ -93,21 +93,25 @@ def test_untouched_outside_region(results, name, version):
 
 @pytest.mark.parametrize("name,version", [("cube", 2), ("sphere", 3), ("bunny", 2)])
 def test_depth_bounds(results, name, version):
-    """No sample is carved deeper than the longest black run needs (L * m * tan(theta) plus
-    the surface's own height range along the run), and none is raised (initial carving)."""
+    """No sample is carved deeper (or raised higher) than the longest black run needs: L * m *
+    tan(theta + tolerance), plus the surface's own slope along the run."""
     mesh, result = results(name, version)
     report = result.report
     m = report["qr"]["module_size_mm"]
-    tan_e = np.tan(np.radians(report["light"]["elevation_deg"]))
+    theta = report["light"]["elevation_deg"] + report["options"]["elevation_tolerance_deg"]
+    tan_e = np.tan(np.radians(theta))
     depth = result.images["depth"]
-    assert depth.max() <= 1e-12
-    assert report["metrics"]["max_outward_mm"] == 0
-    longest_run = 7 if version < 7 else 11  # finder-pattern sides; data runs are shorter here
-    heights_range = np.ptp(result.images["depth"]) if name == "cube" else 0.0
-    bound = (longest_run + 4) * m * tan_e + 0.01 + 0.5 * report["qr"]["region_size_mm"] * 0.6
-    assert -depth.min() <= bound + heights_range
+    longest_run = 7   # finder-pattern sides; module suppression keeps data runs shorter
+    slope = 0.0 if name == "cube" else 0.6   # tan of the largest surface tilt in the region
+    bound = longest_run * m * (tan_e + slope) + 0.05
+    assert -depth.min() <= bound
+    assert depth.max() <= bound
     assert report["metrics"]["mean_depth_mm"] > 0
     assert np.isclose(report["metrics"]["max_inward_mm"], -depth.min(), atol=1e-4)
+    assert np.isclose(report["metrics"]["max_outward_mm"], max(depth.max(), 0), atol=1e-4)
+    # The optimized carving is shallower on average than the paper's initial carving.
+    stages = report["metrics"]["stages"]
+    assert stages["post"]["mean_depth_mm"] < stages["initial"]["mean_depth_mm"]
 
 
 def test_frame_reads_from_outside(results):
@@ -118,8 +122,10 @@ def test_frame_reads_from_outside(results):
     assert normal @ np.array([0, 0, 1.0]) > 0.999   # top of the sphere, outward
     light = np.array(result.report["light"]["direction"])
     assert light @ normal > 0
-    # The light comes from the code's top edge by default.
-    assert light @ v < 0 and abs(light @ u) < 1e-8
+    # The light runs along a grid axis of the code, from the side the report names.
+    side = {0: -v, 90: u, 180: v, 270: -u}[int(result.report["rotate_deg"]) % 360]
+    inplane = light - (light @ normal) * normal
+    assert np.allclose(inplane / np.linalg.norm(inplane), side, atol=1e-8)
 
 
 def test_explicit_light_below_minimum_is_refused():

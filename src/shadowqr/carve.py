@@ -42,6 +42,11 @@ class Subregions:
     """int: for a white module, the length of the black run right behind it (0 if none)."""
 
 
+#: Steepest outward ramp on a white occluder, as a multiple of the light's slope tan(theta):
+#: such a ramp is lit about 1 + MAX_RAMP_SLOPE times as brightly as a level white module.
+MAX_RAMP_SLOPE = 0.35
+
+
 def canonical(array: np.ndarray, light_axis: int) -> np.ndarray:
     """Rotate a (row, col) array so that the light comes from row 0."""
     return np.rot90(array, light_axis)
@@ -184,17 +189,20 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
     y_grid = np.broadcast_to(ys[:, None], h.shape)
     line = h_k_dark - (y_grid[need_dark] - y_k[need_dark]) * tan_e - plan.shadow_margin_mm
     h[need_dark] = np.minimum(h[need_dark], line)
-    # Outward ramp on the occluder: 0 at its front edge, reaching the line (plus Delta, so the
-    # black samples just before k are strictly in shadow) half a shading sample before its back
-    # edge and level from there, so the occluding edge is a plateau as wide as a sample: the
-    # image-space simulator, which treats each sample as a flat cell, sees the same edge height
-    # as the mesh has.
+    # Outward carving of the occluder: its back edge must reach the line (plus Delta, so the
+    # black samples just before k are strictly in shadow). The raised top rises toward its back
+    # edge with a slope of at most MAX_RAMP_SLOPE * tan(theta) (a steeper ramp faces the light
+    # and outshines every other white module, which spoils a camera's auto-exposure); any rise
+    # beyond that is a step at the module's front edge. The last half shading sample is level,
+    # so the image-space simulator, which treats each sample as a flat cell, sees the same edge
+    # height as the mesh has.
     raise_at_edge = np.maximum(0.0, h_k_occ + (y_k_occ[need_occ] - y_t_occ[need_occ]) * tan_e
                                + plan.shadow_margin_mm - h_t_occ)
-    y_w = y_t_occ[need_occ] - m
     plateau = 0.5 * field.sample_spacing_mm
-    ramp = np.clip((y_grid[need_occ] - y_w) / (m - plateau), 0.0, 1.0)
-    h[need_occ] = h[need_occ] + raise_at_edge * ramp
+    back = y_t_occ[need_occ] - plateau
+    slope = MAX_RAMP_SLOPE * tan_e
+    rise = np.clip(raise_at_edge - slope * np.maximum(back - y_grid[need_occ], 0.0), 0.0, None)
+    h[need_occ] = h[need_occ] + rise
     if plan.tilts is not None:
         # Brightness compensation (§5.4): white modules turned toward the light about their
         # centre line, so the decoder's sample point keeps its height.

@@ -26,8 +26,10 @@ class Options:
     light_azimuth_deg: float | None = None
     """In-plane light direction (0 = reference right, 90 = reference up, counter-clockwise as
     seen from outside); None = the direction needing the lowest elevation."""
-    rotate_deg: float = 0.0
-    """Turns the code on the surface in steps of 90° (the light stays where it is)."""
+    rotate_deg: float | None = None
+    """Turns the code on the surface in steps of 90° (the light stays where it is); None picks
+    the quarter turn whose finder patterns need the least carving (the quiet zone cannot be
+    raised, so runs that start at it cannot use outward carving)."""
     scale: float = 1.0
     """Applied to the input mesh first, for models not drawn in millimetres."""
     samples_per_module: int = 5
@@ -36,10 +38,14 @@ class Options:
     """Horizontal width of the near-vertical walls between modules."""
     shadow_margin_mm: float = 0.01
     """Delta of §4.1: black samples sit this far below the shadow line."""
-    elevation_margin_deg: float = 3.0
+    elevation_margin_deg: float = 5.0
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
     """... but never below this, so white modules are bright enough to read."""
+    elevation_tolerance_deg: float = 3.0
+    """Black modules stay in shadow for lights up to this much above the design elevation, and
+    outward carving never shadows the next module's centre for lights this much below it."""
+
     method: str = "optimized"
     """'optimized' (paper §5) or 'initial' (the §4.1 carving only)."""
     alpha: float = 0.5

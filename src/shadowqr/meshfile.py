@@ -143,6 +143,35 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise
 
 
+def atomic_write_all(files: dict) -> None:
+    """Write several files all or nothing: every one goes to a temporary file first; only when
+    all are written are they renamed into place (a failure removes the temporaries and leaves
+    existing files untouched)."""
+    staged = []
+    try:
+        for path, data in files.items():
+            path = Path(path)
+            folder = path.parent if str(path.parent) else Path(".")
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+            except OSError as exc:
+                raise OptionError(f"cannot write {path}: {exc.strerror or exc}; choose a writable "
+                                  "folder") from None
+            staged.append((tmp, path))
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(data)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.chmod(tmp, 0o644)
+    except BaseException:
+        for tmp, _ in staged:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        raise
+    for tmp, path in staged:
+        os.replace(tmp, path)
+
+
 def mesh_bytes(mesh: trimesh.Trimesh, extension: str) -> bytes:
     """Serialise ``mesh`` in the format of ``extension`` ('.stl', '.3mf', '.obj', '.ply')."""
     extension = extension.lower()

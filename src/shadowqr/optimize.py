@@ -140,8 +140,8 @@ def subregion_ids(dark: np.ndarray, light_axis: int, quiet_zone: int
 
 
 def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
-                   alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4
-                   ) -> RateResult:
+                   alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
+                   tan_low: float | None = None) -> RateResult:
     """Carving rates minimising eq. 9 for every subregion at once.
 
     The objective of subregion i is ``alpha * disp_i(t) / sum(disp(0)) + beta * D_i(t)**2 /
@@ -158,6 +158,18 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     sample_ids = np.repeat(np.repeat(ids, s, axis=0), s, axis=1).ravel()
     inside = sample_ids >= 0
     sid = sample_ids[inside]
+    # A raised occluder lengthens its shadow when the light is lower than designed: cap t so the
+    # module after the run stays lit from its front edge down to the slope tan_low. With the
+    # edge raised by t*L*m*tan and the ray at tan_low, that is t < tan_low / tan (less 0.05).
+    run_length = np.zeros(count)
+    lengths_frame = uncanonical(
+        subregions(canonical(plan.dark, plan.light_axis)).occluder_run_length, plan.light_axis)
+    run_length[ids[variable]] = lengths_frame[variable]
+    if tan_low is None:
+        t_cap = np.ones(count)
+    else:
+        t_cap = np.clip(run_length * tan_low / np.maximum(run_length, 1) / tan_elevation
+                        - 0.05, 0.0, 1.0)
     members = np.bincount(sid, minlength=count).astype(np.float64)
     U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
     occ_ids = ids[variable]                       # subregion id of each variable occluder
@@ -166,6 +178,7 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
 
     def evaluate(t_sub: np.ndarray):
         """Per-subregion (disparity, depth) for rates t_sub (count,)."""
+        t_sub = np.minimum(t_sub, t_cap)
         rates = np.zeros((n, n))
         rates[variable] = t_sub[occ_ids]
         trial = replace(plan, rates=rates)
@@ -203,7 +216,7 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         disp, dbar, _, _ = evaluate(np.full(count, t))
         values[i] = objective(disp, dbar)
     best = np.argmin(values, axis=0)
-    t_best = np.where(var_mask, grid_t[best], 0.0)
+    t_best = np.minimum(np.where(var_mask, grid_t[best], 0.0), t_cap)
     record(1, t_best)
     # Golden-section refinement inside the bracket around each subregion's best grid point.
     step = 1.0 / (grid_points - 1)
@@ -227,7 +240,7 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # Keep a subregion's grid optimum where the refinement did not improve on it.
     grid_best = values[best, np.arange(count)]
     t_final = np.where(objective(final_disp, final_dbar) <= grid_best, candidate, t_best)
-    t_final = np.where(var_mask, t_final, 0.0)
+    t_final = np.minimum(np.where(var_mask, t_final, 0.0), t_cap)
     record(2, t_final)
     rates = np.zeros((n, n))
     rates[variable] = t_final[occ_ids]

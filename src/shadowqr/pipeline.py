@@ -106,12 +106,14 @@ def embed(mesh, text: str, at, options: Options | None = None,
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
         azimuth, min_elevation, searched = _choose_azimuth(model, origin, normal, seed_face, grid,
                                                            options, topology)
-        frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
+        rotate = _choose_rotation(grid, options) if options.rotate_deg is None \
+            else options.rotate_deg
+        frame, light_axis = place.make_frame(origin, normal, azimuth, rotate)
         # Refine N over the actual square region (§4.1: mean normal of the region).
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
                                     topology=topology)
         normal = _area_weighted_normal(model, patch.faces, normal)
-        frame, light_axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
+        frame, light_axis = place.make_frame(origin, normal, azimuth, rotate)
     with timer.stage("sample"):
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
                                     topology=topology)
@@ -125,7 +127,10 @@ def embed(mesh, text: str, at, options: Options | None = None,
         _check_visibility(model, frame, field, patch, direction, white_samples, options)
     plan = CarvePlan(dark=dark, rates=np.zeros(dark.shape), light_axis=light_axis,
                      shadow_margin_mm=options.shadow_margin_mm)
-    tan_e = np.tan(np.radians(elevation))
+    # The shadow lines are cut for a light a little steeper than designed, so black modules stay
+    # dark when the user's lamp is a few degrees off (§4.1 with a tolerance instead of Delta).
+    tan_e = np.tan(np.radians(min(elevation + options.elevation_tolerance_deg, 89.0)))
+    tan_low = np.tan(np.radians(max(elevation - options.elevation_tolerance_deg, 0.5)))
     light_frame = np.array([direction @ frame.u, direction @ frame.v, direction @ frame.normal])
     shader = shade.Shader(field.sample_spacing_mm, options.samples_per_module, options.shade)
     q = grid.quiet_zone
@@ -160,7 +165,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
         evaluate(flipped_plan, "modules")
         with timer.stage("carve"):
             rates = optimize.optimize_rates(field, patch, flipped_plan, tan_e, shader,
-                                            options.alpha, options.beta)
+                                            options.alpha, options.beta, tan_low=tan_low)
         history = rates.history
         rated = replace(flipped_plan, rates=rates.rates)
         carving_opt, images_opt = evaluate(rated, "carve")
@@ -204,7 +209,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     warnings = notes + _warnings(model, options, ambient, elevation)
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
-                     model, carved, patch.filled_faces)
+                     model, carved, patch.filled_faces, rotate)
     report["warnings"] = warnings
     metrics = report["metrics"]
     metrics["method"] = options.method if module_plan is not None or options.method == "initial" \
@@ -272,6 +277,29 @@ def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:
     return out
 
 
+def _choose_rotation(grid: ModuleGrid, options: Options) -> float:
+    """The quarter turn (0, 90, 180, 270) whose black runs are cheapest to carve.
+
+    A run's depth grows with its length (§4.1): its cost is ``L**2``. Runs whose occluder lies
+    in the quiet zone cannot use outward carving (the quiet zone stays uncarved), so they count
+    fully; the others are roughly halved by the carving optimization (§5.3) and count 0.35.
+    """
+    q = grid.quiet_zone
+    best = None
+    for k in range(4):
+        if options.method == "optimized":
+            dark = optimize.optimize_modules(grid, k, options.ecc_budget).dark
+        else:
+            dark = grid.padded_dark()
+        runs = carve.subregions(carve.canonical(dark, k)).occluder_run_length
+        rows = np.arange(runs.shape[0])[:, None]
+        weight = np.where(rows < q, 1.0, 0.35) if options.method == "optimized" else 1.0
+        cost = float((weight * runs.astype(np.float64) ** 2).sum())
+        if best is None or cost < best[0] - 1e-9:
+            best = (cost, 90.0 * k)
+    return best[1]
+
+
 def _margin(options: Options) -> float:
     """How far beyond the region the replaced faces must reach (keeps the seam clear)."""
     return max(0.05, 0.25 * options.module_size_mm / options.samples_per_module)
@@ -329,7 +357,7 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options:
     # where that larger patch is not a valid height field, each azimuth builds its own.
     shared = None
     try:
-        base, _ = place.make_frame(origin, normal, 90.0, 0.0)
+        base, _ = place.make_frame(origin, normal, 90.0, 0.0)  # any frame: the square is shared
         shared = sample.SurfacePatch(model, base, half * np.sqrt(2.0), seed_face,
                                      margin_mm=_margin(options), topology=topology)
     except PlacementError:
@@ -338,7 +366,7 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options:
 
     def evaluate(azimuth):
         nonlocal first_error
-        frame, axis = place.make_frame(origin, normal, azimuth, options.rotate_deg)
+        frame, axis = place.make_frame(origin, normal, azimuth, options.rotate_deg or 0.0)
         try:
             if shared is not None:
                 # Grid points of this frame expressed in the shared patch's frame.
@@ -415,7 +443,7 @@ def _check_visibility(model, frame: Frame, field, patch, direction, white_sample
 
 def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Frame, direction,
             elevation, azimuth, min_elevation, searched, displacement, images, readable,
-            ambient, timer: _Timer, model, carved, filled_faces: int) -> dict:
+            ambient, timer: _Timer, model, carved, filled_faces: int, rotate: float) -> dict:
     carved_mask = np.abs(displacement) > 1e-9
     mean_depth = float(np.abs(displacement[carved_mask]).mean()) if carved_mask.any() else 0.0
     disparity = float(np.sqrt(np.mean((images.Qa - images.U) ** 2)))
@@ -463,6 +491,7 @@ def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Fram
         "timings_s": timings,
         "outputs": {},
         "options": _jsonable(options.to_dict()),
+        "rotate_deg": float(rotate),
     }
 
 

@@ -48,24 +48,23 @@ def depth_png(displacement_mm: np.ndarray, size_mm: float, title: str = "") -> b
     return buffer.getvalue()
 
 
-def write_previews(folder, images: dict, module_size_mm: float, samples_per_module: int,
-                   extra_depths: dict | None = None) -> list[str]:
-    """Write U.png, Qa.png, Qad.png and depth.png (+ depth_<stage>.png) into ``folder``.
+def preview_files(images: dict, module_size_mm: float, samples_per_module: int) -> dict:
+    """name -> PNG bytes: U, Qa, Qad, depth (final) and depth_<stage> for every stage given."""
+    out = {f"{key}.png": grey_png(images[key]) for key in ("U", "Qa", "Qad")}
+    size_mm = module_size_mm / samples_per_module * images["depth"].shape[1]
+    out["depth.png"] = depth_png(images["depth"], size_mm, "carving depth (final)")
+    for key, depth in images.items():
+        if key.startswith("depth_"):
+            stage = key[len("depth_"):]
+            out[f"{key}.png"] = depth_png(depth, size_mm, f"carving depth after '{stage}'")
+    return out
 
-    Returns the file names written.
-    """
+
+def write_previews(folder, images: dict, module_size_mm: float, samples_per_module: int) -> list:
+    """Write the previews of ``preview_files`` into ``folder``; returns the names."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    names = []
-    for key in ("U", "Qa", "Qad"):
-        atomic_write_bytes(folder / f"{key}.png", grey_png(images[key]))
-        names.append(f"{key}.png")
-    size_mm = module_size_mm / samples_per_module * images["depth"].shape[1]
-    atomic_write_bytes(folder / "depth.png",
-                       depth_png(images["depth"], size_mm, "carving depth (final)"))
-    names.append("depth.png")
-    for stage, depth in (extra_depths or {}).items():
-        name = f"depth_{stage}.png"
-        atomic_write_bytes(folder / name, depth_png(depth, size_mm, f"carving depth ({stage})"))
-        names.append(name)
-    return names
+    files = preview_files(images, module_size_mm, samples_per_module)
+    for name, data in files.items():
+        atomic_write_bytes(folder / name, data)
+    return list(files)

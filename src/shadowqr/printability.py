@@ -125,9 +125,12 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     If two triangles intersect other than along shared vertices or edges, an edge of one of
     them crosses the other, so testing every edge segment against every face finds every
     self-intersection except coplanar overlaps and mere touching (which no ray test sees).
-    Each unique edge becomes a ray from its first vertex, limited to its length and trimmed
-    at both ends; hits on faces sharing a vertex with the edge (position-wise) are skipped by
-    recasting past them.
+    Each unique edge becomes an embree ray from its first vertex, limited to its length and
+    trimmed at both ends. Embree works in float32 and reports spurious hits for rays lying in
+    the plane of a distant coplanar face, so each hit is confirmed by an exact float64
+    segment-triangle test; unconfirmed hits, and hits on faces sharing a vertex with the edge
+    (position-wise), are skipped by recasting just past them (at most 8 times an edge).
+    About 1 s for 300k faces.
 
     Parameters
     ----------

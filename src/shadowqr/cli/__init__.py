@@ -24,6 +24,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module in COMMANDS.items():
         module.add_args(sub.add_parser(name, help=module.HELP, description=module.HELP))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # "--at -1,0,10": a negative first coordinate would read as an option; bind it explicitly.
+    for i in range(len(argv) - 1):
+        if argv[i] == "--at" and argv[i + 1].startswith("-"):
+            argv[i:i + 2] = [f"--at={argv[i + 1]}"]
+            break
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)

@@ -8,9 +8,9 @@ from pathlib import Path
 
 from ..config import Options
 from ..errors import OptionError
-from ..meshfile import atomic_write_bytes, check_folder, check_output_path, mesh_bytes
+from ..meshfile import atomic_write_all, check_folder, check_output_path, mesh_bytes
 from ..pipeline import embed
-from ..preview import write_previews
+from ..preview import preview_files
 from .progress import stage_progress
 
 HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
@@ -44,9 +44,10 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                         help="in-plane light direction, counter-clockwise from the reference right "
                              "(90 = from above); default: the direction needing the lowest "
                              "elevation")
-    parser.add_argument("--rotate", type=float, default=0.0, metavar="DEG",
-                        help="turn the code by a multiple of 90 degrees (default 0: light from "
-                             "the code's top)")
+    parser.add_argument("--rotate", default="auto", metavar="DEG|auto",
+                        help="turn the code by a multiple of 90 degrees relative to the light "
+                             "(0: light from the code's top); default auto: the turn that needs "
+                             "the least carving")
     parser.add_argument("--scale", type=float, default=1.0, metavar="F",
                         help="scale the input first (for models not in mm)")
     parser.add_argument("--method", default=defaults.method, choices=["optimized", "initial"],
@@ -82,24 +83,38 @@ def options_from(args) -> Options:
             except ValueError:
                 raise OptionError(f"--light-elevation must be degrees or 'auto', got "
                                   f"{args.light_elevation!r}") from None
+    rotate = args.rotate
+    if isinstance(rotate, str):
+        if rotate.strip().lower() == "auto":
+            rotate = None
+        else:
+            try:
+                rotate = float(rotate)
+            except ValueError:
+                raise OptionError(f"--rotate must be degrees (a multiple of 90) or 'auto', got "
+                                  f"{args.rotate!r}") from None
     return Options(module_size_mm=args.module_size, ecc=args.ecc, version=args.qr_version,
                    mask=args.mask, light_elevation_deg=elevation,
-                   light_azimuth_deg=args.light_azimuth, rotate_deg=args.rotate, scale=args.scale,
+                   light_azimuth_deg=args.light_azimuth, rotate_deg=rotate, scale=args.scale,
                    method=args.method, force=args.force, seed=args.seed).validate()
 
 
 def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None) -> None:
-    """Previews, then the mesh, then the report; each written atomically."""
+    """Mesh, report and previews, all or nothing (temporary files, then renames)."""
     report = result.report
     report["outputs"] = {"mesh": str(output), "report": str(report_path)}
+    files = {}
     if preview_dir is not None:
         opts = report["options"]
-        names = write_previews(preview_dir, result.images, opts["module_size_mm"],
-                               opts["samples_per_module"])
+        preview_dir.mkdir(parents=True, exist_ok=True)
+        previews = preview_files(result.images, opts["module_size_mm"],
+                                 opts["samples_per_module"])
+        files.update({preview_dir / name: data for name, data in previews.items()})
         report["outputs"]["preview_dir"] = str(preview_dir)
-        report["outputs"]["previews"] = names
-    atomic_write_bytes(output, mesh_bytes(result.mesh, output.suffix))
-    atomic_write_bytes(report_path, (json.dumps(report, indent=2) + "\n").encode())
+        report["outputs"]["previews"] = list(previews)
+    files[output] = mesh_bytes(result.mesh, output.suffix)
+    files[report_path] = (json.dumps(report, indent=2) + "\n").encode()
+    atomic_write_all(files)
 
 
 def summary(report: dict) -> str:
