@@ -346,7 +346,7 @@ def section_timing(runner: Runner):
     return lines
 
 
-def section_alpha_beta(runner: Runner):
+def section_alpha_beta(runner: Runner, flags: list[str]):
     cases = [("box", dict(version=4, light_elevation_deg=12.0), "box v4, 12°"),
              ("bunny", dict(version=3), "bunny v3, auto")]
     rows, maps = [], {}
@@ -363,6 +363,18 @@ def section_alpha_beta(runner: Runner):
             maps[(label, a, b)] = (r["images"]["depth"], m, r["report"])
     lines = table(["case", "α", "β", "D̄ (mm)", "max in (mm)", "max out (mm)", "disparity",
                    "decoded"], rows)
+    for _, _, label in cases:
+        got = {(a, b): maps[(label, a, b)][1] for a, b in ALPHA_BETA if (label, a, b) in maps}
+        if len(got) < len(ALPHA_BETA):
+            continue
+        disp = min(got, key=lambda k: got[k]["visual_disparity"])
+        depth = min(got, key=lambda k: got[k]["mean_depth_mm"])
+        if disp != (1.0, 0.0):
+            flags.append(f"α/β {label}: the lowest disparity is at (α,β) = {disp}, not at "
+                         "(1, 0) where only disparity is weighted: "
+                         + ", ".join(f"{k}: {v['visual_disparity']:.4f}" for k, v in got.items()))
+        if depth != (0.0, 1.0):
+            flags.append(f"α/β {label}: the lowest D̄ is at (α,β) = {depth}, not at (0, 1)")
     figure_alpha_beta(cases, maps)
     return lines
 
@@ -416,7 +428,7 @@ def _depth_panel(ax, d, rep, vmax):
     return im
 
 
-def section_convergence(runner: Runner):
+def section_convergence(runner: Runner, flags: list[str]):
     cases = [("bunny", dict(version=3), "bunny v3 (auto elevation)"),
              ("box", dict(version=4, light_elevation_deg=12.0), "box v4 (12°)")]
     import matplotlib
@@ -437,7 +449,7 @@ def section_convergence(runner: Runner):
         x_post = (max(it) if it else 0) + 1
         for row, (key, ylabel) in enumerate((("mean_depth_mm", "mean carving depth D̄ [mm]"),
                                             ("visual_disparity",
-                                             "visual disparity (RMS of Qa − U)"))):
+                                             "visual disparity [RMS of Qa − U, intensity 0-1]"))):
             ax = axes[row, col]
             ax.plot(it, [h[key] for h in hist], "o-", color="#1f77b4", lw=2, ms=7,
                     label="rate optimization (history)")
@@ -454,6 +466,10 @@ def section_convergence(runner: Runner):
             ax.set_title(f"{label}: {'D̄' if row == 0 else 'disparity'}", fontsize=11)
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=8.5, loc="best", framealpha=0.9)
+        objective = [h["objective"] for h in hist]
+        if len(objective) > 1 and objective[-1] > min(objective) + 1e-9:
+            flags.append(f"convergence {label}: the final objective {objective[-1]:.4f} is above "
+                         f"the best one seen {min(objective):.4f} (history {objective})")
         lines.append(f"- {label}: history " + ", ".join(
             f"it {h['iteration']}: D̄ {h['mean_depth_mm']:.3f} mm / disp "
             f"{h['visual_disparity']:.4f} / obj {h['objective']:.3f}" for h in hist)
@@ -517,11 +533,15 @@ def main(argv=None) -> int:
 
     methods, skipped = section_methods(runner, flags)
     timing = section_timing(runner)
-    alpha_beta = section_alpha_beta(runner)
-    convergence = section_convergence(runner)
+    alpha_beta = section_alpha_beta(runner, flags)
+    convergence = section_convergence(runner, flags)
     stages = section_stages(runner)
     wall = time.perf_counter() - t0
     computed = sum(1 for r in runner.rows if not r["shared_run"])
+    optimized = [r for r in runner.rows if r["ok"] and r.get("method") == "optimized"]
+    if optimized and not any(r["compensated_modules"] for r in optimized):
+        flags.append(f"brightness compensation (§5.4) changed no module in any of the "
+                     f"{len(optimized)} optimized runs: the 'post' stage equals 'carve'")
 
     lines = [
         "# Optimization benchmark (`python -m benchmarks.bench_optimize`)",
