@@ -102,9 +102,27 @@ def carve(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan_elevatio
     return Carving(sample_heights_mm=sample_h, vertex_heights_mm=vertex_h)
 
 
-def carve_samples(field: Heightfield, patch: SurfacePatch, plan: CarvePlan,
+class SampledSurface:
+    """Original-surface heights interpolated from the shading grid: a fast stand-in for
+    ``SurfacePatch.heights_at`` while the optimizer evaluates many trial carvings (the final
+    carving always queries the exact surface)."""
+
+    def __init__(self, field: Heightfield):
+        from scipy.interpolate import RegularGridInterpolator
+        self._interp = RegularGridInterpolator((field.sample_y_mm, field.sample_x_mm),
+                                               field.heights_mm, method="linear",
+                                               bounds_error=False, fill_value=None)
+
+    def heights_at(self, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+        return self._interp(np.stack([np.ravel(y_mm), np.ravel(x_mm)], axis=1))
+
+
+def carve_samples(field: Heightfield, patch, plan: CarvePlan,
                   tan_elevation: float) -> np.ndarray:
-    """(H, W) carved heights on the shading grid only (what the optimizer evaluates)."""
+    """(H, W) carved heights on the shading grid only (what the optimizer evaluates).
+
+    ``patch`` is anything with ``heights_at(x, y)``: a ``SurfacePatch`` or a ``SampledSurface``.
+    """
     return _carve_lattice(field, patch, plan, tan_elevation, field.sample_x_mm,
                           field.heights_mm, field.samples_per_module)
 

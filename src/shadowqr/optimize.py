@@ -176,17 +176,22 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     var_mask = np.zeros(count, dtype=bool)
     var_mask[occ_ids] = True
 
+    surface = carving_stage.SampledSurface(field)
+    # Raising or lowering a subregion changes the ambient occlusion of its neighbours too, so
+    # its disparity is summed over its modules grown by one module in every direction.
+    footprint = _dilated_membership(ids, count)
+
     def evaluate(t_sub: np.ndarray):
         """Per-subregion (disparity, depth) for rates t_sub (count,)."""
         t_sub = np.minimum(t_sub, t_cap)
         rates = np.zeros((n, n))
         rates[variable] = t_sub[occ_ids]
         trial = replace(plan, rates=rates)
-        heights = carving_stage.carve_samples(field, patch, trial, tan_elevation)
+        heights = carving_stage.carve_samples(field, surface, trial, tan_elevation)
         Qa = shader.tone_map(shader.illumination(heights, None), None)
-        diff2 = ((Qa - U) ** 2).ravel()[inside]
+        module_diff2 = ((Qa - U) ** 2).reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
         depth = np.abs(heights - field.heights_mm).ravel()[inside]
-        disp = np.bincount(sid, weights=diff2, minlength=count)
+        disp = footprint @ module_diff2
         dbar = np.bincount(sid, weights=depth, minlength=count) / np.maximum(members, 1)
         return disp, dbar, heights, Qa
 
@@ -241,10 +246,36 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     grid_best = values[best, np.arange(count)]
     t_final = np.where(objective(final_disp, final_dbar) <= grid_best, candidate, t_best)
     t_final = np.minimum(np.where(var_mask, t_final, 0.0), t_cap)
+    # Subregions interact a little (shared ambient occlusion): keep the refinement only if the
+    # whole objective did not get worse.
+    if objective(*evaluate(t_final)[:2]).sum() > objective(*evaluate(t_best)[:2]).sum():
+        t_final = t_best
     record(2, t_final)
     rates = np.zeros((n, n))
     rates[variable] = t_final[occ_ids]
     return RateResult(rates=rates, history=history, subregions=count)
+
+
+def _dilated_membership(ids: np.ndarray, count: int):
+    """(count, N*N) sparse 0/1 matrix: the modules of each subregion grown by one module."""
+    import scipy.sparse
+
+    n = ids.shape[0]
+    rows, cols = [], []
+    for offset_r in (-1, 0, 1):
+        for offset_c in (-1, 0, 1):
+            shifted = np.full((n + 2, n + 2), -1, dtype=np.int64)
+            shifted[1 + offset_r:1 + offset_r + n, 1 + offset_c:1 + offset_c + n] = ids
+            view = shifted[1:n + 1, 1:n + 1].ravel()
+            keep = view >= 0
+            rows.append(view[keep])
+            cols.append(np.flatnonzero(keep))
+    rows = np.concatenate(rows)
+    cols = np.concatenate(cols)
+    matrix = scipy.sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, n * n))
+    matrix = matrix.tocsr()
+    matrix.data[:] = 1.0          # duplicates (a module reached twice) count once
+    return matrix
 
 
 def _quiet_zone(total_modules: int, plan: CarvePlan) -> int:

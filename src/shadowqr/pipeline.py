@@ -138,7 +138,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
     depths: dict[str, np.ndarray] = {}
 
     def evaluate(trial: CarvePlan, label: str):
-        with timer.stage("carve" if label != "post" else "post"):
+        # Each stage's own timer (modules, carve, post) wraps its optimization; carving and
+        # shading a finished plan are timed as 'initial_carve' / 'shade'.
+        with timer.stage("initial_carve" if label == "initial" else f"{label}_eval"):
             result = carve.carve(field, patch, trial, tan_e)
         with timer.stage("shade"):
             lit = shader.images(field.heights_mm, result.sample_heights_mm, light_frame)

@@ -1,0 +1,75 @@
+"""Unobtrusive carving (paper §5): module suppression, carving rates, post-processing."""
+import numpy as np
+import pytest
+import trimesh
+
+import shadowqr
+from shadowqr import optimize, qr
+from shadowqr.carve import canonical, subregions
+
+
+@pytest.mark.parametrize("version,ecc", [(2, "L"), (4, "M"), (7, "Q")])
+@pytest.mark.parametrize("axis", [0, 1, 2, 3])
+def test_module_flips_stay_in_budget(version, ecc, axis):
+    grid = qr.encode("https://example.com/p/42", version=version, ecc=ecc)
+    plan = optimize.optimize_modules(grid, axis, ecc_budget=0.5)
+    q = grid.quiet_zone
+    changed = plan.dark[q:-q, q:-q] != grid.dark
+    # Only black data/EC modules become white; function patterns and the quiet zone never change.
+    assert not np.any(changed & grid.function)
+    assert np.all(grid.dark[changed])
+    assert not plan.dark[:q].any() and not plan.dark[-q:].any()
+    assert len(plan.flipped) == int(changed.sum())
+    # Codewords touched per block within floor(0.5 * capacity), counted independently.
+    touched = {}
+    for r, c in np.argwhere(changed):
+        touched.setdefault(int(grid.block_index[r, c]), set()).add(int(grid.codeword_index[r, c]))
+    for block, words in touched.items():
+        assert len(words) == plan.budget_used[block] <= np.floor(0.5 * grid.block_capacity[block])
+    # The flipped symbol still Reed-Solomon decodes, with the errors where they were spent.
+    ok, errors = qr.rs_check(grid, plan.dark[q:-q, q:-q])
+    assert ok and np.array_equal(errors, plan.budget_used)
+    # Runs along the light got shorter: the L^2 cost went down.
+    before = subregions(canonical(grid.padded_dark(), axis)).occluder_run_length
+    after = subregions(canonical(plan.dark, axis)).occluder_run_length
+    assert (after ** 2).sum() < (before ** 2).sum()
+
+
+def test_zero_budget_flips_nothing():
+    grid = qr.encode("hello", version=2, ecc="M")
+    plan = optimize.optimize_modules(grid, 0, ecc_budget=0.0)
+    assert plan.flipped == [] and np.array_equal(plan.dark, grid.padded_dark())
+
+
+@pytest.fixture(scope="module")
+def box_pair():
+    box = trimesh.creation.box((120, 120, 20))
+    args = (box, "https://example.com/p/42")
+    return (shadowqr.embed(*args, at=(0, 0, 10), version=4, method="initial", rotate_deg=0),
+            shadowqr.embed(*args, at=(0, 0, 10), version=4, rotate_deg=0))
+
+
+def test_optimized_is_shallower_and_less_visible(box_pair):
+    initial, optimized = box_pair
+    mi, mo = initial.report["metrics"], optimized.report["metrics"]
+    assert mo["decoded"] and mi["decoded"]
+    assert mo["mean_depth_mm"] <= 0.55 * mi["mean_depth_mm"]
+    assert mo["visual_disparity"] < mi["visual_disparity"]
+    assert mo["max_outward_mm"] > 0          # bi-directional
+    assert mo["flipped_modules"] > 0
+    stages = mo["stages"]
+    assert stages["carve"]["mean_depth_mm"] < stages["modules"]["mean_depth_mm"] \
+        <= stages["initial"]["mean_depth_mm"]
+    history = optimized.report["optimization"]["history"]
+    assert history[0]["objective"] == 1.0 and history[-1]["objective"] < 0.7
+    assert all(b["objective"] <= a["objective"] + 1e-9 for a, b in zip(history, history[1:]))
+
+
+def test_quiet_zone_stays_uncarved(box_pair):
+    _, optimized = box_pair
+    depth = optimized.images["depth"]
+    s = optimized.report["options"]["samples_per_module"]
+    q = optimized.report["qr"]["quiet_zone_modules"]
+    border = np.ones(depth.shape, bool)
+    border[q * s:-q * s, q * s:-q * s] = False
+    assert np.abs(depth[border]).max() == 0.0
