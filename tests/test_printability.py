@@ -285,17 +285,50 @@ def test_embed_on_open_mesh_passes_check_mesh():
     assert check_mesh(result.mesh, input_watertight=False)["ok"] is True
 
 
-@pytest.mark.xfail(strict=True, reason="bug: embed carves deeper than a thin shell's wall "
-                   "(3.4 mm into a 2 mm wall) and writes a self-intersecting mesh instead of "
-                   "refusing; wall_thickness_mm is not used by the pipeline yet")
-def test_embed_on_thin_wall_refuses_or_stays_clean(vase):
+def test_embed_on_thin_wall_refuses_clearly(vase):
+    """Where the wall cannot hold the carving, embed refuses naming the spot and the fix."""
     at = (35.0 * np.cos(0.01), 35.0 * np.sin(0.01), 20.0)
-    try:
-        result = embed(vase, "hi", at, version=1, module_size_mm=0.8)
-    except UserError:
-        return
-    check = check_mesh(result.mesh, input_watertight=True)
-    assert check["ok"] is True, check
+    with pytest.raises(UserError, match="into the wall.*--min-wall"):
+        embed(vase, "hi", at, version=1, module_size_mm=0.8, min_wall_mm=1.95)
+    # With the default reserve (0.8 mm) the same spot carves, and the result is a clean solid.
+    result = embed(vase, "hi", at, version=1, module_size_mm=0.8)
+    assert check_mesh(result.mesh, input_watertight=True)["ok"] is True
+    assert result.report["metrics"]["max_inward_mm"] <= 2.0 - 0.8 + 0.05
+
+
+@pytest.mark.parametrize("version,module", [(1, 0.8), (2, 1.0)])
+def test_thin_shell_keeps_min_wall_measured_on_output(version, module):
+    """A 2 mm shell (open-top cylinder, generated): the code is carved, the output is a valid
+    solid, and the wall left behind every carved point, measured on the OUTPUT mesh, is at least
+    --min-wall (0.8 mm)."""
+    shell = thin_vase(wall_mm=2.0, radius_mm=50.0, amplitude_mm=0.0, height_mm=100.0)
+    result = embed(shell, "hi", (50.0, 0.0, 50.0), version=version, module_size_mm=module)
+    assert result.report["metrics"]["decoded"]
+    assert check_mesh(result.mesh, input_watertight=True)["ok"] is True
+    frame = result.report["frame"]
+    origin, normal, u, v = (np.array(frame[k]) for k in ("origin", "normal", "u", "v"))
+    depth = result.images["depth"]
+    s = result.report["options"]["samples_per_module"]
+    half = 0.5 * result.report["qr"]["region_size_mm"]
+    xs = (np.arange(depth.shape[1]) + 0.5) * (2 * half / depth.shape[1]) - half
+    gx, gy = np.meshgrid(xs, xs)
+    carved = depth < -1e-6
+    assert carved.any()
+    # Points just above the carved surface, cast inward along -N through the output mesh: the
+    # first hit is the carved floor, the second the inner wall.
+    starts = origin + gx[carved][:, None] * u + gy[carved][:, None] * v + 5.0 * normal
+    locations, rays, _ = result.mesh.ray.intersects_location(
+        starts, np.repeat(-normal[None], len(starts), 0), multiple_hits=True)
+    along = (starts[rays] - locations) @ normal
+    walls = []
+    for ray in np.unique(rays):
+        hits = np.sort(along[rays == ray])
+        if len(hits) >= 2:
+            walls.append(hits[1] - hits[0])
+    walls = np.array(walls)
+    assert len(walls) > 0.9 * carved.sum()
+    assert walls.min() >= 0.8 - 0.02, walls.min()
+    del s
 
 
 # -- the CLI: deterministic, self-describing output -------------------------------------------

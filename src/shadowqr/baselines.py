@@ -197,6 +197,6 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
     rows, cols = np.nonzero(failing)
     info = {"iterations": iterations,
             "unsatisfied_modules": int(failing.sum()),
-            "max_depth_mm": float(depth.max()) if depth.size else 0.0,
+            "max_depth_mm": round(float(depth.max()), 9) if depth.size else 0.0,
             "unsatisfied": [[int(r), int(c)] for r, c in zip(rows, cols)]}
     return pit_carving(field, depth), info

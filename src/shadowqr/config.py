@@ -46,6 +46,8 @@ class Options:
     """Black modules stay in shadow for lights up to this much above the design elevation, and
     outward carving never shadows the next module's centre for lights this much below it."""
 
+    min_wall_mm: float = 0.8
+    """Material the inward carving must leave behind it (thin shells, hollow parts)."""
     method: str = "optimized"
     """'optimized' (paper §5) or 'initial' (the §4.1 carving only)."""
     alpha: float = 0.5
@@ -82,6 +84,8 @@ class Options:
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise OptionError(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
+        if not self.min_wall_mm >= 0:
+            raise OptionError(f"--min-wall must be zero or more mm, got {self.min_wall_mm}")
         if self.scale <= 0:
             raise OptionError(f"--scale must be positive, got {self.scale}")
         return self

@@ -116,6 +116,8 @@ class RateResult:
     history: list
     """[{iteration, objective, mean_depth_mm, visual_disparity}] one entry per evaluation round."""
     subregions: int
+    raised_quiet_zone_modules: int = 0
+    """Quiet-zone occluders raised because a thin wall left no room for inward carving."""
 
 
 def subregion_ids(dark: np.ndarray, light_axis: int, quiet_zone: int
@@ -141,7 +143,8 @@ def subregion_ids(dark: np.ndarray, light_axis: int, quiet_zone: int
 
 def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
                    alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
-                   tan_low: float | None = None) -> RateResult:
+                   tan_low: float | None = None, inward_limit: np.ndarray | None = None
+                   ) -> RateResult:
     """Carving rates minimising eq. 9 for every subregion at once.
 
     The objective of subregion i is ``alpha * disp_i(t) / sum(disp(0)) + beta * D_i(t)**2 /
@@ -153,11 +156,28 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     quiet = _quiet_zone(n, plan)
     ids, variable = subregion_ids(plan.dark, plan.light_axis, quiet)
     count = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
-    if count == 0 or not variable.any():
-        return RateResult(rates=np.zeros((n, n)), history=[], subregions=count)
     sample_ids = np.repeat(np.repeat(ids, s, axis=0), s, axis=1).ravel()
     inside = sample_ids >= 0
     sid = sample_ids[inside]
+    raised_quiet = 0
+    if inward_limit is not None and count:
+        # On a thin shell a run whose occluder is in the quiet zone may be too deep for the
+        # wall: then (only then) that quiet-zone module is raised too, as a level plateau,
+        # which stays white to a decoder.
+        base = carving_stage.carve_samples(field, carving_stage.SampledSurface(field),
+                                           replace(plan, rates=np.zeros((n, n))), tan_elevation)
+        excess = np.maximum(0.0, -(base - field.heights_mm) - np.maximum(inward_limit, 0.0))
+        worst = np.zeros(count)
+        np.maximum.at(worst, sid, excess.ravel()[inside])
+        dk = canonical(plan.dark, plan.light_axis)
+        occluders_c = (~dk) & (subregions(dk).occluder_run_length > 0)
+        occluders = uncanonical(occluders_c, plan.light_axis)
+        need = occluders & ~variable & (ids >= 0)
+        need[need] = worst[ids[need]] > 0
+        raised_quiet = int(need.sum())
+        variable = variable | need
+    if count == 0 or not variable.any():
+        return RateResult(rates=np.zeros((n, n)), history=[], subregions=count)
     # A raised occluder lengthens its shadow when the light is lower than designed: cap t so the
     # module after the run stays lit from its front edge down to the slope tan_low. With the
     # edge raised by t*L*m*tan and the ray at tan_low, that is t < tan_low / tan (less 0.05).
@@ -192,11 +212,20 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         module_diff2 = ((Qa - U) ** 2).reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
         depth = np.abs(heights - field.heights_mm).ravel()[inside]
         disp = footprint @ module_diff2
+        if inward_limit is not None:
+            # Thin shells: carving past the wall reserve is penalised so the search prefers the
+            # rate that moves the carving outward (pipeline checks the result afterwards).
+            excess = np.maximum(0.0, -(heights - field.heights_mm) - np.maximum(inward_limit, 0.0))
+            worst = np.zeros(count)
+            np.maximum.at(worst, sid, excess.ravel()[inside])
+            disp = disp + penalty[0] * worst / field.module_size_mm
         dbar = np.bincount(sid, weights=depth, minlength=count) / np.maximum(members, 1)
         return disp, dbar, heights, Qa
 
+    penalty = [0.0]
     disp0, dbar0, h0, qa0 = evaluate(np.zeros(count))
     norm_disp = max(float(disp0.sum()), 1e-12)
+    penalty[0] = 1e3 * norm_disp
     norm_depth = max(float((dbar0 ** 2).sum()), 1e-12)
 
     def objective(disp, dbar):
@@ -253,7 +282,8 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     record(2, t_final)
     rates = np.zeros((n, n))
     rates[variable] = t_final[occ_ids]
-    return RateResult(rates=rates, history=history, subregions=count)
+    return RateResult(rates=rates, history=history, subregions=count,
+                      raised_quiet_zone_modules=raised_quiet)
 
 
 def _dilated_membership(ids: np.ndarray, count: int):

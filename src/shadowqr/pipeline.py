@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from . import __version__, build, carve, check, light, optimize, place, qr, sample, shade
+from . import __version__, build, carve, check, light, optimize, place, qr, sample, shade, shell
 from .config import Options
 from .errors import OptionError, PlacementError, UnreadableError
 from .meshfile import load_mesh
@@ -125,6 +125,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
         elevation = _choose_elevation(min_elevation, options)
         direction = place.light_vector(frame.normal, azimuth, elevation)
         _check_visibility(model, frame, field, patch, direction, white_samples, options)
+        inward_limit = shell.inward_limit_mm(model, frame, field, options.min_wall_mm)
+        thinnest = float(np.min(inward_limit)) + options.min_wall_mm
     plan = CarvePlan(dark=dark, rates=np.zeros(dark.shape), light_axis=light_axis,
                      shadow_margin_mm=options.shadow_margin_mm)
     # The shadow lines are cut for a light a little steeper than designed, so black modules stay
@@ -166,9 +168,14 @@ def embed(mesh, text: str, at, options: Options | None = None,
         flipped_plan = replace(plan, dark=module_plan.dark)
         evaluate(flipped_plan, "modules")
         with timer.stage("carve"):
+            limit = inward_limit if np.isfinite(inward_limit).any() else None
             rates = optimize.optimize_rates(field, patch, flipped_plan, tan_e, shader,
-                                            options.alpha, options.beta, tan_low=tan_low)
+                                            options.alpha, options.beta, tan_low=tan_low,
+                                            inward_limit=limit)
         history = rates.history
+        if rates.raised_quiet_zone_modules:
+            notes.append(f"{rates.raised_quiet_zone_modules} quiet-zone modules were raised (level) "
+                         "because the wall behind the code is too thin for inward carving")
         rated = replace(flipped_plan, rates=rates.rates)
         carving_opt, images_opt = evaluate(rated, "carve")
         final_plan = rated
@@ -187,7 +194,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
             stages["post"] = stages["carve"]
             depths["post"] = depths["carve"]
         readable = readable_check(final_plan, images_opt)
-        if check.failure_reason(readable) is None:
+        if check.failure_reason(readable) is None and \
+                _wall_problem(carving_opt, field, inward_limit, frame, options) is None:
             plan, carving, images = final_plan, carving_opt, images_opt
         else:
             notes.append("the optimized carving would not decode "
@@ -196,6 +204,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
             readable = readable_check(plan, images)
     else:
         readable = readable_check(plan, images)
+    wall = _wall_problem(carving, field, inward_limit, frame, options)
+    if wall is not None and not options.force:
+        raise PlacementError(wall)
     with timer.stage("check"):
         ambient = check.readability(images.Qa, grid, options.samples_per_module)
     reason = check.failure_reason(readable)
@@ -220,6 +231,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
     metrics["compensated_modules"] = compensated
     metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
     metrics["stages"] = stages
+    metrics["thinnest_wall_behind_mm"] = round(thinnest, 4) if np.isfinite(thinnest) else None
+    metrics["min_wall_mm"] = options.min_wall_mm
     report["optimization"] = {
         "history": history,
         "flipped": [list(rc) for rc in module_plan.flipped] if module_plan else [],
@@ -234,6 +247,17 @@ def embed(mesh, text: str, at, options: Options | None = None,
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _wall_problem(carving, field, limit, frame, options) -> str | None:
+    """A message when the carving cuts into the wall reserve (samples or mesh lattice)."""
+    message = shell.check_inward(carving.displacement(field), limit, frame, field,
+                                 options.min_wall_mm)
+    if message is None:
+        message = shell.check_inward(carving.vertex_heights_mm - field.vertex_heights_mm,
+                                     shell.limit_on_lattice(limit, field), frame, field,
+                                     options.min_wall_mm)
+    return message
 
 
 def _depth_metrics(displacement: np.ndarray, images, contrast: float) -> dict:

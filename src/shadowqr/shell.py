@@ -25,6 +25,9 @@ MIN_OBLIQUITY = 0.5
 #: Carving deeper than the limit by at most this (mm) is not reported (rounding of a clip).
 TOLERANCE_MM = 1e-6
 
+#: The fixes, each of which makes the shadow-line carving shallower: its depth grows with the
+#: tangent of the light's elevation and with the black runs' length in mm.
+
 FIX = ("try a lower --light-elevation, a smaller --module-size, another --at, or a smaller "
        "--min-wall")
 

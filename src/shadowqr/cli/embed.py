@@ -52,6 +52,9 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                         help="scale the input first (for models not in mm)")
     parser.add_argument("--method", default=defaults.method, choices=["optimized", "initial"],
                         help="carving method (default %(default)s)")
+    parser.add_argument("--min-wall", type=float, default=defaults.min_wall_mm, metavar="MM",
+                        help="material the inward carving must leave behind it, for thin "
+                             "shells (default %(default)s mm)")
     parser.add_argument("--report", default=None, metavar="FILE",
                         help="report JSON (default: OUTPUT with .report.json)")
     parser.add_argument("--preview", default=None, metavar="DIR",
@@ -59,6 +62,10 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--force", action="store_true",
                         help="write the result even when it would not decode")
+    parser.add_argument("--verify", action="store_true",
+                        help="render the result with the independent physically based check "
+                             "(design light and +-2.5 degrees, ambient only) and add its verdict "
+                             "to the report; exit 1 when it fails")
 
 
 def parse_point(text: str) -> tuple[float, float, float]:
@@ -96,7 +103,8 @@ def options_from(args) -> Options:
     return Options(module_size_mm=args.module_size, ecc=args.ecc, version=args.qr_version,
                    mask=args.mask, light_elevation_deg=elevation,
                    light_azimuth_deg=args.light_azimuth, rotate_deg=rotate, scale=args.scale,
-                   method=args.method, force=args.force, seed=args.seed).validate()
+                   method=args.method, force=args.force, seed=args.seed,
+                   min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm)).validate()
 
 
 def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None) -> None:
@@ -142,8 +150,24 @@ def run(args) -> int:
     with stage_progress("embedding") as progress:
         result = embed(args.input, args.text, at, options, progress=progress)
     result.report["input"]["path"] = str(args.input)
+    passed = True
+    if getattr(args, "verify", False):
+        from .verify import verify_result
+        from ..meshfile import load_mesh
+        with stage_progress("verifying") as progress:
+            progress("rendering")
+            verdict = verify_result(result, seed=args.seed,
+                                    original_mesh=load_mesh(args.input, scale=args.scale))
+        result.report["verification"] = verdict
+        passed = bool(verdict["passed"])
+        if not passed:
+            result.report.setdefault("warnings", []).append(
+                f"independent verification failed: {verdict['reason']}")
     for warning in result.report.get("warnings", []):
         print(f"shadowqr: warning: {warning}", file=sys.stderr)
     write_outputs(result, output, report_path, preview_dir)
     print(f"wrote {output}: {summary(result.report)}", file=sys.stderr)
-    return 0
+    if "verification" in result.report:
+        print(f"verify: {'PASSED' if passed else 'FAILED'}: "
+              f"{result.report['verification']['reason']}", file=sys.stderr)
+    return 0 if passed else 1
