@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 from .errors import OptionError
 from .types import ShadeConfig
 
-METHODS = ("optimized", "initial")
+METHODS = ("optimized", "initial", "engrave", "pit")
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,10 @@ class Options:
     min_wall_mm: float = 0.8
     """Material the inward carving must leave behind it (thin shells, hollow parts)."""
     method: str = "optimized"
-    """'optimized' (paper §5) or 'initial' (the §4.1 carving only)."""
+    """'optimized' (paper §5), 'initial' (the §4.1 carving only), or a baseline: 'engrave'
+    (black modules sunk by depth_mm) or 'pit' (self-shadow pits, Peng et al. 2019)."""
+    depth_mm: float = 1.0
+    """Engraving depth of ``method='engrave'`` (every black module sunk this far)."""
     alpha: float = 0.5
     """Weight of visual disparity in eq. 5."""
     beta: float = 0.5
@@ -84,6 +87,8 @@ class Options:
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise OptionError(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
+        if not 0 < self.depth_mm <= 100:
+            raise OptionError(f"--depth must be between 0 and 100 mm, got {self.depth_mm}")
         if not self.min_wall_mm >= 0:
             raise OptionError(f"--min-wall must be zero or more mm, got {self.min_wall_mm}")
         if self.scale <= 0:

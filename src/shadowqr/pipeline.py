@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from . import __version__, build, carve, check, light, optimize, place, qr, sample, shade, shell
+from . import __version__, baselines, build, carve, check, light, optimize, place, qr, sample, shade, shell
 from .config import Options
 from .errors import OptionError, PlacementError, UnreadableError
 from .meshfile import load_mesh
@@ -158,6 +158,22 @@ def embed(mesh, text: str, at, options: Options | None = None,
                                      intended_dark=trial.dark[q:-q, q:-q])
 
     carving, images = evaluate(plan, "initial")
+    baseline_info = None
+    if options.method in ("engrave", "pit"):
+        # Baselines (benchmarks): replace the carving; checks, report and build are shared.
+        with timer.stage("carve"):
+            if options.method == "engrave":
+                carving = baselines.engrave(field, dark, options.depth_mm)
+                baseline_info = {"depth_mm": float(options.depth_mm)}
+            else:
+                carving, baseline_info = baselines.pit(field, dark, grid.padded_function(),
+                                                       shader)
+        with timer.stage("shade"):
+            images = shader.images(field.heights_mm, carving.sample_heights_mm, light_frame)
+        d = carving.displacement(field)
+        stages[options.method] = _depth_metrics(
+            d, images, check.contrast_and_threshold(images.Qad)[0])
+        depths[options.method] = d
     module_plan = None
     history: list = []
     notes: list[str] = []
@@ -202,6 +218,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
                          f"({check.failure_reason(readable)}); fell back to the initial carving")
             module_plan = None
             readable = readable_check(plan, images)
+    elif options.method == "pit":
+        # The self-shadow method is designed to read under ambient light: judge it there.
+        readable = check.readability(images.Qa, grid, options.samples_per_module)
     else:
         readable = readable_check(plan, images)
     wall = _wall_problem(carving, field, inward_limit, frame, options)
@@ -225,7 +244,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
                      model, carved, patch.filled_faces, rotate)
     report["warnings"] = warnings
     metrics = report["metrics"]
-    metrics["method"] = options.method if module_plan is not None or options.method == "initial" \
+    metrics["method"] = options.method if module_plan is not None or options.method != "optimized" \
         else "initial (fallback)"
     metrics["flipped_modules"] = len(module_plan.flipped) if module_plan is not None else 0
     metrics["compensated_modules"] = compensated
@@ -233,6 +252,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
     metrics["stages"] = stages
     metrics["thinnest_wall_behind_mm"] = round(thinnest, 4) if np.isfinite(thinnest) else None
     metrics["min_wall_mm"] = options.min_wall_mm
+    if baseline_info is not None:
+        report["baseline"] = _jsonable(baseline_info)
     report["optimization"] = {
         "history": history,
         "flipped": [list(rc) for rc in module_plan.flipped] if module_plan else [],
@@ -296,7 +317,7 @@ def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:
     if options.module_size_mm < 1.2:
         out.append(f"module size {options.module_size_mm} mm is below 1.2 mm, where printed codes "
                    "read reliably (paper, Figure 19)")
-    if ambient.decoded:
+    if ambient.decoded and options.method in ("optimized", "initial"):
         out.append(f"the code also reads under ambient light alone in the simulation (the light "
                    f"needs {elevation:.0f}° and the carving is deep): it will be visible; try a "
                    "flatter spot or a smaller code")

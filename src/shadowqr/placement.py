@@ -309,54 +309,65 @@ class _Search:
 
     def _coarse(self, index: int, point, face: int, spread: float) -> dict:
         model, options = self.model, self.options
-        normal = place.region_normal(model, point, face, radius_mm=self.half)
+        local = self._local(point)
+        normal = place.region_normal(local.mesh, point, local.index(face), radius_mm=self.half)
         if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
             raise PlacementError("the region faces away from --prefer-side")
         base, _ = place.make_frame(point, normal, 90.0, 0.0)
-        shared = sample.SurfacePatch(model, base, self.half * math.sqrt(2.0), face,
-                                     margin_mm=pipeline._margin(options), topology=self.topology)
+        shared = sample.SurfacePatch(local.mesh, base, self.half * math.sqrt(2.0),
+                                     local.index(face), margin_mm=pipeline._margin(options),
+                                     topology=local.topology)
+        surface = _GridSurface(shared, self.half * math.sqrt(2.0), self.m / 2.0)
         s = COARSE_SAMPLES
         xs = sample.sample_centres(self.total, self.m, s)
         gx, gy = np.meshgrid(xs, xs)
         white = pipeline._lit_targets(self.dark, s)
         spacing = self.m / s
 
-        def heights_in(frame):
-            pts = frame.origin + gx.ravel()[:, None] * frame.u + gy.ravel()[:, None] * frame.v
-            local = shared.frame.to_frame(pts)
-            return shared.heights_at(local[:, 0], local[:, 1]).reshape(gx.shape)
-
-        def theta(azimuth, rotate):
-            frame, axis = place.make_frame(point, normal, azimuth, rotate)
-            return light.minimal_elevation_deg(heights_in(frame), white, spacing, axis)
+        def thetas(azimuths, rotate):
+            frames = [place.make_frame(point, normal, a, rotate) for a in azimuths]
+            heights = _FramePatch(surface, None).many(frames, gx, gy)
+            return [light.minimal_elevation_deg(h, white, spacing, axis)
+                    for h, (_, axis) in zip(heights, frames)]
 
         if options.light_azimuth_deg is not None:
             azimuth = float(options.light_azimuth_deg) % 360.0
         else:
             step = pipeline.AZIMUTH_STEP_DEG
-            searched = [(float(a), theta(float(a), self.search_rotate))
-                        for a in np.arange(0.0, 360.0, step)]
+            ring = [float(a) for a in np.arange(0.0, 360.0, step)]
+            searched = list(zip(ring, thetas(ring, self.search_rotate)))
             best_a = min(searched, key=lambda item: item[1])[0]
-            for a in (best_a - 0.5 * step, best_a + 0.5 * step):
-                searched.append((a % 360.0, theta(a % 360.0, self.search_rotate)))
+            extra = [(best_a - 0.5 * step) % 360.0, (best_a + 0.5 * step) % 360.0]
+            searched += list(zip(extra, thetas(extra, self.search_rotate)))
             best = min(t for _, t in searched)
             near = [(abs(((a - 90.0) + 180.0) % 360.0 - 180.0), a) for a, t in searched
                     if t <= best + 0.25]
             azimuth = min(near)[1]
         frame, axis = place.make_frame(point, normal, azimuth, self.rotate)
-        heights = heights_in(frame)
+        adapter = _FramePatch(surface, frame)
+        heights = adapter.heights_at(gx.ravel(), gy.ravel()).reshape(gx.shape)
         min_elevation = light.minimal_elevation_deg(heights, white, spacing, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
         direction = place.light_vector(normal, azimuth, elevation)
-        adapter = _FramePatch(shared, frame)
         field = _field(self.m, s, self.total, xs, heights, shared.faces)
         mean_depth, max_depth = self._initial_depth(field, adapter, axis, elevation)
-        self._visible(frame, xs, heights, shared.faces, direction, white)
+        self._visible(frame, xs, heights, local.faces[shared.faces], direction, white)
         wall = self._wall(frame, adapter)
         item = self._finish(point, normal, frame, azimuth, min_elevation, elevation, mean_depth,
                             max_depth, wall, heights, spread)
         item["_index"] = index
         return item
+
+    def _local(self, point) -> "_LocalMesh":
+        """The faces that any patch of the coarse tier around ``point`` can use."""
+        if not hasattr(self, "_tree"):
+            from scipy.spatial import cKDTree
+            self._tree = cKDTree(self.topology.centers)
+            self._max_radius = float(self.topology.radii.max())
+        reach = self.half * math.sqrt(2.0) + pipeline._margin(self.options)
+        radius = reach * math.sqrt(2.0) * 1.5 + self._max_radius
+        faces = np.sort(np.asarray(self._tree.query_ball_point(point, r=radius), dtype=np.int64))
+        return _LocalMesh(self.model, self.topology, faces)
 
     # Tier 2 ------------------------------------------------------------------------------------
 
@@ -477,18 +488,80 @@ class _Search:
 
 
 class _FramePatch:
-    """Heights of a patch in another frame with the same origin and normal (a turned square)."""
+    """Heights of a surface in another frame with the same origin and normal (a turned
+    square): the height along N of a point does not depend on the in-plane axes."""
 
-    def __init__(self, patch, frame):
-        self.patch = patch
+    def __init__(self, surface, frame):
+        self.surface = surface
         self.frame = frame
 
     def heights_at(self, x_mm, y_mm):
         x = np.asarray(x_mm, dtype=np.float64).ravel()
         y = np.asarray(y_mm, dtype=np.float64).ravel()
         pts = self.frame.origin + x[:, None] * self.frame.u + y[:, None] * self.frame.v
-        local = self.patch.frame.to_frame(pts)
-        return self.patch.heights_at(local[:, 0], local[:, 1])
+        local = self.surface.frame.to_frame(pts)
+        return self.surface.heights_at(local[:, 0], local[:, 1])
+
+    def many(self, frames, gx, gy) -> list[np.ndarray]:
+        """Heights on the grid ``gx, gy`` of each of ``frames`` ((frame, axis) pairs), in one
+        query."""
+        x, y = gx.ravel(), gy.ravel()
+        pts = np.concatenate([f.origin + x[:, None] * f.u + y[:, None] * f.v for f, _ in frames])
+        local = self.surface.frame.to_frame(pts)
+        h = self.surface.heights_at(local[:, 0], local[:, 1])
+        return [part.reshape(gx.shape) for part in np.split(h, len(frames))]
+
+
+class _GridSurface:
+    """A patch's heights resampled once on a regular grid, then interpolated bilinearly (the
+    coarse tier asks for many turned grids of one patch)."""
+
+    def __init__(self, patch, half_mm: float, step_mm: float):
+        self.frame = patch.frame
+        n = int(math.ceil(2.0 * half_mm / step_mm)) + 1
+        self.coords = np.linspace(-half_mm, half_mm, n)
+        self.step = self.coords[1] - self.coords[0]
+        self.grid = patch.grid_heights(self.coords, self.coords)
+
+    def heights_at(self, x_mm, y_mm):
+        from scipy.ndimage import map_coordinates
+        x = (np.asarray(x_mm, dtype=np.float64).ravel() - self.coords[0]) / self.step
+        y = (np.asarray(y_mm, dtype=np.float64).ravel() - self.coords[0]) / self.step
+        return map_coordinates(self.grid, [y, x], order=1, mode="nearest")
+
+
+class _LocalMesh:
+    """The faces ``faces`` of a mesh, with what ``place.region_normal`` and
+    ``sample.SurfacePatch`` read from a mesh and its topology (vertex and edge ids stay
+    global). Both give the same answers as on the whole mesh as long as the faces they would
+    use are all here; only a patch with holes may differ (far pieces count as enclosed), which
+    makes the coarse tier refuse a spot the exact tier might accept."""
+
+    def __init__(self, model: trimesh.Trimesh, topology, faces: np.ndarray):
+        self.faces = faces
+        lookup = -np.ones(len(model.faces), dtype=np.int64)
+        lookup[faces] = np.arange(len(faces))
+        self._lookup = lookup
+        pairs = lookup[model.face_adjacency]
+        pairs = pairs[(pairs >= 0).all(axis=1)]
+        self.mesh = SimpleNamespace(
+            faces=model.faces[faces], vertices=model.vertices, face_adjacency=pairs,
+            triangles_center=topology.centers[faces], area_faces=model.area_faces[faces],
+            face_normals=topology.face_normals[faces], triangles=topology.triangles[faces],
+            edges_unique=model.edges_unique)
+        topo = object.__new__(sample.MeshTopology)
+        topo.mesh = self.mesh
+        topo.face_edges = topology.face_edges[faces]
+        topo.open_edge = topology.open_edge
+        topo.nonmanifold_edge = topology.nonmanifold_edge
+        topo.triangles = topology.triangles[faces]
+        topo.face_normals = topology.face_normals[faces]
+        topo.centers = topology.centers[faces]
+        topo.radii = topology.radii[faces]
+        self.topology = topo
+
+    def index(self, face: int) -> int:
+        return int(self._lookup[face])
 
 
 def _field(m, s, total, xs, heights, faces) -> Heightfield:

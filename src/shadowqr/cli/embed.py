@@ -50,8 +50,13 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                              "the least carving")
     parser.add_argument("--scale", type=float, default=1.0, metavar="F",
                         help="scale the input first (for models not in mm)")
-    parser.add_argument("--method", default=defaults.method, choices=["optimized", "initial"],
-                        help="carving method (default %(default)s)")
+    parser.add_argument("--method", default=defaults.method,
+                        choices=["optimized", "initial", "engrave", "pit"],
+                        help="carving method (default %(default)s); 'initial' is the paper's "
+                             "§4.1 carving, 'engrave' sinks every black module by --depth, "
+                             "'pit' is the self-shadow baseline of Peng et al. 2019")
+    parser.add_argument("--depth", type=float, default=defaults.depth_mm, metavar="MM",
+                        help="engraving depth of --method engrave (default %(default)s mm)")
     parser.add_argument("--min-wall", type=float, default=defaults.min_wall_mm, metavar="MM",
                         help="material the inward carving must leave behind it, for thin "
                              "shells (default %(default)s mm)")
@@ -104,7 +109,8 @@ def options_from(args) -> Options:
                    mask=args.mask, light_elevation_deg=elevation,
                    light_azimuth_deg=args.light_azimuth, rotate_deg=rotate, scale=args.scale,
                    method=args.method, force=args.force, seed=args.seed,
-                   min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm)).validate()
+                   min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm),
+                   depth_mm=getattr(args, "depth", Options().depth_mm)).validate()
 
 
 def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None) -> None:
