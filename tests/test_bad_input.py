@@ -99,11 +99,8 @@ CASES = [
     ("module-size-0", lambda t: _box_args(t, "--module-size", "0"), "--module-size"),
     ("module-size-negative", lambda t: _box_args(t, "--module-size", "-1.5"), "--module-size"),
     ("module-size-nan", lambda t: _box_args(t, "--module-size", "nan"), "--module-size"),
-    pytest.param("module-size-below-min-feature",
-                 lambda t: _box_args(t, "--module-size", "0.3", "--min-feature", "0.5"),
-                 "--min-feature",
-                 marks=pytest.mark.xfail(strict=True, raises=AssertionError,
-                                         reason="there is no --min-feature option yet")),
+    ("module-size-below-min-feature",
+     lambda t: _box_args(t, "--module-size", "0.3", "--min-feature", "0.5"), "--min-feature"),
     ("light-elevation-0", lambda t: _box_args(t, "--light-elevation", "0"), "--light-elevation"),
     ("light-elevation-90", lambda t: _box_args(t, "--light-elevation", "90"),
      "--light-elevation"),
@@ -113,12 +110,7 @@ CASES = [
      "--light-elevation"),
     ("light-elevation-text", lambda t: _box_args(t, "--light-elevation", "high"),
      "--light-elevation"),
-    pytest.param("light-azimuth-nan", lambda t: _box_args(t, "--light-azimuth", "nan"),
-                 "--light-azimuth",
-                 marks=pytest.mark.xfail(strict=True, raises=AssertionError,
-                                         reason="bug: NaN azimuth is reported as 'degenerate "
-                                                "direction (zero-length normal); choose another "
-                                                "spot'")),
+    ("light-azimuth-nan", lambda t: _box_args(t, "--light-azimuth", "nan"), "--light-azimuth"),
     ("scale-0", lambda t: _box_args(t, "--scale", "0"), "--scale"),
     ("scale-inf", lambda t: _box_args(t, "--scale", "inf"), "--scale"),
     ("mask-out-of-range", lambda t: _box_args(t, "--mask", "9"), "mask"),
@@ -202,10 +194,8 @@ def test_existing_output_is_left_intact(existing_error, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.stl", "o.report.json", "o.stl"]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: for a point off the surface with no face nearby, "
-                   "the message gives the nearest *vertex* and its distance (56.60 mm, "
-                   "-40,-40,10) instead of the nearest surface point (2.00 mm, 0,0,10)")
 def test_off_surface_message_names_the_nearest_point(tmp_path, capsys):
+    (tmp_path / "out").mkdir(exist_ok=True)
     assert main(["embed", *_box_args(tmp_path, at="0,0,12")]) == 2
     err = capsys.readouterr().err
     assert "2.00 mm from the surface" in err and "0.00,0.00,10.00" in err, err

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 from .errors import OptionError
 from .types import ShadeConfig
 
@@ -46,6 +48,8 @@ class Options:
     """Black modules stay in shadow for lights up to this much above the design elevation, and
     outward carving never shadows the next module's centre for lights this much below it."""
 
+    min_feature_mm: float = 0.3
+    """Smallest step, wall or ridge the printer makes (0.3 resin; about 0.8 for FDM)."""
     min_wall_mm: float = 0.8
     """Material the inward carving must leave behind it (thin shells, hollow parts)."""
     method: str = "optimized"
@@ -87,6 +91,15 @@ class Options:
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise OptionError(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
+        if not self.min_feature_mm >= 0:
+            raise OptionError(f"--min-feature must be zero or more mm, got {self.min_feature_mm}")
+        if self.module_size_mm - self.wall_mm < self.min_feature_mm:
+            raise OptionError(f"--module-size {self.module_size_mm} mm is below --min-feature "
+                              f"{self.min_feature_mm} mm: the printer cannot make such modules; "
+                              "use a larger --module-size (>= 1.2 mm reads reliably)")
+        if self.light_azimuth_deg is not None and not np.isfinite(self.light_azimuth_deg):
+            raise OptionError(f"--light-azimuth must be a finite angle in degrees, got "
+                              f"{self.light_azimuth_deg}")
         if not 0 < self.depth_mm <= 100:
             raise OptionError(f"--depth must be between 0 and 100 mm, got {self.depth_mm}")
         if not self.min_wall_mm >= 0:

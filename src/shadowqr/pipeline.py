@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from . import __version__, baselines, build, carve, check, light, optimize, place, qr, sample, shade, shell
+from . import __version__, baselines, build, carve, printability, check, light, optimize, place, qr, sample, shade, shell
 from .config import Options
 from .errors import OptionError, PlacementError, UnreadableError
 from .meshfile import load_mesh
@@ -250,6 +250,15 @@ def embed(mesh, text: str, at, options: Options | None = None,
     metrics["compensated_modules"] = compensated
     metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
     metrics["stages"] = stages
+    feature = printability.min_feature_mm(carving.vertex_heights_mm, field.vertex_x_mm,
+                                          field.vertex_y_mm, field.vertex_heights_mm)
+    metrics["min_feature_mm"] = None if feature["min_feature_mm"] is None else \
+        round(float(feature["min_feature_mm"]), 4)
+    metrics["max_overhang_deg"] = round(float(feature["max_overhang_deg"]), 3)
+    if feature["min_feature_mm"] is not None and \
+            feature["min_feature_mm"] < options.min_feature_mm - 1e-9:
+        warnings.append(f"the smallest carved feature is {feature['min_feature_mm']:.2f} mm, "
+                        f"below --min-feature {options.min_feature_mm} mm")
     metrics["thinnest_wall_behind_mm"] = round(thinnest, 4) if np.isfinite(thinnest) else None
     metrics["min_wall_mm"] = options.min_wall_mm
     if baseline_info is not None:

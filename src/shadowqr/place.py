@@ -90,7 +90,9 @@ def snap_to_surface(mesh: trimesh.Trimesh, at, max_distance_mm: float) -> tuple[
     upper = triangles.max(axis=1) + max_distance_mm
     near = np.flatnonzero(np.all((point >= lower) & (point <= upper), axis=1))
     if len(near) == 0:
-        nearest = mesh.vertices[np.argmin(np.linalg.norm(mesh.vertices - point, axis=1))]
+        # Far from every face: the exact nearest point, over all faces, for the message.
+        closest = trimesh.triangles.closest_point(triangles, np.repeat(point[None], len(triangles), 0))
+        nearest = closest[np.argmin(np.linalg.norm(closest - point, axis=1))]
         raise PlacementError(_off_surface_message(point, nearest, max_distance_mm))
     closest = trimesh.triangles.closest_point(triangles[near], np.repeat(point[None], len(near), 0))
     distance = np.linalg.norm(closest - point, axis=1)

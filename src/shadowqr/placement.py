@@ -213,6 +213,11 @@ class _Search:
             else float(options.rotate_deg)
         self.search_rotate = options.rotate_deg or 0.0
         self.lift = 1e-3 * max(1.0, float(np.abs(model.bounds).max()))
+        # Plain copies: trimesh re-hashes its arrays on every cached-property access.
+        self.arrays = SimpleNamespace(
+            faces=np.array(model.faces), vertices=np.array(model.vertices),
+            face_adjacency=np.array(model.face_adjacency), area_faces=np.array(model.area_faces),
+            edges_unique=np.array(model.edges_unique))
 
     # Tier 0 ------------------------------------------------------------------------------------
 
@@ -285,7 +290,7 @@ class _Search:
 
         centres = self.topology.centers
         tree = cKDTree(centres)
-        areas = self.model.area_faces
+        areas = self.arrays.area_faces
         normals = self.topology.face_normals
         lists = tree.query_ball_point(points, r=self.half)
         counts = np.array([len(x) for x in lists])
@@ -367,7 +372,7 @@ class _Search:
         reach = self.half * math.sqrt(2.0) + pipeline._margin(self.options)
         radius = reach * math.sqrt(2.0) * 1.5 + self._max_radius
         faces = np.sort(np.asarray(self._tree.query_ball_point(point, r=radius), dtype=np.int64))
-        return _LocalMesh(self.model, self.topology, faces)
+        return _LocalMesh(self.arrays, self.topology, faces)
 
     # Tier 2 ------------------------------------------------------------------------------------
 
@@ -537,7 +542,7 @@ class _LocalMesh:
     use are all here; only a patch with holes may differ (far pieces count as enclosed), which
     makes the coarse tier refuse a spot the exact tier might accept."""
 
-    def __init__(self, model: trimesh.Trimesh, topology, faces: np.ndarray):
+    def __init__(self, model, topology, faces: np.ndarray):
         self.faces = faces
         lookup = -np.ones(len(model.faces), dtype=np.int64)
         lookup[faces] = np.arange(len(faces))

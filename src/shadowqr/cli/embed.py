@@ -57,6 +57,9 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                              "'pit' is the self-shadow baseline of Peng et al. 2019")
     parser.add_argument("--depth", type=float, default=defaults.depth_mm, metavar="MM",
                         help="engraving depth of --method engrave (default %(default)s mm)")
+    parser.add_argument("--min-feature", type=float, default=defaults.min_feature_mm,
+                        metavar="MM", help="smallest printable step, wall or ridge (default "
+                        "%(default)s mm, a resin printer; FDM is about 0.8)")
     parser.add_argument("--min-wall", type=float, default=defaults.min_wall_mm, metavar="MM",
                         help="material the inward carving must leave behind it, for thin "
                              "shells (default %(default)s mm)")
@@ -110,7 +113,9 @@ def options_from(args) -> Options:
                    light_azimuth_deg=args.light_azimuth, rotate_deg=rotate, scale=args.scale,
                    method=args.method, force=args.force, seed=args.seed,
                    min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm),
-                   depth_mm=getattr(args, "depth", Options().depth_mm)).validate()
+                   depth_mm=getattr(args, "depth", Options().depth_mm),
+                   min_feature_mm=getattr(args, "min_feature", Options().min_feature_mm)
+                   ).validate()
 
 
 def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None) -> None:
