@@ -1,7 +1,6 @@
 """Mesh build: carved lattice stitched watertight into the untouched rest of the mesh."""
 import numpy as np
 import pytest
-import trimesh
 
 from shadowqr import build, carve, place, qr, sample
 from shadowqr.types import CarvePlan

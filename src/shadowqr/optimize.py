@@ -332,7 +332,6 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
     """
     s = field.samples_per_module
     n = field.total_modules
-    k = plan.light_axis
     cfg = shade_config
     lz = float(light_frame[2])
     theta = np.arcsin(lz)

@@ -60,8 +60,17 @@ SIDE_WEIGHT = 2.0
 MIN_WALL_MM = 0.8
 #: ``prefer_side``: region normals farther than this from it are refused.
 SIDE_LIMIT_DEG = 60.0
+#: Coarse tier from the pipeline's own region normal and SurfacePatch (True, slower) or from
+#: the cheap top-surface raster (False).
+COARSE_PATCH = False
 #: Samples a module side in the coarse tier.
 COARSE_SAMPLES = 1
+#: Resampling step of the coarse tier's height grid, in modules: 1 / GRID_STEPS.
+GRID_STEPS = 2.0
+#: Local search around the best spot (see ``_Search._refine``).
+REFINE_PROBES = 6
+REFINE_STEP = 0.15
+REFINE_EXACT = 2
 #: Spots closer than this fraction of the region's side to a better one are dropped.
 SPACING = 0.5
 
@@ -114,7 +123,7 @@ def parse_box(box) -> tuple[np.ndarray, np.ndarray]:
 def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
                version: int | None = None, prefer_side=None, avoid=None, count: int = 5,
                seed: int = 0, candidates: int = 300, scale: float = 1.0,
-               options: Options | None = None) -> list[dict]:
+               options: Options | None = None, refine: bool = True) -> list[dict]:
     """The ``count`` best spots for a code holding ``text``, best first.
 
     Parameters
@@ -139,6 +148,8 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
         Seed of the candidate sampling; the result is deterministic for a seed.
     candidates : int
         Surface points considered.
+    refine : bool
+        Search a little around the best spot (about a second more).
 
     Returns
     -------
@@ -170,7 +181,7 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
     model = load_mesh(mesh, scale=options.scale)
     search = _Search(model, grid, options, parse_side(prefer_side),
                      [parse_box(b) for b in (avoid or [])])
-    return search.run(int(count), int(seed), int(candidates))
+    return search.run(int(count), int(seed), int(candidates), refine=refine)
 
 
 def resolve_auto_at(mesh, text: str, options: Options | None = None, *, prefer_side=None,
@@ -221,7 +232,8 @@ class _Search:
 
     # Tier 0 ------------------------------------------------------------------------------------
 
-    def run(self, count: int, seed: int, n_candidates: int) -> list[dict]:
+    def run(self, count: int, seed: int, n_candidates: int, refine: bool = True
+            ) -> list[dict]:
         points, faces = trimesh.sample.sample_surface_even(self.model, n_candidates, seed=seed)
         if len(points) == 0:
             raise PlacementError("the model has no surface to place a code on")
@@ -229,8 +241,7 @@ class _Search:
         keep = ~folded & (np.linalg.norm(normals, axis=1) > 0)
         if self.side is not None:
             keep &= normals @ self.side >= math.cos(math.radians(SIDE_LIMIT_DEG))
-        for lower, upper in self.boxes:
-            keep &= _box_distance(points, lower, upper) > self.half * math.sqrt(2.0)
+        keep &= self._clear_of_boxes(points)
         order = np.flatnonzero(keep)
         if len(order) == 0:
             raise PlacementError(self._nothing_left("no surface point"))
@@ -241,7 +252,8 @@ class _Search:
         first_error = None
         for i in order:
             try:
-                coarse.append(self._coarse(int(i), points[i], int(faces[i]), float(spread[i])))
+                coarse.append(self._coarse(int(i), points[i], int(faces[i]), float(spread[i]),
+                                            normals[i]))
             except PlacementError as exc:
                 first_error = first_error or exc
         if not coarse:
@@ -260,6 +272,9 @@ class _Search:
         if not spots:
             raise PlacementError(self._nothing_left("no candidate", first_error))
         spots.sort(key=lambda s: (s["score"], s["_index"]))
+        if refine:
+            spots[0] = self._refine(spots[0], len(points))
+            spots.sort(key=lambda s: (s["score"], s["_index"]))
         spots = _spread_apart(spots, SPACING * 2.0 * self.half)[:count]
         out = []
         for rank, spot in enumerate(spots, 1):
@@ -267,6 +282,50 @@ class _Search:
             spot["rank"] = rank
             out.append(spot)
         return out
+
+    def _clear_of_boxes(self, points: np.ndarray) -> np.ndarray:
+        """(k,) bool: the region's circumscribed ball around each point misses every box."""
+        keep = np.ones(len(points), dtype=bool)
+        for lower, upper in self.boxes:
+            keep &= _box_distance(points, lower, upper) > self.half * math.sqrt(2.0)
+        return keep
+
+    def _refine(self, best: dict, first_index: int) -> dict:
+        """One round of local search around the best spot: ``REFINE_PROBES`` points on a ring
+        ``REFINE_STEP`` region sides away are ranked by the coarse tier, the best
+        ``REFINE_EXACT`` of them checked exactly; the best of all wins. (The minimal elevation
+        changes a lot over a few millimetres on a scanned surface, so the even candidate
+        spacing alone leaves a degree or two on the table.)"""
+        centre = np.asarray(best["at"])
+        normal = np.asarray(best["normal"])
+        u, v = place.reference_axes(normal)
+        radius = REFINE_STEP * 2.0 * self.half
+        probes = []
+        for k in range(REFINE_PROBES):
+            a = 2.0 * math.pi * k / REFINE_PROBES
+            target = centre + radius * (math.cos(a) * u + math.sin(a) * v)
+            try:
+                point, face = place.snap_to_surface(self.model, target,
+                                                    max_distance_mm=radius)
+            except PlacementError:
+                continue
+            if not self._clear_of_boxes(point[None])[0]:
+                continue
+            try:
+                probes.append(self._coarse(first_index + k, point, face, best["normal_spread"],
+                                           normal))
+            except PlacementError:
+                continue
+        probes.sort(key=lambda s: (s["score"], s["_index"]))
+        winner = best
+        for item in probes[:REFINE_EXACT]:
+            try:
+                spot = self._exact(item)
+            except PlacementError:
+                continue
+            if spot["score"] < winner["score"]:
+                winner = spot
+        return winner
 
     def _nothing_left(self, what: str, error: Exception | None = None) -> str:
         size = 2 * self.half
@@ -288,8 +347,7 @@ class _Search:
         """Mean normal, normal spread and fold flag of the faces within ``half`` of each point."""
         from scipy.spatial import cKDTree
 
-        centres = self.topology.centers
-        tree = cKDTree(centres)
+        tree = self._tree_of_centres()
         areas = self.arrays.area_faces
         normals = self.topology.face_normals
         lists = tree.query_ball_point(points, r=self.half)
@@ -312,17 +370,14 @@ class _Search:
 
     # Tier 1 ------------------------------------------------------------------------------------
 
-    def _coarse(self, index: int, point, face: int, spread: float) -> dict:
-        model, options = self.model, self.options
-        local = self._local(point)
-        normal = place.region_normal(local.mesh, point, local.index(face), radius_mm=self.half)
+    def _coarse(self, index: int, point, face: int, spread: float, normal0) -> dict:
+        options = self.options
+        if COARSE_PATCH:
+            normal, surface, mine = self._patch_surface(point, face)
+        else:
+            normal, surface, mine = self._light_surface(point, normal0)
         if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
             raise PlacementError("the region faces away from --prefer-side")
-        base, _ = place.make_frame(point, normal, 90.0, 0.0)
-        shared = sample.SurfacePatch(local.mesh, base, self.half * math.sqrt(2.0),
-                                     local.index(face), margin_mm=pipeline._margin(options),
-                                     topology=local.topology)
-        surface = _GridSurface(shared, self.half * math.sqrt(2.0), self.m / 2.0)
         s = COARSE_SAMPLES
         xs = sample.sample_centres(self.total, self.m, s)
         gx, gy = np.meshgrid(xs, xs)
@@ -354,24 +409,77 @@ class _Search:
         min_elevation = light.minimal_elevation_deg(heights, white, spacing, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
         direction = place.light_vector(normal, azimuth, elevation)
-        field = _field(self.m, s, self.total, xs, heights, shared.faces)
+        field = _field(self.m, s, self.total, xs, heights, mine)
         mean_depth, max_depth = self._initial_depth(field, adapter, axis, elevation)
-        self._visible(frame, xs, heights, local.faces[shared.faces], direction, white)
+        self._visible(frame, xs, heights, mine, direction, white)
         wall = self._wall(frame, adapter)
         item = self._finish(point, normal, frame, azimuth, min_elevation, elevation, mean_depth,
                             max_depth, wall, heights, spread)
         item["_index"] = index
         return item
 
-    def _local(self, point) -> "_LocalMesh":
-        """The faces that any patch of the coarse tier around ``point`` can use."""
+    def _patch_surface(self, point, face: int):
+        """Region normal and heights from the pipeline's own code on the faces near the
+        point: ``place.region_normal`` and a ``sample.SurfacePatch`` under the region's
+        circumscribed square."""
+        local = self._local(point)
+        normal = place.region_normal(local.mesh, point, local.index(face), radius_mm=self.half)
+        base, _ = place.make_frame(point, normal, 90.0, 0.0)
+        shared = sample.SurfacePatch(local.mesh, base, self.half * math.sqrt(2.0),
+                                     local.index(face), margin_mm=pipeline._margin(self.options),
+                                     topology=local.topology)
+        surface = _GridSurface(shared, self.half * math.sqrt(2.0), self.m / GRID_STEPS)
+        return normal, surface, local.faces[shared.faces]
+
+    def _light_surface(self, point, normal):
+        """Region normal and heights, cheaply: the area-weighted normal of the faces facing it
+        within the region's cylinder (twice), then the top surface of the faces facing it over
+        the circumscribed square, rasterised on a grid (no connectivity or topology checks:
+        the exact tier does those)."""
+        tree = self._tree_of_centres()
+        topo = self.topology
+        reach = self.half * math.sqrt(2.0) + pipeline._margin(self.options)
+        # Every turned region lies in the disc of radius half * sqrt(2) around the point.
+        disc = self.half * math.sqrt(2.0) + self.m
+        faces = np.asarray(tree.query_ball_point(point, r=1.3 * disc + self._max_radius),
+                           dtype=np.int64)
+        centres = topo.centers[faces]
+        fn = topo.face_normals[faces]
+        areas = self.arrays.area_faces[faces]
+        normal = np.asarray(normal, dtype=np.float64)
+        for _ in range(2):
+            offset = centres - point
+            along = offset @ normal
+            lateral = np.linalg.norm(offset - along[:, None] * normal, axis=1)
+            pick = (lateral <= self.half) & (np.abs(along) <= self.half) & \
+                (fn @ normal > place.FACING_FOR_NORMAL)
+            weighted = (fn[pick] * areas[pick, None]).sum(axis=0)
+            if np.linalg.norm(weighted) < 1e-12:
+                raise PlacementError("no common facing direction")
+            normal = weighted / np.linalg.norm(weighted)
+        base, _ = place.make_frame(point, normal, 90.0, 0.0)
+        tri = base.to_frame(topo.triangles[faces].reshape(-1, 3)).reshape(-1, 3, 3)
+        lo = tri[:, :, :2].min(axis=1)
+        hi = tri[:, :, :2].max(axis=1)
+        front = np.all((hi > -disc) & (lo < disc), axis=1) & (fn @ normal > 1e-9)
+        if not front.any():
+            raise PlacementError("no surface under the region")
+        surface = _GridSurface.from_triangles(base, tri[front], disc, self.m / GRID_STEPS)
+        return normal, surface, faces[front]
+
+    def _tree_of_centres(self):
         if not hasattr(self, "_tree"):
             from scipy.spatial import cKDTree
             self._tree = cKDTree(self.topology.centers)
             self._max_radius = float(self.topology.radii.max())
+        return self._tree
+
+    def _local(self, point) -> "_LocalMesh":
+        """The faces that any patch of the coarse tier around ``point`` can use."""
+        tree = self._tree_of_centres()
         reach = self.half * math.sqrt(2.0) + pipeline._margin(self.options)
         radius = reach * math.sqrt(2.0) * 1.5 + self._max_radius
-        faces = np.sort(np.asarray(self._tree.query_ball_point(point, r=radius), dtype=np.int64))
+        faces = np.sort(np.asarray(tree.query_ball_point(point, r=radius), dtype=np.int64))
         return _LocalMesh(self.arrays, self.topology, faces)
 
     # Tier 2 ------------------------------------------------------------------------------------
@@ -521,12 +629,31 @@ class _GridSurface:
     """A patch's heights resampled once on a regular grid, then interpolated bilinearly (the
     coarse tier asks for many turned grids of one patch)."""
 
-    def __init__(self, patch, half_mm: float, step_mm: float):
+    def __init__(self, patch, half_mm: float, step_mm: float, grid=None):
         self.frame = patch.frame
-        n = int(math.ceil(2.0 * half_mm / step_mm)) + 1
-        self.coords = np.linspace(-half_mm, half_mm, n)
+        self.coords = self.coordinates(half_mm, step_mm)
         self.step = self.coords[1] - self.coords[0]
-        self.grid = patch.grid_heights(self.coords, self.coords)
+        self.grid = patch.grid_heights(self.coords, self.coords) if grid is None else grid
+
+    @staticmethod
+    def coordinates(half_mm: float, step_mm: float) -> np.ndarray:
+        n = int(math.ceil(2.0 * half_mm / step_mm)) + 1
+        return np.linspace(-half_mm, half_mm, n)
+
+    @classmethod
+    def from_triangles(cls, frame, triangles, half_mm: float, step_mm: float):
+        """The top surface of ``triangles`` (frame coordinates); PlacementError where the
+        square has no surface."""
+        coords = cls.coordinates(half_mm, step_mm)
+        gx, gy = np.meshgrid(coords, coords)
+        h = sample._rasterize(triangles, gx.ravel(), gy.ravel(), allow_overlap=True,
+                              allow_missing=True).reshape(gx.shape)
+        missing = np.isnan(h)
+        if np.any(missing & (np.hypot(gx, gy) <= half_mm)):
+            raise PlacementError("the surface has a gap under the region")
+        # Outside the disc nothing is asked for; fill for the interpolation's sake.
+        h[missing] = np.nanmin(h) if np.isfinite(h).any() else 0.0
+        return cls(SimpleNamespace(frame=frame), half_mm, step_mm, grid=h)
 
     def heights_at(self, x_mm, y_mm):
         from scipy.ndimage import map_coordinates
