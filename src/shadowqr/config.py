@@ -40,7 +40,7 @@ class Options:
     """Horizontal width of the near-vertical walls between modules."""
     shadow_margin_mm: float = 0.01
     """Delta of §4.1: black samples sit this far below the shadow line."""
-    elevation_margin_deg: float = 5.0
+    elevation_margin_deg: float = 7.0
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
     """... but never below this, so white modules are bright enough to read."""
