@@ -45,7 +45,8 @@ import trimesh
 
 from benchmarks.bench_optimize import (BUNNY, BUNNY_V4_AT, MODELS, RESULTS, TEXT, f3,
                                        short_error, table)
-from shadowqr.errors import UserError
+from shadowqr.cli.verify import DEFAULT_SPP
+from shadowqr.errors import ShadowQRError
 from shadowqr.meshfile import load_mesh
 from shadowqr.pipeline import embed
 
@@ -65,6 +66,10 @@ METHOD_NAMES = [m for m, _ in METHODS]
 #: Methods given to the independent verifier (version 4 of every model, auto elevation).
 VERIFIED = ("optimized", "initial", "pit")
 VERIFY_VERSION = 4
+#: Samples per pixel of the verifier: half its CLI default (64), which keeps the suite within
+#: its time budget (the bunny alone takes about a minute at 64 spp); ``--verify-spp 64`` gives
+#: the CLI's setting.
+VERIFY_SPP = 32
 #: Runs whose images go into suite_ambient_lit.png: (model, version).
 FIGURE_CASES = (("bunny", 3), ("box", 4))
 #: Messages of errors raised while placing the region, before any carving: the same for every
@@ -144,6 +149,13 @@ class Suite:
                            error=f"identical to the auto run (auto used {elevation:g}°)")
                 self.records.append(rec)
                 continue
+            if elevation is not None and method == "pit" and (name, version, method) in auto_used:
+                # The pits are grown, judged and measured under ambient light only: every number
+                # of the row is independent of the directional light.
+                rec.update(ok=False, shared_with_auto=True,
+                           error="identical to the auto run (pit ignores the light)")
+                self.records.append(rec)
+                continue
             if placement_error is not None:
                 rec.update(ok=False, error=placement_error, not_run=True)
                 self.records.append(rec)
@@ -153,7 +165,7 @@ class Suite:
             t = time.perf_counter()
             try:
                 result = embed(self.mesh(name), TEXT, at, **options)
-            except UserError as exc:
+            except ShadowQRError as exc:  # UserError, or a failed validity check of the output
                 rec.update(ok=False, error=f"{type(exc).__name__}: {exc}",
                            wall_s=time.perf_counter() - t)
                 if not str(exc).startswith(METHOD_DEPENDENT):
@@ -200,7 +212,7 @@ def _summarize(result) -> dict:
     for k in ("mean_depth_mm", "max_inward_mm", "max_outward_mm", "visual_disparity",
               "symbol_contrast", "decoded", "ambient_decoded", "ambient_symbol_contrast",
               "flipped_modules", "compensated_modules", "thinnest_wall_behind_mm",
-              "min_wall_mm"):
+              "min_wall_mm", "module_errors", "rs_decoded"):
         rec[k] = m.get(k)
     rec["max_depth_mm"] = max(m["max_inward_mm"], m["max_outward_mm"])
     baseline = rep.get("baseline") or {}
@@ -221,7 +233,7 @@ def _verify(result) -> dict:
     from shadowqr.cli.verify import verify_result
 
     t = time.perf_counter()
-    verdict = verify_result(result, seed=0)
+    verdict = verify_result(result, seed=0, spp=VERIFY_SPP)
     wall = time.perf_counter() - t
     payload = verdict["payload"]
     conds = {float(c["elevation_offset_deg"]): bool(c["ok"]) for c in verdict["conditions"]
@@ -273,7 +285,7 @@ def _child(spec: dict) -> None:
     try:
         result = embed(mesh, TEXT, at, version=spec["version"],
                        module_size_mm=spec["module_size_mm"])
-    except UserError as exc:
+    except ShadowQRError as exc:
         error = f"{type(exc).__name__}: {exc}"
     else:
         rep = result.report
@@ -553,14 +565,14 @@ def figure_ambient_lit(suite: Suite) -> None:
             m = entry["metrics"]
             light = "ambient light only" if key == "Qa" else \
                 f"ambient + directional light {m['elevation_used']:.1f}°"
-            ok = m["ambient_decoded"] if key == "Qa" else \
-                (m["decoded"] if method != "pit" else None)
+            ok = m["ambient_decoded"] if key == "Qa" else m["decoded"]
             if key == "Qad" and method == "pit":
-                verdict = "(pit is judged under ambient)"
+                verdict = "pit is judged on Qa"
             else:
-                verdict = "decodes" if ok else "does not decode"
+                verdict = ("ambient check: " if key == "Qa" else "lit check: ") + \
+                    ("decodes" if ok else "does not decode")
             ax.set_title(f"{name} v{version} — {method}\n{key}: {light}\n"
-                         f"own check: {verdict}; D̄ = {m['mean_depth_mm']:.2f} mm", fontsize=10)
+                         f"{verdict}; D̄ = {m['mean_depth_mm']:.2f} mm", fontsize=10)
             ax.set_xlabel("u [mm]")
             ax.set_ylabel("v [mm]")
     if im is not None:
@@ -589,8 +601,10 @@ def figure_depth_bars(suite: Suite) -> None:
                 r = _find(suite, name, version, None, method)
                 xpos = x[j] - 0.4 + width * (i + 0.5)
                 if r is None or not r["ok"]:
-                    ax.text(xpos, 0.05, "failed", rotation=90, ha="center", va="bottom",
-                            fontsize=8, color=colours[i])
+                    why = "failed: wall check" if r and "carving would cut" in r.get(
+                        "error", "") else "failed"
+                    ax.text(xpos, 0.05, why, rotation=90, ha="center", va="bottom",
+                            fontsize=8.5, color="black")
                     continue
                 d = r["mean_depth_mm"]
                 top = max(top, d)
@@ -600,10 +614,19 @@ def figure_depth_bars(suite: Suite) -> None:
                         rotation=90)
         handles = [plt.Rectangle((0, 0), 1, 1, color=c, ec="black") for c in colours]
         handles.append(plt.Rectangle((0, 0), 1, 1, fc="white", ec="black", hatch="//"))
-        ax.legend(handles, METHOD_NAMES + ["hatched: own check does not decode"], fontsize=9,
+        ax.legend(handles, METHOD_NAMES + ["hatched: own check does not decode (pit: on Qa)"],
+                  fontsize=9,
                   loc="upper left", ncol=3)
         ax.set_xticks(x)
-        ax.set_xticklabels(names, fontsize=11)
+        labels = []
+        for name in names:
+            r = _find(suite, name, version, None, "optimized")
+            r = r if r is not None and r["ok"] else next(
+                (q for q in suite.records if q["model"] == name and q["version"] == version
+                 and q["elevation_requested"] is None and q["ok"]), None)
+            labels.append(name + (f"\n(light {r['elevation_used']:.1f}°)" if r else
+                                  "\n(no run)"))
+        ax.set_xticklabels(labels, fontsize=11)
         ax.set_ylim(0, top * 1.35 + 0.1)
         ax.set_ylabel("mean carving depth D̄ [mm]")
         ax.set_xlabel("model (auto light elevation)")
@@ -658,14 +681,19 @@ def write_csv(suite: Suite, scaling: list[dict]) -> None:
 
 
 def main(argv=None) -> int:
+    global VERIFY_SPP
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--no-scaling", action="store_true", help="skip the scaling section")
+    parser.add_argument("--verify-spp", type=int, default=VERIFY_SPP, metavar="N",
+                        help=f"samples per pixel of the verifier (default {VERIFY_SPP}; the "
+                             f"CLI's default is {DEFAULT_SPP})")
     args = parser.parse_args(argv)
     if args.child:
         _child(json.loads(args.child))
         return 0
     RESULTS.mkdir(parents=True, exist_ok=True)
+    VERIFY_SPP = args.verify_spp
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     suite = Suite()
@@ -720,18 +748,20 @@ def main(argv=None) -> int:
         "the pipeline's own decode check of the lit image Qad (pit: of Qa); ambient decoded = "
         "the same check on Qa (for optimized/initial a 'yes' means the code is visible without "
         "the light). On the box, an explicit elevation equal to the one 'auto' chose is the "
-        "same computation and is shown once as 'auto (= 12°)'.",
+        "same computation and is shown once as 'auto (= 12°)'; so is pit at every explicit "
+        "elevation (its pits are grown, judged and measured under ambient light only).",
         "",
         *methods,
-        "Not computed (UserError from `embed`, one line each):",
+        "Not computed (`embed` raised a UserError, or a ShadowQRError from its output-mesh "
+        "validity check; one line each):",
         "",
         *(failures or ["- none"]),
         "",
         f"### Independent verifier, version {VERIFY_VERSION}, auto elevation",
         "",
         "`shadowqr.cli.verify.verify_result(result, seed=0)`: Mitsuba path-traces the carved "
-        "mesh (64 spp) under the report's light at −2.5 / 0 / +2.5° from the design elevation "
-        "and under ambient light alone; a phone-camera model takes the photos; zxing-cpp and "
+        f"mesh ({VERIFY_SPP} spp; the CLI default is {DEFAULT_SPP}) under the report's light at −2.5 / 0 / +2.5° "
+        "from the design elevation and under ambient light alone; a phone-camera model takes the photos; zxing-cpp and "
         "OpenCV read them. The verdict passes when the design light decodes and ambient light "
         "alone does not (so a pit, meant to be read under ambient light, 'fails' by design when "
         "its ambient photo reads).",
@@ -796,49 +826,129 @@ def main(argv=None) -> int:
 
 
 def _observations(suite: Suite, stats: dict) -> str:
-    """Observations computed from the runs (no fixed claims)."""
+    """Observations computed from the runs (the numbers and lists are not fixed text)."""
     out = ["### Where it fails and why", ""]
-    opt = [r for r in suite.records if r["ok"] and r["method"] == "optimized"]
-    pits = {(r["model"], r["version"], r["elevation_requested"]): r for r in suite.records
-            if r["ok"] and r["method"] == "pit"}
+    ok = [r for r in suite.records if r["ok"]]
+    opt = [r for r in ok if r["method"] == "optimized"]
+
+    def get(r, method):
+        return _find(suite, r["model"], r["version"], r["elevation_requested"], method)
+
+    def where(r):
+        return f"{r['model']} v{r['version']} {_elev_label(r)}"
+
     pairs = []
     for r in opt:
-        p = pits.get((r["model"], r["version"], r["elevation_requested"]))
-        if p is not None and r["decoded"] and p["decoded"] and p["mean_depth_mm"]:
+        p = get(r, "pit")
+        if p is not None and p["ok"] and r["decoded"] and p["decoded"] and p["mean_depth_mm"]:
             pairs.append((r["elevation_used"], r["mean_depth_mm"] / p["mean_depth_mm"], r, p))
     if pairs:
         met = [e for e, q, _, _ in pairs if q <= 0.5]
-        miss = [e for e, q, _, _ in pairs if q > 0.5]
-        if met:
-            out.append(f"- D̄ opt/pit ≤ 0.5 at light elevations {min(met):.1f}–{max(met):.1f}°; "
-                       + (f"missed at {min(miss):.1f}–{max(miss):.1f}°." if miss else "never missed."))
-        elif miss:
-            out.append(f"- D̄ opt/pit > 0.5 everywhere ({min(miss):.1f}–{max(miss):.1f}°).")
+        miss = [(e, r) for e, q, r, _ in pairs if q > 0.5]
+        text = "- **D̄ opt / pit ≤ 0.5** "
+        text += (f"at light elevations {min(met):.1f}–{max(met):.1f}°" if met else "nowhere")
+        if miss:
+            text += (f"; missed at {min(e for e, _ in miss):.1f}–{max(e for e, _ in miss):.1f}° ("
+                     + ", ".join(sorted({r["model"] for _, r in miss})) + ")")
+        out.append(text + ".")
         if len(pairs) > 2:
             e = np.array([p[0] for p in pairs])
             q = np.array([p[1] for p in pairs])
-            out.append(f"- Correlation of the ratio with the light elevation: "
-                       f"r = {np.corrcoef(e, q)[0, 1]:.2f} over {len(pairs)} settings. The "
-                       "shadow carving's depth grows with tan(elevation) × the length of the "
-                       "black run it must shade (§4.1), while a pit's depth depends only on "
-                       "the module size (ambient occlusion of a square hole); on curved spots "
-                       "the light must be steep to reach every white module, so the paper's "
-                       "carving loses its advantage there.")
-    capped = [r for r in suite.records if r["ok"] and r["method"] == "pit" and r["pit_unsatisfied"]]
+            out.append(
+                f"- The ratio follows the light elevation (correlation r = "
+                f"{np.corrcoef(e, q)[0, 1]:.2f} over {len(pairs)} settings). Why: the shadow "
+                "carving of §4.1 sinks a black run until the light's shadow covers it, so its "
+                "depth grows with tan(elevation) × the run length (and §5 only roughly halves "
+                "it), while a pit's depth is set by the module size alone (ambient occlusion of "
+                "a square hole) and does not depend on any light. The automatic elevation is "
+                "the lowest one that still lights every white module (+5°, at least 12°): flat "
+                "spots get 12°, curved ones much more — there the paper's carving is as deep as "
+                "the pits or deeper. It is the curvature of the spot (through the elevation), "
+                "not the QR version, that decides.")
+        deep = [(r["max_depth_mm"], p["max_depth_mm"], r) for _, _, r, p in pairs]
+        worst = max(deep, key=lambda d: d[0] / max(d[1], 1e-9))
+        out.append(f"- Maximum depths: the paper's method reaches {min(d[0] for d in deep):.2f}–"
+                   f"{max(d[0] for d in deep):.2f} mm, the pits {min(d[1] for d in deep):.2f}–"
+                   f"{max(d[1] for d in deep):.2f} mm (worst ratio {worst[0]:.1f} vs "
+                   f"{worst[1]:.2f} mm at {where(worst[2])}): a low D̄ hides a few deep cuts.")
+    worse = []
+    for r in opt:
+        for label in ("engrave 1.0", "engrave 2.0"):
+            e = get(r, label)
+            if e is not None and e["ok"] and r["visual_disparity"] >= e["visual_disparity"]:
+                worse.append(f"{where(r)} vs {label} ({r['visual_disparity']:.4f} ≥ "
+                             f"{e['visual_disparity']:.4f}; the engraving "
+                             f"{'decodes' if e['decoded'] else 'does not decode'} under the "
+                             "light)")
+    if worse:
+        out.append("- **Visual disparity**: the paper's method is *not* below the engraving in: "
+                   + "; ".join(worse) + ". These are the steep-light spots where its carving is "
+                   "deep (see above).")
+    eng = [r for r in ok if r["method"].startswith("engrave") and r["model"] == "box"]
+    if eng:
+        def shadow_modules(r):
+            d = float(r["method"].split()[1])
+            return d / np.tan(np.radians(r["elevation_used"])) / 1.5
+
+        good = [shadow_modules(r) for r in eng if r["decoded"]]
+        bad = [shadow_modules(r) for r in eng if not r["decoded"]]
+        if good and bad:
+            out.append(f"- Engraving under the directional light (flat box): it decodes when the "
+                       f"shadow of a pit's wall, depth / tan(elevation), is "
+                       f"{min(good):.1f}–{max(good):.1f} modules long, and fails at "
+                       f"{min(bad):.1f}–{max(bad):.1f} modules: the floor of a longer black run "
+                       "is lit again and reads white.")
+    vis = [r for r in opt if r["ambient_decoded"]]
+    out.append(f"- Unobtrusiveness: the paper's method reads under ambient light alone (own "
+               f"check) in {len(vis)} of {len(opt)} runs"
+               + (": " + ", ".join(where(r) for r in vis) if vis else "")
+               + f"; pits in {sum(bool(r['ambient_decoded']) for r in ok if r['method'] == 'pit')}"
+               f" of {sum(r['method'] == 'pit' for r in ok)} (they are meant to), engravings in "
+               f"{sum(bool(r['ambient_decoded']) for r in ok if r['method'].startswith('engrave'))}"
+               f" of {sum(r['method'].startswith('engrave') for r in ok)}.")
+    capped = [r for r in ok if r["method"] == "pit" and r["pit_unsatisfied"]]
     if capped:
         out.append("- Pits at the 10 mm depth cap: " + ", ".join(
-            f"{r['model']} v{r['version']} ({r['pit_unsatisfied']})" for r in capped) + ".")
-    walls = [r for r in suite.records if r["ok"] and r["wall_note"]]
+            f"{where(r)} ({r['pit_unsatisfied']})" for r in capped) + ".")
+    walls = [r for r in ok if r["wall_note"]]
     if walls:
-        out.append("- Forced runs that cut into the wall reserve (the pipeline skips its wall "
-                   "check under `force`): " + "; ".join(
-                       f"{r['model']} v{r['version']} {_elev_label(r)} {r['method']}: "
-                       f"{r['wall_note']}" for r in walls) + ".")
-    vis = [r for r in opt if r["ambient_decoded"]]
-    if vis:
-        out.append("- The paper's method is readable under ambient light alone (own check) in: "
-                   + ", ".join(f"{r['model']} v{r['version']} {_elev_label(r)}" for r in vis)
-                   + ".")
+        kinds = sorted({f"{r['method']}: {r['wall_note']}" for r in walls})
+        out.append("- Thin wall: forced baselines cut into the 0.8 mm wall reserve, the "
+                   "pipeline skipping its wall check under `force` without a warning in the "
+                   "report (" + "; ".join(kinds) + f"; {len(walls)} runs, all on the "
+                   + ", ".join(sorted({r["model"] for r in walls})) + "), and the output "
+                   + ("is still reported watertight" if all(r["watertight_out"] for r in walls)
+                      else "is not always watertight") + ". initial (§4.1) is refused there "
+                   "(wall check), optimized stays within the reserve.")
+    disagree = []
+    for r in ok:
+        if "verify_passed" not in r:
+            continue
+        if r["method"] == "pit":
+            if r["verify_ambient_read"] != bool(r["decoded"]):
+                disagree.append(f"{where(r)} pit: own ambient check {_yn(r['decoded'])}, "
+                                f"verifier's ambient photo {_yn(r['verify_ambient_read'])}")
+        else:
+            own = bool(r["decoded"]) and not r["ambient_decoded"]
+            if own != r["verify_passed"]:
+                disagree.append(f"{where(r)} {r['method']}: own checks say "
+                                f"{'pass' if own else 'fail'}, verifier "
+                                f"{'passed' if r['verify_passed'] else 'failed'}")
+    pit_v = [r for r in ok if r["method"] == "pit" and "verify_passed" in r]
+    text = ("- Own checks vs the independent verifier: "
+            + ("; ".join(disagree) if disagree else "they agree in every verified run") + ".")
+    if pit_v:
+        dark = sum(not r["verify_conditions"].get(0.0, False) for r in pit_v)
+        amb = sum(r["verify_ambient_read"] for r in pit_v)
+        text += (f" Pits: the verifier reads {amb} of {len(pit_v)} under ambient light (what the "
+                 f"method is for) and fails {dark} of {len(pit_v)} under the directional design "
+                 "light (the pit walls cast hard shadows across the code), so its verdict, made "
+                 "for the paper's method, is 'failed' for them by construction.")
+    out.append(text)
+    comp = [r for r in opt if r.get("compensated_modules")]
+    out.append(f"- Brightness compensation (§5.4) changed modules in {len(comp)} of {len(opt)} "
+               "optimized runs" + (" — PostT is ~0 s everywhere, the stage is a no-op on these "
+                                   "models." if not comp else "."))
     return "\n".join(out) + "\n"
 
 

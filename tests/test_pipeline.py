@@ -74,6 +74,10 @@ def test_decodes_and_is_watertight(results, name, version):
         assert not ambient_reads or any("ambient" in w for w in report["warnings"])
     out = result.mesh
     assert mesh.is_watertight and out.is_watertight and out.is_winding_consistent
+    # The pipeline's own independent check (manifold3d, self-intersections) passed.
+    assert report["metrics"]["mesh_check"]["ok"] is True
+    check = report["metrics"]["mesh_check"]
+    assert check["self_intersections"] <= check.get("input_self_intersections", 0)
     assert np.all(out.area_faces > 1e-12)
     assert len(np.unique(np.sort(out.faces, axis=1), axis=0)) == len(out.faces)
 

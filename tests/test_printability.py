@@ -377,6 +377,24 @@ def test_cli_output_is_byte_identical(cli_runs, ext):
     assert set(a["timings_s"]) == set(b["timings_s"])
 
 
+def test_report_is_byte_identical_with_source_date_epoch(tmp_path, monkeypatch):
+    """Reproducible-builds convention: with SOURCE_DATE_EPOCH set the report carries no
+    wall-clock timings, so mesh AND report are byte-identical between runs."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "0")
+    source = tmp_path / "box.stl"
+    source.write_bytes(box_mesh().export(file_type="stl"))
+    outputs = []
+    for run in ("a", "b"):
+        folder = tmp_path / run
+        folder.mkdir()
+        out = folder / "o.stl"
+        monkeypatch.chdir(folder)
+        assert main(["embed", str(source), "-o", "o.stl", *EMBED_ARGS, "--report", "r.json"]) == 0
+        outputs.append((out.read_bytes(), (folder / "r.json").read_bytes()))
+    assert outputs[0] == outputs[1]
+    assert all(v is None for v in json.loads(outputs[0][1])["timings_s"].values())
+
+
 @pytest.mark.parametrize("ext", FORMATS)
 def test_cli_output_reads_back_as_a_clean_solid(cli_runs, ext):
     _, runs = cli_runs

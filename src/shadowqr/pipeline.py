@@ -6,6 +6,7 @@ imports another stage's internals through here: each gets plain data and returns
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from dataclasses import replace
 from typing import Callable
@@ -15,7 +16,7 @@ import trimesh
 
 from . import __version__, baselines, build, carve, printability, check, light, optimize, place, qr, sample, shade, shell
 from .config import Options
-from .errors import OptionError, PlacementError, UnreadableError
+from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError
 from .meshfile import load_mesh
 from .types import CarvePlan, EmbedResult, Frame, ModuleGrid
 
@@ -232,13 +233,28 @@ def embed(mesh, text: str, at, options: Options | None = None,
     if reason is not None and not options.force:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
                               "--module-size, a flatter spot, or --force to write it anyway")
+    warnings: list[str] = []
     with timer.stage("build"):
         carved = build.build(model, frame, field, carving.vertex_heights_mm, patch.boundary_loop())
-        if model.is_watertight and not carved.is_watertight:
-            raise PlacementError("internal error: the carved mesh is not watertight although the "
-                                 "input is; please report this model and --at")
+        mesh_check = printability.check_mesh(carved, input_watertight=bool(model.is_watertight))
+        if mesh_check["self_intersections"]:
+            # Scanned models often intersect themselves somewhere already: only crossings the
+            # carving adds are ours.
+            before = printability.self_intersections(model.vertices, model.faces)
+            mesh_check["input_self_intersections"] = int(before)
+            if mesh_check["self_intersections"] <= before:
+                mesh_check["ok"] = all(mesh_check[k] for k in ("watertight", "winding_consistent")
+                                       if model.is_watertight) and \
+                    mesh_check["degenerate_faces"] == 0 and mesh_check["duplicate_faces"] == 0 \
+                    and (mesh_check["manifold_status"] == "NoError" or not model.is_watertight)
+                warnings.append(f"the input mesh already intersects itself "
+                                f"({before} crossing edges); the carving adds none")
+        if not mesh_check["ok"]:
+            raise ShadowQRError(f"internal error: the carved mesh failed its validity check "
+                                f"({_check_summary(mesh_check)}); nothing was written; please "
+                                "report this model and --at")
     displacement = carving.displacement(field)
-    warnings = notes + _warnings(model, options, ambient, elevation)
+    warnings = notes + _warnings(model, options, ambient, elevation) + warnings
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
                      model, carved, patch.filled_faces, rotate)
@@ -259,6 +275,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
             feature["min_feature_mm"] < options.min_feature_mm - 1e-9:
         warnings.append(f"the smallest carved feature is {feature['min_feature_mm']:.2f} mm, "
                         f"below --min-feature {options.min_feature_mm} mm")
+    metrics["mesh_check"] = _jsonable(mesh_check)
     metrics["thinnest_wall_behind_mm"] = round(thinnest, 4) if np.isfinite(thinnest) else None
     metrics["min_wall_mm"] = options.min_wall_mm
     if baseline_info is not None:
@@ -277,6 +294,10 @@ def embed(mesh, text: str, at, options: Options | None = None,
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _check_summary(result: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in result.items() if k not in ("ok", "volume_mm3"))
 
 
 def _wall_problem(carving, field, limit, frame, options) -> str | None:
@@ -505,6 +526,10 @@ def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Fram
     disparity = float(np.sqrt(np.mean((images.Qa - images.U) ** 2)))
     timings = {k: round(v, 4) for k, v in timer.times.items()}
     timings["total"] = round(timer.total(), 4)
+    if os.environ.get("SOURCE_DATE_EPOCH"):
+        # Reproducible-builds convention: with SOURCE_DATE_EPOCH set, nothing that depends on
+        # the run (wall-clock timings) goes into the report, so it is byte-identical too.
+        timings = {k: None for k in timings}
     return {
         "tool": {"name": "shadowqr", "version": __version__},
         "input": {"mesh": source_name, "sha256": digest, "scale": options.scale,

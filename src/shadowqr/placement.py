@@ -1,45 +1,51 @@
-"""Automatic placement: where on a model a code carves shallowest and reads best.
+"""Automatic placement: where on a model a code needs the lowest light and carves shallowest.
 
-``find_spots`` searches the whole surface in three tiers, each cheaper per spot than the next:
+``find_spots`` searches the whole surface in three tiers, each more exact and more expensive
+per spot than the one before:
 
-1. **Candidates** (all of them, vectorised): ``candidates`` points spread evenly over the surface
-   (``trimesh.sample.sample_surface_even``, fixed seed, so the search is reproducible). Each
-   gets the area-weighted mean normal of the faces within the region's half size and its
-   *normal spread* ``1 - |sum a n| / sum a`` (0 on a plane). Hard filters: ``prefer_side``
-   (normal within 60° of it), ``avoid`` boxes (the region's circumscribed ball must not touch
-   them), no faces turned away from the mean normal inside the ball (a fold or a thin edge).
-   The flattest survivors (lowest spread) go on, at most ``4 * count + 20`` of them.
-2. **Coarse evaluation** (the survivors): the pipeline's own region normal
-   (``place.region_normal``) and one ``sample.SurfacePatch`` under the region's circumscribed
-   square (a valid fold-free, hole-free height field); the light azimuth is searched like
-   ``pipeline._choose_azimuth`` but with one height sample a module; then the minimal elevation
-   (``light.minimal_elevation_deg``), the design elevation, the predicted mean depth of the
-   paper's initial carving (``carve.carve_samples`` on that coarse field, with the pipeline's
-   rotation and elevation tolerance), visibility (rays along N and toward the light must leave
-   the model without meeting anything but the region, as ``pipeline._check_visibility``
-   demands), the height-field range and the wall thickness behind the region (rays along -N
-   from nine points to the next surface).
-3. **Exact check** (the best few, after spreading them apart): the pipeline's own place and
-   sample stages as ``embed`` runs them (snap, region normal, ``_choose_azimuth``, rotation,
-   refined normal, patch, the 5 x 5 sample field, minimal elevation, ``_choose_elevation``,
-   ``_check_visibility``) and the initial carving on the full field. The numbers returned are
-   from this tier: what ``embed`` will see at that spot, up to the readability check.
+1. **Candidates** (all of them, vectorised): ``candidates`` points spread evenly over the
+   surface (``trimesh.sample.sample_surface_even`` with the seed, so the search is
+   reproducible). Each gets the area-weighted mean normal of the faces within the region's half
+   side and its *normal spread* ``1 - |sum a n| / sum a`` (0 on a plane). Hard filters:
+   ``prefer_side`` (mean normal within 60° of it), ``avoid`` boxes (the region's circumscribed
+   ball must not touch them), and no faces turned away from the mean normal in the ball (a fold,
+   an edge, the far side of a thin part). The flattest ``4 * count + 20`` go on.
+2. **Coarse evaluation** (those): heights from rays cast along -N onto a grid over the disc
+   every turned region lies in; the light azimuth searched like ``pipeline._choose_azimuth``
+   (30° ring, then the two half-way neighbours; ties to the light from above) but with one
+   height sample a module; the minimal elevation (``light.minimal_elevation_deg``), the design
+   elevation (``pipeline._choose_elevation``), the predicted mean depth of the paper's initial
+   carving (``carve.carve_samples`` on that coarse field, with the pipeline's rotation and
+   elevation tolerance), visibility (rays along N and toward the light must leave the model),
+   the height-field range and the wall behind the region (rays along -N from nine points to the
+   next surface).
+3. **Exact check** (the best, spread at least half a region side apart, until ``count + 1``
+   pass): the pipeline's own place and sample stages as ``embed`` runs them with the coarse
+   azimuth: snap, ``place.region_normal``, rotation, ``sample.SurfacePatch`` twice with the
+   refined normal, the 5 x 5 sample field, the minimal elevation, ``_choose_elevation`` and
+   ``_check_visibility``; then the initial carving on that field. The numbers returned come
+   from this tier. Finally a little local search around the best spot (``_Search._refine``).
+
+In 11 of 12 bunny spots checked the coarse azimuth was the one ``embed``'s own search picks, so
+``embed(mesh, text, spot["at"])`` reproduces ``min_elevation_deg`` and, with ``method=
+'initial'``, ``predicted_mean_depth_mm``; ``resolve_auto_at`` checks its spot with the
+pipeline's azimuth search on the whole mesh, so its numbers are exactly ``embed``'s.
 
 Score (lower is better), a lexicographic-ish weighted sum::
 
-    score = min_elevation_deg                          # first: the lowest light needed
-          + DEPTH_WEIGHT * predicted_mean_depth_mm      # then: shallow carving (10 / mm)
+    score = min_elevation_deg                                # first: the lowest light needed
+          + DEPTH_WEIGHT * predicted_mean_depth_mm            # then: shallow carving (10 / mm)
           + WALL_WEIGHT * max(0, WALL_COMFORT_MM - wall_mm)   # then: thin walls (0.5 / mm)
-          - SIDE_WEIGHT * (normal . prefer_side)        # a small bonus toward prefer_side
+          - SIDE_WEIGHT * (normal . prefer_side)              # a small bonus toward the side
 
-One degree of minimal elevation weighs as much as 0.1 mm of mean depth; walls thinner than the
+One degree of minimal elevation weighs as much as 0.1 mm of mean depth. Walls thinner than the
 deepest predicted cut plus ``MIN_WALL_MM`` are refused outright (the carving would break
 through or leave an unprintable skin).
 """
 from __future__ import annotations
 
+import io
 import math
-from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -47,8 +53,8 @@ import trimesh
 
 from . import carve, light, pipeline, place, qr, sample
 from .config import Options
-from .errors import OptionError, PlacementError, UserError
-from .meshfile import load_mesh
+from .errors import OptionError, PlacementError
+from .meshfile import atomic_write_bytes, load_mesh
 from .types import CarvePlan, Heightfield
 
 #: Score weights (see the module docstring).
@@ -56,47 +62,56 @@ DEPTH_WEIGHT = 10.0
 WALL_WEIGHT = 0.5
 WALL_COMFORT_MM = 5.0
 SIDE_WEIGHT = 2.0
-#: Thinnest wall left behind the deepest cut (mm): thinner walls are refused.
+#: Thinnest wall left behind the deepest cut (mm) when the options have no ``min_wall_mm``.
 MIN_WALL_MM = 0.8
 #: ``prefer_side``: region normals farther than this from it are refused.
 SIDE_LIMIT_DEG = 60.0
-#: Coarse tier from the pipeline's own region normal and SurfacePatch (True, slower) or from
-#: the cheap top-surface raster (False).
-COARSE_PATCH = False
-#: Samples a module side in the coarse tier.
+#: Surface that must continue beyond the region's edge (modules), checked by the exact tier.
+EDGE_MARGIN_MODULES = 1.0
+#: Candidates kept after the first tier: ``KEEP_PER_SPOT * count + KEEP_EXTRA``.
+KEEP_PER_SPOT = 4
+KEEP_EXTRA = 20
+#: Samples a module side in the coarse tier, and its height grid's step (1 / GRID_STEPS
+#: modules).
 COARSE_SAMPLES = 1
-#: Resampling step of the coarse tier's height grid, in modules: 1 / GRID_STEPS.
 GRID_STEPS = 2.0
+#: Spots closer than this many region sides to a better one are dropped.
+SPACING = 0.5
 #: Local search around the best spot (see ``_Search._refine``).
 REFINE_PROBES = 6
 REFINE_STEP = 0.15
 REFINE_EXACT = 2
-#: Spots closer than this fraction of the region's side to a better one are dropped.
-SPACING = 0.5
 
 _AXES = {"x": 0, "y": 1, "z": 2}
+#: Rank colours of the preview (rank 1 first).
+_COLOURS = [(230, 25, 75), (245, 130, 48), (255, 200, 0), (60, 180, 75), (0, 130, 200),
+            (145, 30, 180), (70, 240, 240), (240, 50, 230), (128, 128, 0), (0, 128, 128)]
 
 
 # -- public API ---------------------------------------------------------------------------------
 
 
 def parse_side(side) -> np.ndarray | None:
-    """``'-z'``, ``'+x'``, ``'y'`` or three numbers -> unit vector (None stays None)."""
+    """``'-z'``, ``'+x'``, ``'y'``, ``'0,0,-1'`` or a 3-vector -> unit vector; None stays None."""
     if side is None:
         return None
     if isinstance(side, str):
         text = side.strip().lower().replace(" ", "")
-        sign = -1.0 if text.startswith("-") else 1.0
         name = text.lstrip("+-")
-        if name in _AXES:
+        if name in _AXES and len(text) - len(name) <= 1:
             vector = np.zeros(3)
-            vector[_AXES[name]] = sign
+            vector[_AXES[name]] = -1.0 if text.startswith("-") else 1.0
             return vector
         try:
-            side = [float(p) for p in text.split(",")]
+            values = [float(p) for p in text.split(",")]
         except ValueError:
-            side = []
-    vector = np.asarray(side, dtype=np.float64).ravel()
+            values = []
+    else:
+        values = side
+    try:
+        vector = np.asarray(values, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        vector = np.zeros(0)
     if vector.shape != (3,) or not np.all(np.isfinite(vector)) or np.linalg.norm(vector) == 0:
         raise OptionError(f"--prefer-side must be an axis such as -z or +x, or three numbers "
                           f"X,Y,Z, got {side!r}")
@@ -111,8 +126,11 @@ def parse_box(box) -> tuple[np.ndarray, np.ndarray]:
         except ValueError:
             values = []
     else:
-        values = list(np.asarray(box, dtype=np.float64).ravel())
-    values = np.asarray(values, dtype=np.float64)
+        values = box
+    try:
+        values = np.asarray(values, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        values = np.zeros(0)
     if values.shape != (6,) or not np.all(np.isfinite(values)):
         raise OptionError(f"--avoid must be six numbers X0,Y0,Z0,X1,Y1,Z1 (two opposite corners "
                           f"of a box, mm), got {box!r}")
@@ -133,8 +151,8 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
     text : str
         The payload; with ``ecc`` and ``version`` it fixes the code's size.
     module_size_mm, ecc, version, scale
-        As for ``embed``. Ignored when ``options`` is given (its fields are used instead, also
-        the light, rotation and margin settings).
+        As for ``embed``. Ignored when ``options`` is given: then its fields are used (also the
+        mask, method, light, rotation and margin settings, as ``embed`` would use them).
     prefer_side : str or (3,) float, optional
         ``'-z'``, ``'+x'``, ... or a vector: the region normal must lie within 60° of it, and
         spots facing it squarely score a little better.
@@ -142,46 +160,36 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
         Axis-aligned boxes ``((x0, y0, z0), (x1, y1, z1))`` (or ``'x0,y0,z0,x1,y1,z1'``) the
         region (its circumscribed ball) must not touch.
     count : int
-        Spots returned (fewer when the model has fewer valid ones). Spots are at least half a
-        region side apart.
+        Spots returned (fewer when the model has fewer valid ones), at least half a region side
+        apart.
     seed : int
         Seed of the candidate sampling; the result is deterministic for a seed.
     candidates : int
-        Surface points considered.
+        Surface points considered (about one per 330 mm² of a 200 mm bunny with 300).
     refine : bool
-        Search a little around the best spot (about a second more).
+        Search a little around the best spot (two more exact checks).
 
     Returns
     -------
     list of dict
-        ``at`` (surface point, give it to ``embed``), ``normal``, ``u``, ``v`` (the code's
-        frame), ``min_elevation_deg``, ``elevation_deg`` (the auto design elevation),
-        ``azimuth_deg``, ``rotate_deg``, ``predicted_mean_depth_mm`` (initial carving),
-        ``predicted_max_depth_mm``, ``wall_mm`` (material behind the region along -N, ``None``
-        if no surface there), ``height_range_mm``, ``normal_spread`` , ``region_size_mm``,
-        ``score``, ``rank`` (1 = best).
+        ``at`` (surface point, mm: give it to ``embed``), ``normal``, ``u``, ``v`` (the code's
+        frame as ``embed`` builds it), ``min_elevation_deg``, ``elevation_deg`` (the automatic
+        design elevation), ``azimuth_deg``, ``rotate_deg``, ``predicted_mean_depth_mm`` and
+        ``predicted_max_depth_mm`` (the initial carving), ``wall_mm`` (material behind the
+        region along -N; None where no surface is met), ``height_range_mm``,
+        ``normal_spread``, ``region_size_mm``, ``score`` (lower is better) and ``rank``.
 
     Raises
     ------
     PlacementError
-        No candidate passes (too small or too curved a model for this code, or every spot
-        filtered out by ``prefer_side`` / ``avoid``).
+        No spot passes (a model too small or too curved for this code, or everything filtered
+        out by ``prefer_side`` / ``avoid``).
     """
-    if options is None:
-        options = Options(module_size_mm=module_size_mm, ecc=ecc, version=version, scale=scale,
-                          seed=seed)
-    options = options.validate()
-    if not isinstance(text, str) or text == "":
-        raise OptionError("--text must be a non-empty string")
-    if int(count) < 1:
-        raise OptionError(f"--count must be at least 1, got {count}")
-    if int(candidates) < 1:
-        raise OptionError(f"candidates must be at least 1, got {candidates}")
-    grid = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
-    model = load_mesh(mesh, scale=options.scale)
-    search = _Search(model, grid, options, parse_side(prefer_side),
-                     [parse_box(b) for b in (avoid or [])])
-    return search.run(int(count), int(seed), int(candidates), refine=refine)
+    search = _make_search(mesh, text, options or Options(
+        module_size_mm=module_size_mm, ecc=ecc, version=version, scale=scale, seed=seed),
+        prefer_side, avoid)
+    return search.run(_positive("count", count), int(seed), _positive("candidates", candidates),
+                      refine=refine)
 
 
 def resolve_auto_at(mesh, text: str, options: Options | None = None, *, prefer_side=None,
@@ -190,22 +198,117 @@ def resolve_auto_at(mesh, text: str, options: Options | None = None, *, prefer_s
 
     Returns
     -------
-    at : (3,) tuple of float
-        The spot's surface point (scaled mesh coordinates, as ``embed`` expects).
+    at : tuple of 3 float
+        The spot's surface point (scaled mesh coordinates, as ``embed`` expects them).
     spot : dict
-        Its entry from ``find_spots`` (for the report: ``spot["score"]`` etc.).
+        Its entry as ``find_spots`` returns it, its numbers from the pipeline's own place and
+        sample stages on the whole mesh (azimuth search included), so they are what ``embed``
+        will find, up to the readability check which only ``embed`` runs.
 
-    The spot has passed the pipeline's own placement, sampling, elevation and visibility
-    checks; only the readability check (carving, shading, decoding) is left to ``embed``.
+    Raises
+    ------
+    PlacementError
+        No spot on the model can hold this code.
     """
-    options = options or Options()
-    spots = find_spots(mesh, text, options=options, prefer_side=prefer_side, avoid=avoid,
-                       count=1, seed=options.seed, candidates=candidates)
-    spot = spots[0]
-    return tuple(float(c) for c in spot["at"]), spot
+    options = (options or Options()).validate()
+    search = _make_search(mesh, text, options, prefer_side, avoid)
+    spots = search.run(3, int(options.seed), _positive("candidates", candidates), refine=True,
+                       keep_internal=True)
+    error = None
+    for spot in spots:
+        try:
+            checked = search._exact(spot, full=True,
+                                    search_azimuth=options.light_azimuth_deg is None)
+        except PlacementError as exc:
+            error = error or exc
+            continue
+        checked = {k: v for k, v in checked.items() if not k.startswith("_")}
+        checked["rank"] = 1
+        return tuple(float(c) for c in checked["at"]), checked
+    raise PlacementError(search._nothing_left("no spot", error))
+
+
+def preview_spots(mesh, spots: list[dict], path, *, scale: float = 1.0, views=None,
+                  pixels: int = 420) -> list[str]:
+    """Write a PNG of the model from two or three sides with the spots' regions marked.
+
+    Each region is tinted in its rank's colour with a bold outline, on the surface itself (hidden
+    parts stay hidden), and numbered by rank at its centre. Views are picked among the six axis
+    directions so that every spot faces at least one of them where possible (``views`` forces
+    them: names like ``'-y'``, the direction the camera looks from).
+
+    Returns the names of the views drawn.
+    """
+    from PIL import Image, ImageDraw
+
+    model = load_mesh(mesh, scale=scale)
+    chosen = _choose_views(spots, views)
+    font = _font(max(14, pixels // 18))
+    small = _font(max(11, pixels // 30))
+    panels = []
+    for name in chosen:
+        image, centres = _render_view(model, spots, _view_direction(name), pixels)
+        panel = Image.fromarray(image)
+        draw = ImageDraw.Draw(panel)
+        for rank, (x, y) in centres.items():
+            colour = _COLOURS[(rank - 1) % len(_COLOURS)]
+            r = max(10, pixels // 28)
+            draw.ellipse((x - r, y - r, x + r, y + r), fill=(255, 255, 255), outline=colour,
+                         width=3)
+            draw.text((x, y), str(rank), fill=(0, 0, 0), font=font, anchor="mm")
+        draw.text((8, 6), f"seen from {name}", fill=(30, 30, 30), font=small)
+        panels.append(panel)
+    legend_rows = max(1, len(spots))
+    line = max(16, pixels // 22)
+    width = sum(p.width for p in panels) + 10 * (len(panels) + 1)
+    height = max(p.height for p in panels) + 20 + line * (legend_rows + 1)
+    sheet = Image.new("RGB", (width, height), (255, 255, 255))
+    x = 10
+    for panel in panels:
+        sheet.paste(panel, (x, 10))
+        x += panel.width + 10
+    draw = ImageDraw.Draw(sheet)
+    y = max(p.height for p in panels) + 20
+    legend = _font(max(12, pixels // 28))
+    draw.text((10, y), "rank: centre (mm), facing, min light elevation, predicted mean depth "
+                       "(initial carving), score (lower is better)", fill=(0, 0, 0), font=legend)
+    for i, spot in enumerate(spots):
+        rank = spot.get("rank", i + 1)
+        colour = _COLOURS[(rank - 1) % len(_COLOURS)]
+        yy = y + line * (i + 1)
+        draw.rectangle((10, yy + 2, 10 + line - 4, yy + line - 2), fill=colour)
+        at = ", ".join(f"{c:.1f}" for c in spot["at"])
+        normal = ", ".join(f"{c:+.2f}" for c in spot["normal"])
+        draw.text((10 + line + 4, yy), f"{rank}: ({at})  N ({normal})  "
+                  f"{spot.get('min_elevation_deg', float('nan')):.1f}°  "
+                  f"{spot.get('predicted_mean_depth_mm', float('nan')):.2f} mm  "
+                  f"score {spot.get('score', float('nan')):.1f}", fill=(0, 0, 0), font=legend)
+    buffer = io.BytesIO()
+    sheet.save(buffer, format="PNG")
+    atomic_write_bytes(path, buffer.getvalue())
+    return chosen
 
 
 # -- the search -----------------------------------------------------------------------------------
+
+
+def _positive(name: str, value) -> int:
+    if int(value) < 1:
+        raise OptionError(f"--{name} must be at least 1, got {value}")
+    return int(value)
+
+
+def _make_search(mesh, text, options: Options, prefer_side, avoid) -> "_Search":
+    options = options.validate()
+    if not isinstance(text, str) or text == "":
+        raise OptionError("--text must be a non-empty string")
+    side = parse_side(prefer_side)
+    if avoid is not None and (isinstance(avoid, str) or np.ndim(avoid) == 2):
+        avoid = [avoid]          # one box given without the list around it
+    boxes = [parse_box(b) for b in (avoid or [])]
+    grid = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
+    model = load_mesh(mesh, scale=options.scale)
+    return _Search(model, grid, options, side, boxes)
 
 
 class _Search:
@@ -222,6 +325,7 @@ class _Search:
         self.topology = sample.MeshTopology(model)
         self.rotate = pipeline._choose_rotation(grid, options) if options.rotate_deg is None \
             else float(options.rotate_deg)
+        # The pipeline searches the azimuth with the code unrotated unless a turn is given.
         self.search_rotate = options.rotate_deg or 0.0
         self.lift = 1e-3 * max(1.0, float(np.abs(model.bounds).max()))
         # Plain copies: trimesh re-hashes its arrays on every cached-property access.
@@ -229,129 +333,67 @@ class _Search:
             faces=np.array(model.faces), vertices=np.array(model.vertices),
             face_adjacency=np.array(model.face_adjacency), area_faces=np.array(model.area_faces),
             edges_unique=np.array(model.edges_unique))
+        from scipy.spatial import cKDTree
+        self.tree = cKDTree(self.topology.centers)
+        self.max_radius = float(self.topology.radii.max())
 
-    # Tier 0 ------------------------------------------------------------------------------------
-
-    def run(self, count: int, seed: int, n_candidates: int, refine: bool = True
-            ) -> list[dict]:
+    def run(self, count: int, seed: int, n_candidates: int, refine: bool = True,
+            keep_internal: bool = False) -> list[dict]:
+        # Tier 0: even candidates, cheap filters, the flattest go on.
         points, faces = trimesh.sample.sample_surface_even(self.model, n_candidates, seed=seed)
         if len(points) == 0:
             raise PlacementError("the model has no surface to place a code on")
         normals, spread, folded = self._neighbourhoods(points)
-        keep = ~folded & (np.linalg.norm(normals, axis=1) > 0)
-        if self.side is not None:
-            keep &= normals @ self.side >= math.cos(math.radians(SIDE_LIMIT_DEG))
-        keep &= self._clear_of_boxes(points)
+        keep = ~folded & self._allowed(points, normals)
         order = np.flatnonzero(keep)
         if len(order) == 0:
             raise PlacementError(self._nothing_left("no surface point"))
         order = order[np.argsort(spread[order], kind="stable")]
-        order = order[:4 * count + 20]
-        # Tier 1.
+        order = order[:KEEP_PER_SPOT * count + KEEP_EXTRA]
+        # Tier 1: coarse evaluation.
         coarse = []
         first_error = None
         for i in order:
             try:
-                coarse.append(self._coarse(int(i), points[i], int(faces[i]), float(spread[i]),
-                                            normals[i]))
+                coarse.append(self._coarse(int(i), points[i], normals[i], float(spread[i])))
             except PlacementError as exc:
                 first_error = first_error or exc
         if not coarse:
             raise PlacementError(self._nothing_left("no candidate", first_error))
-        coarse.sort(key=lambda s: (s["score"], s["_index"]))
+        coarse.sort(key=_rank_key)
         coarse = _spread_apart(coarse, SPACING * 2.0 * self.half)
-        # Tier 2: exact checks, best first, until ``count`` pass (at most 2 * count + 3 tried).
+        # Tier 2: exact checks, best first, until count + 1 pass (at most 2 * count + 3 tried).
         spots = []
         for item in coarse[:2 * count + 3]:
             try:
                 spots.append(self._exact(item))
             except PlacementError as exc:
                 first_error = first_error or exc
-            if len(spots) >= count + 2:
+            if len(spots) >= count + 1:
                 break
         if not spots:
             raise PlacementError(self._nothing_left("no candidate", first_error))
-        spots.sort(key=lambda s: (s["score"], s["_index"]))
+        spots.sort(key=_rank_key)
         if refine:
             spots[0] = self._refine(spots[0], len(points))
-            spots.sort(key=lambda s: (s["score"], s["_index"]))
+            spots.sort(key=_rank_key)
         spots = _spread_apart(spots, SPACING * 2.0 * self.half)[:count]
         out = []
         for rank, spot in enumerate(spots, 1):
-            spot = {k: v for k, v in spot.items() if not k.startswith("_")}
+            if not keep_internal:
+                spot = {k: v for k, v in spot.items() if not k.startswith("_")}
             spot["rank"] = rank
             out.append(spot)
         return out
 
-    def _clear_of_boxes(self, points: np.ndarray) -> np.ndarray:
-        """(k,) bool: the region's circumscribed ball around each point misses every box."""
-        keep = np.ones(len(points), dtype=bool)
-        for lower, upper in self.boxes:
-            keep &= _box_distance(points, lower, upper) > self.half * math.sqrt(2.0)
-        return keep
-
-    def _refine(self, best: dict, first_index: int) -> dict:
-        """One round of local search around the best spot: ``REFINE_PROBES`` points on a ring
-        ``REFINE_STEP`` region sides away are ranked by the coarse tier, the best
-        ``REFINE_EXACT`` of them checked exactly; the best of all wins. (The minimal elevation
-        changes a lot over a few millimetres on a scanned surface, so the even candidate
-        spacing alone leaves a degree or two on the table.)"""
-        centre = np.asarray(best["at"])
-        normal = np.asarray(best["normal"])
-        u, v = place.reference_axes(normal)
-        radius = REFINE_STEP * 2.0 * self.half
-        probes = []
-        for k in range(REFINE_PROBES):
-            a = 2.0 * math.pi * k / REFINE_PROBES
-            target = centre + radius * (math.cos(a) * u + math.sin(a) * v)
-            try:
-                point, face = place.snap_to_surface(self.model, target,
-                                                    max_distance_mm=radius)
-            except PlacementError:
-                continue
-            if not self._clear_of_boxes(point[None])[0]:
-                continue
-            try:
-                probes.append(self._coarse(first_index + k, point, face, best["normal_spread"],
-                                           normal))
-            except PlacementError:
-                continue
-        probes.sort(key=lambda s: (s["score"], s["_index"]))
-        winner = best
-        for item in probes[:REFINE_EXACT]:
-            try:
-                spot = self._exact(item)
-            except PlacementError:
-                continue
-            if spot["score"] < winner["score"]:
-                winner = spot
-        return winner
-
-    def _nothing_left(self, what: str, error: Exception | None = None) -> str:
-        size = 2 * self.half
-        filters = []
-        if self.side is not None:
-            filters.append("--prefer-side")
-        if self.boxes:
-            filters.append("--avoid")
-        text = (f"{what} on this model can hold a {size:.1f} mm code (version "
-                f"{self.grid.version}-{self.grid.ecc}, {self.m:g} mm modules)")
-        if filters:
-            text += f" within {' and '.join(filters)}"
-        text += "; try a smaller --module-size or --version, or a larger --scale"
-        if error is not None:
-            text += f" (the last spot tried: {error})"
-        return text
+    # Tier 0 ------------------------------------------------------------------------------------
 
     def _neighbourhoods(self, points: np.ndarray):
         """Mean normal, normal spread and fold flag of the faces within ``half`` of each point."""
-        from scipy.spatial import cKDTree
-
-        tree = self._tree_of_centres()
         areas = self.arrays.area_faces
         normals = self.topology.face_normals
-        lists = tree.query_ball_point(points, r=self.half)
-        counts = np.array([len(x) for x in lists])
+        lists = self.tree.query_ball_point(points, r=self.half)
+        counts = np.array([len(x) for x in lists], dtype=np.int64)
         flat = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists]) if counts.sum() \
             else np.zeros(0, dtype=np.int64)
         owner = np.repeat(np.arange(len(points)), counts)
@@ -365,40 +407,54 @@ class _Search:
         # Faces turned away from the mean inside the ball: a fold, an edge, the far side of a
         # thin part; such spots rarely make a valid height field and never a good one.
         away = np.bincount(owner, weights=areas[flat] * (facing < 0), minlength=len(points))
-        folded = away > 0.02 * np.maximum(total, 1e-300)
+        folded = (away > 0.02 * np.maximum(total, 1e-300)) | (length <= 0)
         return mean, spread, folded
+
+    def _allowed(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """(k,) bool: facing ``prefer_side`` closely enough, and clear of the ``avoid`` boxes
+        (the region's circumscribed ball around the point misses every box)."""
+        keep = np.ones(len(points), dtype=bool)
+        if self.side is not None:
+            keep &= normals @ self.side >= math.cos(math.radians(SIDE_LIMIT_DEG))
+        for lower, upper in self.boxes:
+            keep &= _box_distance(points, lower, upper) > self.half * math.sqrt(2.0)
+        return keep
 
     # Tier 1 ------------------------------------------------------------------------------------
 
-    def _coarse(self, index: int, point, face: int, spread: float, normal0) -> dict:
+    def _coarse(self, index: int, point, normal, spread: float) -> dict:
+        """Coarse numbers at ``point`` with the neighbourhood normal ``normal``."""
         options = self.options
-        if COARSE_PATCH:
-            normal, surface, mine = self._patch_surface(point, face)
-        else:
-            normal, surface, mine = self._light_surface(point, normal0)
-        if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
-            raise PlacementError("the region faces away from --prefer-side")
+        normal = np.asarray(normal, dtype=np.float64)
+        base, _ = place.make_frame(point, normal, 90.0, 0.0)
+        # Every turned region lies within the disc of radius half * sqrt(2) around the point.
+        surface = _GridSurface.from_rays(self.model, base, self.half * math.sqrt(2.0) + self.m,
+                                         self.m / GRID_STEPS)
         s = COARSE_SAMPLES
         xs = sample.sample_centres(self.total, self.m, s)
         gx, gy = np.meshgrid(xs, xs)
         white = pipeline._lit_targets(self.dark, s)
         spacing = self.m / s
 
-        def thetas(azimuths, rotate):
-            frames = [place.make_frame(point, normal, a, rotate) for a in azimuths]
-            heights = _FramePatch(surface, None).many(frames, gx, gy)
-            return [light.minimal_elevation_deg(h, white, spacing, axis)
-                    for h, (_, axis) in zip(heights, frames)]
+        def thetas(azimuths):
+            """(azimuth, minimal elevation) for the azimuths whose square has a surface."""
+            frames = [place.make_frame(point, normal, a, self.search_rotate) for a in azimuths]
+            heights = _FramePatch.many(surface, [f for f, _ in frames], gx, gy)
+            return [(a, light.minimal_elevation_deg(h, white, spacing, axis))
+                    for a, h, (_, axis) in zip(azimuths, heights, frames)
+                    if np.all(np.isfinite(h))]
 
         if options.light_azimuth_deg is not None:
             azimuth = float(options.light_azimuth_deg) % 360.0
         else:
+            # As pipeline._choose_azimuth: a 30° ring, the best one's half-way neighbours, the
+            # lowest elevation wins and near-ties go to the light from above (90°).
             step = pipeline.AZIMUTH_STEP_DEG
-            ring = [float(a) for a in np.arange(0.0, 360.0, step)]
-            searched = list(zip(ring, thetas(ring, self.search_rotate)))
+            searched = thetas([float(a) for a in np.arange(0.0, 360.0, step)])
+            if not searched:
+                raise PlacementError("the surface has a gap under the region")
             best_a = min(searched, key=lambda item: item[1])[0]
-            extra = [(best_a - 0.5 * step) % 360.0, (best_a + 0.5 * step) % 360.0]
-            searched += list(zip(extra, thetas(extra, self.search_rotate)))
+            searched += thetas([(best_a - 0.5 * step) % 360.0, (best_a + 0.5 * step) % 360.0])
             best = min(t for _, t in searched)
             near = [(abs(((a - 90.0) + 180.0) % 360.0 - 180.0), a) for a, t in searched
                     if t <= best + 0.25]
@@ -406,124 +462,163 @@ class _Search:
         frame, axis = place.make_frame(point, normal, azimuth, self.rotate)
         adapter = _FramePatch(surface, frame)
         heights = adapter.heights_at(gx.ravel(), gy.ravel()).reshape(gx.shape)
+        if not np.all(np.isfinite(heights)):
+            raise PlacementError("the surface has a gap under the region")
         min_elevation = light.minimal_elevation_deg(heights, white, spacing, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
         direction = place.light_vector(normal, azimuth, elevation)
-        field = _field(self.m, s, self.total, xs, heights, mine)
+        field = _field(self.m, s, self.total, xs, heights)
         mean_depth, max_depth = self._initial_depth(field, adapter, axis, elevation)
-        self._visible(frame, xs, heights, mine, direction, white)
+        self._visible(frame, xs, heights, direction, white)
         wall = self._wall(frame, adapter)
         item = self._finish(point, normal, frame, azimuth, min_elevation, elevation, mean_depth,
                             max_depth, wall, heights, spread)
         item["_index"] = index
         return item
 
-    def _patch_surface(self, point, face: int):
-        """Region normal and heights from the pipeline's own code on the faces near the
-        point: ``place.region_normal`` and a ``sample.SurfacePatch`` under the region's
-        circumscribed square."""
-        local = self._local(point)
-        normal = place.region_normal(local.mesh, point, local.index(face), radius_mm=self.half)
-        base, _ = place.make_frame(point, normal, 90.0, 0.0)
-        shared = sample.SurfacePatch(local.mesh, base, self.half * math.sqrt(2.0),
-                                     local.index(face), margin_mm=pipeline._margin(self.options),
-                                     topology=local.topology)
-        surface = _GridSurface(shared, self.half * math.sqrt(2.0), self.m / GRID_STEPS)
-        return normal, surface, local.faces[shared.faces]
+    def _visible(self, frame, xs, heights, direction, white) -> None:
+        """Rays along N (the scanner) and toward the light leave the model unobstructed.
 
-    def _light_surface(self, point, normal):
-        """Region normal and heights, cheaply: the area-weighted normal of the faces facing it
-        within the region's cylinder (twice), then the top surface of the faces facing it over
-        the circumscribed square, rasterised on a grid (no connectivity or topology checks:
-        the exact tier does those)."""
-        tree = self._tree_of_centres()
-        topo = self.topology
-        reach = self.half * math.sqrt(2.0) + pipeline._margin(self.options)
-        # Every turned region lies in the disc of radius half * sqrt(2) around the point.
-        disc = self.half * math.sqrt(2.0) + self.m
-        faces = np.asarray(tree.query_ball_point(point, r=1.3 * disc + self._max_radius),
-                           dtype=np.int64)
-        centres = topo.centers[faces]
-        fn = topo.face_normals[faces]
-        areas = self.arrays.area_faces[faces]
-        normal = np.asarray(normal, dtype=np.float64)
-        for _ in range(2):
-            offset = centres - point
-            along = offset @ normal
-            lateral = np.linalg.norm(offset - along[:, None] * normal, axis=1)
-            pick = (lateral <= self.half) & (np.abs(along) <= self.half) & \
-                (fn @ normal > place.FACING_FOR_NORMAL)
-            weighted = (fn[pick] * areas[pick, None]).sum(axis=0)
-            if np.linalg.norm(weighted) < 1e-12:
-                raise PlacementError("no common facing direction")
-            normal = weighted / np.linalg.norm(weighted)
-        base, _ = place.make_frame(point, normal, 90.0, 0.0)
-        tri = base.to_frame(topo.triangles[faces].reshape(-1, 3)).reshape(-1, 3, 3)
-        lo = tri[:, :, :2].min(axis=1)
-        hi = tri[:, :, :2].max(axis=1)
-        front = np.all((hi > -disc) & (lo < disc), axis=1) & (fn @ normal > 1e-9)
-        if not front.any():
-            raise PlacementError("no surface under the region")
-        surface = _GridSurface.from_triangles(base, tri[front], disc, self.m / GRID_STEPS)
-        return normal, surface, faces[front]
-
-    def _tree_of_centres(self):
-        if not hasattr(self, "_tree"):
-            from scipy.spatial import cKDTree
-            self._tree = cKDTree(self.topology.centers)
-            self._max_radius = float(self.topology.radii.max())
-        return self._tree
-
-    def _local(self, point) -> "_LocalMesh":
-        """The faces that any patch of the coarse tier around ``point`` can use."""
-        tree = self._tree_of_centres()
-        reach = self.half * math.sqrt(2.0) + pipeline._margin(self.options)
-        radius = reach * math.sqrt(2.0) * 1.5 + self._max_radius
-        faces = np.sort(np.asarray(tree.query_ball_point(point, r=radius), dtype=np.int64))
-        return _LocalMesh(self.arrays, self.topology, faces)
+        The coarse heights are interpolated, so a ray may start a little inside the surface:
+        along N only hits more than a module away count; toward the light only hits outside
+        the region's cylinder (nearer ones are the region's own relief, which the minimal
+        elevation accounts for; something above the region is caught along N)."""
+        gx, gy = np.meshgrid(xs, xs)
+        points = frame.to_mesh(np.stack([gx.ravel(), gy.ravel(), heights.ravel()], axis=1))
+        for ray_dir, mask in ((frame.normal, None), (direction, white.ravel())):
+            origins = points + self.lift * ray_dir
+            if mask is not None:
+                origins = origins[mask]
+            if len(origins) == 0:
+                continue
+            _, rays, where = self.model.ray.intersects_id(
+                origins, np.repeat(ray_dir[None], len(origins), 0), multiple_hits=False,
+                return_locations=True)
+            if len(rays) == 0:
+                continue
+            if mask is None:
+                blocked = np.linalg.norm(where - origins[rays], axis=1) > self.m
+            else:
+                offset = where - frame.origin
+                along = offset @ frame.normal
+                lateral = np.linalg.norm(offset - along[:, None] * frame.normal, axis=1)
+                blocked = lateral > self.half * math.sqrt(2.0) + self.m
+            if np.any(blocked):
+                raise PlacementError("another part of the model hides or shadows the region")
 
     # Tier 2 ------------------------------------------------------------------------------------
 
-    def _exact(self, item: dict) -> dict:
-        """The pipeline's place and sample stages at the spot, as ``embed`` runs them."""
-        model, options, grid = self.model, self.options, self.grid
+    def _exact(self, item: dict, full: bool = False, search_azimuth: bool = False) -> dict:
+        """The pipeline's place and sample stages at the spot, as ``embed`` runs them with
+        ``light_azimuth_deg`` set to the coarse azimuth (with ``search_azimuth``: with the
+        pipeline's own azimuth search, about three times the work).
+
+        With ``full`` on the whole mesh; otherwise on the faces near the spot (``_LocalMesh``:
+        the same answers without trimesh's re-hashing and the whole-mesh graph searches)."""
+        options, grid = self.options, self.grid
         m, total, half = self.m, self.total, self.half
-        origin, seed_face = place.snap_to_surface(model, item["at"], max_distance_mm=m)
-        topology = self.topology
-        normal = place.region_normal(model, origin, seed_face, radius_mm=half)
-        azimuth, _, _ = pipeline._choose_azimuth(model, origin, normal, seed_face, grid, options,
-                                                 topology)
-        rotate = self.rotate
-        frame, _ = place.make_frame(origin, normal, azimuth, rotate)
         margin = pipeline._margin(options)
+        if full:
+            model, topology, faces = self.model, self.topology, None
+        else:
+            # SurfacePatch looks at faces within 1.5 * sqrt(2) * (its reach) of the origin;
+            # the azimuth search's shared patch reaches half * sqrt(2) + margin.
+            reach = (half * math.sqrt(2.0) if search_azimuth else half) + margin
+            local = self._local(np.asarray(item["at"]), 1.5 * math.sqrt(2.0) * reach + m)
+            model, topology, faces = local.mesh, local.topology, local.faces
+        origin, seed_face = place.snap_to_surface(model, item["at"], max_distance_mm=m)
+        normal = place.region_normal(model, origin, seed_face, radius_mm=half)
+        if search_azimuth:
+            azimuth, _, _ = pipeline._choose_azimuth(model, origin, normal, seed_face, grid,
+                                                     options, topology)
+        else:
+            azimuth = float(item["azimuth_deg"])
+        frame, _ = place.make_frame(origin, normal, azimuth, self.rotate)
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
                                     topology=topology)
         normal = pipeline._area_weighted_normal(model, patch.faces, normal)
         if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
             raise PlacementError("the region faces away from --prefer-side")
-        frame, axis = place.make_frame(origin, normal, azimuth, rotate)
+        frame, axis = place.make_frame(origin, normal, azimuth, self.rotate)
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
                                     topology=topology)
+        # The surface must go on smoothly for EDGE_MARGIN_MODULES around the region: a code
+        # whose corners touch a rim or an edge is fragile (and the seam there is tight).
+        try:
+            sample.SurfacePatch(model, frame, half + EDGE_MARGIN_MODULES * m, seed_face,
+                                margin_mm=margin, topology=topology)
+        except PlacementError as exc:
+            raise PlacementError(f"the region comes within {EDGE_MARGIN_MODULES:g} module of an "
+                                 f"edge or fold ({exc})") from None
         s = options.samples_per_module
         xs = sample.sample_centres(total, m, s)
         heights = patch.grid_heights(xs, xs)
-        field = _field(m, s, total, xs, heights, patch.faces)
+        field = _field(m, s, total, xs, heights)
         white = pipeline._lit_targets(self.dark, s)
         min_elevation = light.minimal_elevation_deg(heights, white, field.sample_spacing_mm, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
         direction = place.light_vector(frame.normal, azimuth, elevation)
-        pipeline._check_visibility(model, frame, field, patch, direction, white, options)
-        mean_depth, max_depth = self._initial_depth(field, patch, axis, elevation)
-        wall = self._wall(frame, patch)
+        patch_faces = patch.faces if faces is None else faces[patch.faces]
+        pipeline._check_visibility(self.model, frame, field, SimpleNamespace(faces=patch_faces),
+                                   direction, white, options)
+        mean_depth, max_depth, displacement = self._initial_depth(field, patch, axis, elevation,
+                                                                  with_map=True)
+        wall = self._wall_reserve(frame, xs, heights, displacement, patch_faces)
         spot = self._finish(origin, normal, frame, azimuth, min_elevation, elevation, mean_depth,
-                            max_depth, wall, heights, item["normal_spread"])
+                            max_depth, wall, heights, item["normal_spread"], check_wall=False)
         spot["_index"] = item["_index"]
         return spot
 
+    def _local(self, point, radius: float) -> "_LocalMesh":
+        faces = np.sort(np.asarray(self.tree.query_ball_point(point, r=radius + self.max_radius),
+                                   dtype=np.int64))
+        return _LocalMesh(self.arrays, self.topology, faces)
+
+    def _refine(self, best: dict, first_index: int) -> dict:
+        """One round of local search around the best spot: ``REFINE_PROBES`` points on a ring
+        ``REFINE_STEP`` region sides away are ranked by the coarse tier and the best
+        ``REFINE_EXACT`` of them checked exactly; the best of all wins. (On a scanned surface
+        the minimal elevation changes by degrees over a few millimetres, which the even
+        candidate spacing alone does not resolve.)"""
+        centre = np.asarray(best["at"])
+        u, v = place.reference_axes(np.asarray(best["normal"]))
+        radius = REFINE_STEP * 2.0 * self.half
+        targets = [centre + radius * (math.cos(a) * u + math.sin(a) * v)
+                   for a in 2.0 * math.pi * np.arange(REFINE_PROBES) / REFINE_PROBES]
+        points = []
+        for target in targets:
+            try:
+                points.append(place.snap_to_surface(self.model, target, radius)[0])
+            except PlacementError:
+                continue
+        if not points:
+            return best
+        points = np.array(points)
+        normals, spread, folded = self._neighbourhoods(points)
+        keep = ~folded & self._allowed(points, normals)
+        probes = []
+        for k in np.flatnonzero(keep):
+            try:
+                probes.append(self._coarse(first_index + int(k), points[k], normals[k],
+                                           float(spread[k])))
+            except PlacementError:
+                continue
+        probes.sort(key=_rank_key)
+        winner = best
+        for item in probes[:REFINE_EXACT]:
+            try:
+                spot = self._exact(item)
+            except PlacementError:
+                continue
+            if _rank_key(spot) < _rank_key(winner):
+                winner = spot
+        return winner
+
     # Shared pieces -------------------------------------------------------------------------------
 
-    def _initial_depth(self, field, patch, axis: int, elevation: float) -> tuple[float, float]:
-        """Mean and deepest cut (mm) of the paper's initial carving at this elevation."""
+    def _initial_depth(self, field, patch, axis: int, elevation: float, with_map=False):
+        """Mean and deepest cut (mm) of the paper's initial carving at this elevation (and,
+        ``with_map``, its displacement over the sample grid)."""
         options = self.options
         plan = CarvePlan(dark=self.dark, rates=np.zeros(self.dark.shape), light_axis=axis,
                          shadow_margin_mm=options.shadow_margin_mm)
@@ -532,24 +627,27 @@ class _Search:
         d = carved - field.heights_mm
         cut = np.abs(d) > 1e-9
         mean = float(np.abs(d[cut]).mean()) if cut.any() else 0.0
+        if with_map:
+            return mean, float(max(0.0, -d.min())), d
         return mean, float(max(0.0, -d.min()))
 
-    def _visible(self, frame, xs, heights, patch_faces, direction, white) -> None:
-        """Rays along N (the scanner) and toward the light leave the model unobstructed."""
-        model = self.model
-        gx, gy = np.meshgrid(xs, xs)
-        points = frame.to_mesh(np.stack([gx.ravel(), gy.ravel(), heights.ravel()], axis=1))
-        mine = np.zeros(len(model.faces), dtype=bool)
-        mine[patch_faces] = True
-        for ray_dir, mask in ((frame.normal, None), (direction, white.ravel())):
-            origins = points + self.lift * ray_dir
-            if mask is not None:
-                origins = origins[mask]
-            if len(origins) == 0:
-                continue
-            hit = model.ray.intersects_first(origins, np.repeat(ray_dir[None], len(origins), 0))
-            if np.any((hit >= 0) & ~mine[np.maximum(hit, 0)]):
-                raise PlacementError("another part of the model hides or shadows the region")
+    def _wall_reserve(self, frame, xs, heights, displacement, patch_faces) -> float | None:
+        """The pipeline's wall check (``shell``: the carving must leave ``min_wall_mm`` behind
+        it along -N) for the initial carving at the module centres; returns the thinnest wall
+        found there (None: nothing behind, an open mesh)."""
+        from . import shell
+
+        s = self.options.samples_per_module
+        pick = slice(s // 2, None, s)
+        sub = _field(self.m, 1, self.total, xs[pick], heights[pick, pick], patch_faces)
+        min_wall = float(getattr(self.options, "min_wall_mm", MIN_WALL_MM))
+        thickness, _ = shell.wall_behind_mm(self.model, frame, sub)
+        limit = shell.inward_limit_mm(self.model, frame, sub, min_wall)
+        message = shell.check_inward(displacement[pick, pick], limit, frame, sub, min_wall)
+        if message is not None:
+            raise PlacementError(message)
+        finite = thickness[np.isfinite(thickness)]
+        return float(finite.min()) if len(finite) else None
 
     def _wall(self, frame, patch) -> float | None:
         """Material behind the region along -N: the least distance to the next surface from
@@ -568,14 +666,14 @@ class _Search:
             return_locations=True)
         if len(rays) == 0:
             return None
-        distance = np.linalg.norm(locations - points[rays], axis=1)
-        return float(distance.min())
+        return float(np.linalg.norm(locations - points[rays], axis=1).min())
 
     def _finish(self, point, normal, frame, azimuth, min_elevation, elevation, mean_depth,
-                max_depth, wall, heights, spread) -> dict:
-        if wall is not None and wall < max_depth + MIN_WALL_MM:
-            raise PlacementError(f"the wall behind the region is {wall:.1f} mm thin; the carving "
-                                 f"cuts {max_depth:.1f} mm deep")
+                max_depth, wall, heights, spread, check_wall: bool = True) -> dict:
+        min_wall = float(getattr(self.options, "min_wall_mm", MIN_WALL_MM))
+        if check_wall and wall is not None and wall < max_depth + min_wall:
+            raise PlacementError(f"the wall behind the region is {wall:.1f} mm thin and the "
+                                 f"carving cuts up to {max_depth:.1f} mm deep")
         score = min_elevation + DEPTH_WEIGHT * mean_depth
         if wall is not None:
             score += WALL_WEIGHT * max(0.0, WALL_COMFORT_MM - wall)
@@ -599,10 +697,26 @@ class _Search:
             "score": round(float(score), 4),
         }
 
+    def _nothing_left(self, what: str, error: Exception | None = None) -> str:
+        filters = [name for name, used in (("--prefer-side", self.side is not None),
+                                           ("--avoid", bool(self.boxes))) if used]
+        text = (f"{what} on this model can hold a {2 * self.half:.1f} mm code (version "
+                f"{self.grid.version}-{self.grid.ecc}, {self.m:g} mm modules)")
+        if filters:
+            text += f" within {' and '.join(filters)}"
+        text += "; try a smaller --module-size or --version, or a larger --scale"
+        if error is not None:
+            text += f" (last refusal: {error})"
+        return text
+
+
+def _rank_key(spot: dict):
+    return (spot["score"], spot["_index"])
+
 
 class _FramePatch:
     """Heights of a surface in another frame with the same origin and normal (a turned
-    square): the height along N of a point does not depend on the in-plane axes."""
+    square): a point's height along N does not depend on the in-plane axes."""
 
     def __init__(self, surface, frame):
         self.surface = surface
@@ -615,72 +729,75 @@ class _FramePatch:
         local = self.surface.frame.to_frame(pts)
         return self.surface.heights_at(local[:, 0], local[:, 1])
 
-    def many(self, frames, gx, gy) -> list[np.ndarray]:
-        """Heights on the grid ``gx, gy`` of each of ``frames`` ((frame, axis) pairs), in one
-        query."""
+    @staticmethod
+    def many(surface, frames, gx, gy) -> list[np.ndarray]:
+        """Heights on the grid ``gx, gy`` of each of ``frames``, in one query."""
         x, y = gx.ravel(), gy.ravel()
-        pts = np.concatenate([f.origin + x[:, None] * f.u + y[:, None] * f.v for f, _ in frames])
-        local = self.surface.frame.to_frame(pts)
-        h = self.surface.heights_at(local[:, 0], local[:, 1])
+        pts = np.concatenate([f.origin + x[:, None] * f.u + y[:, None] * f.v for f in frames])
+        local = surface.frame.to_frame(pts)
+        h = surface.heights_at(local[:, 0], local[:, 1])
         return [part.reshape(gx.shape) for part in np.split(h, len(frames))]
 
 
 class _GridSurface:
-    """A patch's heights resampled once on a regular grid, then interpolated bilinearly (the
-    coarse tier asks for many turned grids of one patch)."""
+    """Heights over a frame's plane sampled on a regular grid, read back bilinearly."""
 
-    def __init__(self, patch, half_mm: float, step_mm: float, grid=None):
-        self.frame = patch.frame
-        self.coords = self.coordinates(half_mm, step_mm)
-        self.step = self.coords[1] - self.coords[0]
-        self.grid = patch.grid_heights(self.coords, self.coords) if grid is None else grid
-
-    @staticmethod
-    def coordinates(half_mm: float, step_mm: float) -> np.ndarray:
-        n = int(math.ceil(2.0 * half_mm / step_mm)) + 1
-        return np.linspace(-half_mm, half_mm, n)
+    def __init__(self, frame, coords: np.ndarray, grid: np.ndarray, faces: np.ndarray):
+        self.frame = frame
+        self.coords = coords
+        self.step = coords[1] - coords[0]
+        self.grid = grid
+        self.faces = faces
 
     @classmethod
-    def from_triangles(cls, frame, triangles, half_mm: float, step_mm: float):
-        """The top surface of ``triangles`` (frame coordinates); PlacementError where the
-        square has no surface."""
-        coords = cls.coordinates(half_mm, step_mm)
+    def from_rays(cls, model, frame, radius_mm: float, step_mm: float) -> "_GridSurface":
+        """The first surface met along -N by rays from ``2 * radius_mm`` above the frame's
+        plane, on a grid over the disc of ``radius_mm``; PlacementError where one misses."""
+        n = int(math.ceil(2.0 * radius_mm / step_mm)) + 1
+        coords = np.linspace(-radius_mm, radius_mm, n)
         gx, gy = np.meshgrid(coords, coords)
-        h = sample._rasterize(triangles, gx.ravel(), gy.ravel(), allow_overlap=True,
-                              allow_missing=True).reshape(gx.shape)
-        missing = np.isnan(h)
-        if np.any(missing & (np.hypot(gx, gy) <= half_mm)):
+        inside = np.flatnonzero(np.hypot(gx, gy).ravel() <= radius_mm)
+        starts = frame.to_mesh(np.stack([gx.ravel()[inside], gy.ravel()[inside],
+                                         np.full(len(inside), 2.0 * radius_mm)], axis=1))
+        down = np.repeat(-frame.normal[None], len(starts), axis=0)
+        faces, rays, locations = model.ray.intersects_id(starts, down, multiple_hits=False,
+                                                         return_locations=True)
+        if len(rays) == 0:
             raise PlacementError("the surface has a gap under the region")
-        # Outside the disc nothing is asked for; fill for the interpolation's sake.
-        h[missing] = np.nanmin(h) if np.isfinite(h).any() else 0.0
-        return cls(SimpleNamespace(frame=frame), half_mm, step_mm, grid=h)
+        # NaN where a ray misses (off the model's edge): heights read there are NaN, and the
+        # azimuths whose square needs them are skipped, as the pipeline skips them.
+        h = np.full(gx.size, np.nan)
+        h[inside[rays]] = (locations - frame.origin) @ frame.normal
+        return cls(frame, coords, h.reshape(gx.shape), np.unique(faces))
 
     def heights_at(self, x_mm, y_mm):
         from scipy.ndimage import map_coordinates
         x = (np.asarray(x_mm, dtype=np.float64).ravel() - self.coords[0]) / self.step
         y = (np.asarray(y_mm, dtype=np.float64).ravel() - self.coords[0]) / self.step
-        return map_coordinates(self.grid, [y, x], order=1, mode="nearest")
+        return map_coordinates(self.grid, [y, x], order=1, mode="nearest", prefilter=False)
 
 
 class _LocalMesh:
-    """The faces ``faces`` of a mesh, with what ``place.region_normal`` and
-    ``sample.SurfacePatch`` read from a mesh and its topology (vertex and edge ids stay
-    global). Both give the same answers as on the whole mesh as long as the faces they would
-    use are all here; only a patch with holes may differ (far pieces count as enclosed), which
-    makes the coarse tier refuse a spot the exact tier might accept."""
+    """The faces ``faces`` of a mesh, with what ``place`` and ``sample.SurfacePatch`` read from
+    a mesh and its topology (vertex and edge ids stay global, face ids are local).
 
-    def __init__(self, model, topology, faces: np.ndarray):
+    Both give the same answers as on the whole mesh when the faces they would look at are all
+    here (``SurfacePatch`` itself only looks within 1.5 * sqrt(2) of its reach). The one
+    difference: a patch with holes counts far pieces of this subset as enclosed, so it may
+    refuse a spot the whole mesh accepts, never the other way round... in practice: the
+    hole-filling only runs when the patch's boundary has several loops."""
+
+    def __init__(self, arrays, topology, faces: np.ndarray):
         self.faces = faces
-        lookup = -np.ones(len(model.faces), dtype=np.int64)
+        lookup = -np.ones(len(arrays.faces), dtype=np.int64)
         lookup[faces] = np.arange(len(faces))
-        self._lookup = lookup
-        pairs = lookup[model.face_adjacency]
+        pairs = lookup[arrays.face_adjacency]
         pairs = pairs[(pairs >= 0).all(axis=1)]
         self.mesh = SimpleNamespace(
-            faces=model.faces[faces], vertices=model.vertices, face_adjacency=pairs,
-            triangles_center=topology.centers[faces], area_faces=model.area_faces[faces],
+            faces=arrays.faces[faces], vertices=arrays.vertices, face_adjacency=pairs,
+            triangles_center=topology.centers[faces], area_faces=arrays.area_faces[faces],
             face_normals=topology.face_normals[faces], triangles=topology.triangles[faces],
-            edges_unique=model.edges_unique)
+            edges_unique=arrays.edges_unique)
         topo = object.__new__(sample.MeshTopology)
         topo.mesh = self.mesh
         topo.face_edges = topology.face_edges[faces]
@@ -692,12 +809,10 @@ class _LocalMesh:
         topo.radii = topology.radii[faces]
         self.topology = topo
 
-    def index(self, face: int) -> int:
-        return int(self._lookup[face])
 
-
-def _field(m, s, total, xs, heights, faces) -> Heightfield:
-    """A Heightfield with the sample grid only (the carving of samples needs no lattice)."""
+def _field(m, s, total, xs, heights, patch_faces=None) -> Heightfield:
+    """A Heightfield with the sample grid only (carving the samples needs no lattice)."""
+    faces = np.zeros(0, dtype=np.int64) if patch_faces is None else np.asarray(patch_faces)
     return Heightfield(module_size_mm=float(m), samples_per_module=int(s),
                        total_modules=int(total), sample_x_mm=xs, sample_y_mm=xs.copy(),
                        heights_mm=heights, vertex_x_mm=xs, vertex_y_mm=xs.copy(),
@@ -718,3 +833,105 @@ def _spread_apart(items: list[dict], distance: float) -> list[dict]:
         if all(np.linalg.norm(at - np.asarray(k["at"])) >= distance for k in kept):
             kept.append(item)
     return kept
+
+
+# -- preview --------------------------------------------------------------------------------------
+
+_VIEW_ORDER = ("-y", "+x", "+y", "-x", "+z", "-z")
+
+
+def _view_direction(name: str) -> np.ndarray:
+    """'-y' (the camera on the -y side) -> the direction it looks along (+y)."""
+    return -parse_side(name)
+
+
+def _choose_views(spots, views) -> list[str]:
+    if views:
+        return [str(v) for v in views]
+    chosen = []
+    uncovered = list(range(len(spots)))
+    while uncovered and len(chosen) < 3:
+        # The view that sees the uncovered spots most squarely (sum of their cosines).
+        best, best_cover, best_sum = None, [], 0.0
+        for name in _VIEW_ORDER:
+            if name in chosen:
+                continue
+            d = _view_direction(name)
+            facing = {i: -(np.asarray(spots[i]["normal"]) @ d) for i in uncovered}
+            cover = [i for i, c in facing.items() if c > 0.35]
+            total = sum(facing[i] for i in cover)
+            if total > best_sum + 1e-9:
+                best, best_cover, best_sum = name, cover, total
+        if best is None:
+            break
+        chosen.append(best)
+        uncovered = [i for i in uncovered if i not in best_cover]
+    for name in _VIEW_ORDER:
+        if len(chosen) >= 3:
+            break
+        if name not in chosen:
+            chosen.append(name)
+    # Side views read best left to right in the usual order.
+    return sorted(chosen, key=_VIEW_ORDER.index)
+
+
+def _render_view(model, spots, d, pixels: int):
+    """(H, W, 3) uint8 orthographic ray-cast shading looking along ``d``, spots tinted; and
+    {rank: (x, y)} pixel centres of the spots visible in this view."""
+    up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(d, up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, d)
+    corners = np.array([[x, y, z] for x in model.bounds[:, 0] for y in model.bounds[:, 1]
+                        for z in model.bounds[:, 2]])
+    pr, pu = corners @ right, corners @ up
+    pad = 0.04 * max(np.ptp(pr), np.ptp(pu))
+    r0, r1, u0, u1 = pr.min() - pad, pr.max() + pad, pu.min() - pad, pu.max() + pad
+    size = max(r1 - r0, u1 - u0) / pixels
+    w, h = int(math.ceil((r1 - r0) / size)), int(math.ceil((u1 - u0) / size))
+    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+    px = r0 + (cols.ravel() + 0.5) * size
+    py = u1 - (rows.ravel() + 0.5) * size
+    back = (corners @ d).min() - 1.0
+    origins = px[:, None] * right + py[:, None] * up + back * d
+    faces, rays, where = model.ray.intersects_id(origins, np.repeat(d[None], len(origins), 0),
+                                                 multiple_hits=False, return_locations=True)
+    image = np.full((h * w, 3), 255.0)
+    normals = model.face_normals[faces]
+    key = -d + 0.45 * up - 0.3 * right
+    key /= np.linalg.norm(key)
+    shade = 0.25 + 0.75 * np.clip(normals @ key, 0.0, 1.0)
+    image[rays] = (shade[:, None] * np.array([205.0, 205.0, 210.0]))
+    centres = {}
+    for i in reversed(range(len(spots))):      # rank 1 drawn last, on top
+        spot = spots[i]
+        rank = spot.get("rank", i + 1)
+        colour = np.array(_COLOURS[(rank - 1) % len(_COLOURS)], dtype=np.float64)
+        at = np.asarray(spot["at"], dtype=np.float64)
+        n = np.asarray(spot["normal"], dtype=np.float64)
+        if "u" in spot and "v" in spot:
+            u, v = np.asarray(spot["u"]), np.asarray(spot["v"])
+        else:
+            u, v = place.reference_axes(n)
+        half = 0.5 * float(spot.get("region_size_mm", 40.0))
+        offset = where - at
+        x, y, z = offset @ u, offset @ v, offset @ n
+        border = max(0.06 * half, 1.2 * size)
+        near = (np.abs(z) <= max(0.4 * half, 3.0)) & (normals @ n > 0.0)
+        inside = near & (np.maximum(np.abs(x), np.abs(y)) <= half)
+        edge = inside & (np.maximum(np.abs(x), np.abs(y)) >= half - border)
+        fill = inside & ~edge
+        image[rays[fill]] = 0.55 * image[rays[fill]] + 0.45 * colour
+        image[rays[edge]] = colour
+        if -(n @ d) > 0.35 and inside.any():
+            centre = rays[inside][np.argmin(np.hypot(x[inside], y[inside]))]
+            centres[rank] = (int(centre % w), int(centre // w))
+    return np.clip(image, 0, 255).astype(np.uint8).reshape(h, w, 3), centres
+
+
+def _font(size: int):
+    from PIL import ImageFont
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:          # Pillow < 10.1: a fixed bitmap font
+        return ImageFont.load_default()

@@ -10,9 +10,9 @@ import sys
 
 from .. import __version__
 from ..errors import UserError
-from . import demo, embed, sweep, verify
+from . import demo, embed, place, sweep, verify
 
-COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep}
+COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,271 @@
+"""Automatic placement (issue 7): ``placement.find_spots``, ``resolve_auto_at``, the preview and
+``shadowqr place``.
+
+The strong checks: the best spot embeds and decodes on the bunny, a sphere, a cylinder and the
+solid vase; on the bunny it is no worse (minimal light elevation, mean carving depth) than each
+of 20 random surface points where ``embed`` succeeds; ``--prefer-side -z`` picks the underside.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from shadowqr import embed
+from shadowqr.cli import main
+from shadowqr.config import Options
+from shadowqr.errors import OptionError, PlacementError, ShadowQRError
+from shadowqr.meshfile import load_mesh
+from shadowqr.placement import (find_spots, parse_box, parse_side, preview_spots,
+                                resolve_auto_at)
+from conftest import DATA, bunny_path, smooth_sphere
+
+TEXT = "https://example.com/p/42"
+#: The bunny comparison: a version-2 code with 1.2 mm modules (as in test_pipeline), carved with
+#: the initial method (the one the search predicts, and the faster one to embed 20 times).
+BUNNY = dict(version=2, module_size_mm=1.2, method="initial")
+RANDOM_SPOTS = 20
+#: A random spot may beat the chosen one by this little (the search samples the surface).
+ELEVATION_TOLERANCE_DEG = 0.5
+DEPTH_TOLERANCE_MM = 0.05
+
+
+def _cylinder():
+    return trimesh.creation.cylinder(radius=100.0, height=200.0, sections=256)
+
+
+def _vase():
+    vase = trimesh.load(DATA / "vase_solid_gcf.off")
+    vase.apply_scale(150.0)
+    return vase
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    return load_mesh(bunny_path())
+
+
+@pytest.fixture(scope="module")
+def bunny_best(bunny):
+    spots = find_spots(bunny, TEXT, options=Options(**BUNNY), count=3)
+    best = spots[0]
+    result = embed(bunny, TEXT, best["at"], **BUNNY)
+    return spots, result.report
+
+
+# -- the worker for the random spots (module level, so a spawned process can import it) ------
+
+_WORKER_MESH = None
+
+
+def _embed_at(point):
+    """(min elevation, mean depth) of embedding at ``point`` on the bunny, None if it fails."""
+    global _WORKER_MESH
+    if _WORKER_MESH is None:
+        _WORKER_MESH = load_mesh(bunny_path())
+    try:
+        report = embed(_WORKER_MESH, TEXT, point, **BUNNY).report
+    except ShadowQRError:
+        return None
+    if not report["metrics"]["decoded"]:
+        return None
+    return report["light"]["min_elevation_deg"], report["metrics"]["mean_depth_mm"]
+
+
+def _random_valid_spots(mesh, wanted: int, seed: int = 1, tries: int = 80) -> list:
+    """The first ``wanted`` random surface points (uniform by area) where embed succeeds."""
+    points, _ = trimesh.sample.sample_surface(mesh, tries, seed=seed)
+    found = []
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
+        for point, outcome in zip(points, pool.map(_embed_at, [tuple(p) for p in points])):
+            if outcome is not None:
+                found.append((point, outcome))
+            if len(found) >= wanted:
+                pool.shutdown(wait=True, cancel_futures=True)
+                break
+    return found
+
+
+# -- the search -------------------------------------------------------------------------------
+
+
+def test_bunny_best_spot_decodes_and_beats_random_spots(bunny, bunny_best):
+    spots, report = bunny_best
+    best = spots[0]
+    assert report["metrics"]["decoded"] is True
+    # The spot's numbers are what embed finds there.
+    assert report["light"]["min_elevation_deg"] == pytest.approx(best["min_elevation_deg"],
+                                                                   abs=0.05)
+    assert report["metrics"]["mean_depth_mm"] == pytest.approx(best["predicted_mean_depth_mm"],
+                                                               abs=0.01)
+    theta, depth = report["light"]["min_elevation_deg"], report["metrics"]["mean_depth_mm"]
+    randoms = _random_valid_spots(bunny, RANDOM_SPOTS)
+    assert len(randoms) == RANDOM_SPOTS
+    for point, (r_theta, r_depth) in randoms:
+        assert theta <= r_theta + ELEVATION_TOLERANCE_DEG, point
+        assert depth <= r_depth + DEPTH_TOLERANCE_MM, point
+
+
+def test_spots_are_ranked_spread_and_complete(bunny_best):
+    spots, _ = bunny_best
+    assert [s["rank"] for s in spots] == [1, 2, 3]
+    scores = [s["score"] for s in spots]
+    assert scores == sorted(scores)
+    region = spots[0]["region_size_mm"]
+    assert region == pytest.approx(33 * 1.2)
+    for a in spots:
+        for key in ("at", "normal", "min_elevation_deg", "azimuth_deg",
+                    "predicted_mean_depth_mm", "wall_mm", "score"):
+            assert key in a
+        assert np.isclose(np.linalg.norm(a["normal"]), 1.0, atol=1e-5)
+        assert a["wall_mm"] is not None and a["wall_mm"] > a["predicted_max_depth_mm"]
+        for b in spots:
+            if a is not b:
+                assert np.linalg.norm(np.subtract(a["at"], b["at"])) >= 0.5 * region
+
+
+@pytest.mark.parametrize("name", ["sphere", "cylinder", "vase"])
+def test_best_spot_embeds_and_decodes(name):
+    mesh, kw = {"sphere": (smooth_sphere(40.0), {"module_size_mm": 1.0}),
+                "cylinder": (_cylinder(), {"module_size_mm": 1.5}),
+                "vase": (_vase(), {"module_size_mm": 1.5})}[name]
+    spots = find_spots(mesh, TEXT, version=2, count=1, **kw)
+    best = spots[0]
+    report = embed(mesh, TEXT, best["at"], version=2, **kw).report
+    assert report["metrics"]["decoded"] is True
+    assert report["light"]["min_elevation_deg"] == pytest.approx(best["min_elevation_deg"],
+                                                                   abs=0.5)
+    if name == "cylinder":
+        # The flat caps need no light elevation at all; the curved side does.
+        assert abs(best["normal"][2]) > 0.999 and best["min_elevation_deg"] < 0.5
+
+
+def test_resolve_auto_at_matches_embed():
+    mesh = _vase()
+    options = Options(version=2, module_size_mm=1.5, method="initial")
+    at, spot = resolve_auto_at(mesh, TEXT, options)
+    report = embed(mesh, TEXT, at, options).report
+    assert report["metrics"]["decoded"] is True
+    assert report["light"]["azimuth_deg"] == pytest.approx(spot["azimuth_deg"])
+    assert report["light"]["min_elevation_deg"] == pytest.approx(spot["min_elevation_deg"],
+                                                                   abs=1e-3)
+    assert report["metrics"]["mean_depth_mm"] == pytest.approx(spot["predicted_mean_depth_mm"],
+                                                               abs=1e-3)
+    assert np.allclose(report["frame"]["normal"], spot["normal"], atol=1e-5)
+
+
+def test_deterministic_and_seeded():
+    mesh = _cylinder()
+    a = find_spots(mesh, TEXT, version=2, count=3, candidates=120, seed=3)
+    b = find_spots(mesh, TEXT, version=2, count=3, candidates=120, seed=3)
+    assert a == b
+    c = find_spots(mesh, TEXT, version=2, count=3, candidates=120, seed=4)
+    assert [s["at"] for s in c] != [s["at"] for s in a]
+
+
+def test_avoid_boxes_keep_the_region_clear():
+    mesh = _cylinder()
+    first = find_spots(mesh, TEXT, version=2, count=1, candidates=120)[0]
+    at = np.asarray(first["at"])
+    box = (at - 5.0, at + 5.0)
+    spots = find_spots(mesh, TEXT, version=2, count=3, candidates=120, avoid=[box])
+    reach = 0.5 * np.sqrt(2.0) * first["region_size_mm"]
+    for spot in spots:
+        gap = np.maximum(np.maximum(box[0] - spot["at"], np.subtract(spot["at"], box[1])), 0)
+        assert np.linalg.norm(gap) > reach
+    # Boxes around the whole model leave nothing: a PlacementError that says why.
+    with pytest.raises(PlacementError, match="--avoid"):
+        find_spots(mesh, TEXT, version=2, count=1, candidates=60,
+                   avoid=["-200,-200,-200,200,200,200"])
+
+
+def test_too_big_a_code_is_refused():
+    with pytest.raises(PlacementError, match="smaller --module-size"):
+        find_spots(smooth_sphere(10.0), TEXT, version=4, module_size_mm=2.0, count=1,
+                   candidates=40)
+
+
+# -- parsing ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text,expected", [("-z", (0, 0, -1)), ("+x", (1, 0, 0)), ("Y", (0, 1, 0)),
+                                           ("0,0,-2", (0, 0, -1)), ((1, 1, 0), (0.7071, 0.7071, 0))])
+def test_parse_side(text, expected):
+    assert np.allclose(parse_side(text), expected, atol=1e-4)
+
+
+@pytest.mark.parametrize("bad", ["--z", "w", "1,2", "0,0,0", "nan,0,1"])
+def test_parse_side_refuses(bad):
+    with pytest.raises(OptionError, match="--prefer-side"):
+        parse_side(bad)
+
+
+def test_parse_box():
+    lower, upper = parse_box("10,-5,3,-10,5,-3")
+    assert np.allclose(lower, (-10, -5, -3)) and np.allclose(upper, (10, 5, 3))
+    lower, upper = parse_box(((0, 0, 0), (1, 2, 3)))
+    assert np.allclose(upper, (1, 2, 3))
+    with pytest.raises(OptionError, match="six numbers"):
+        parse_box("1,2,3")
+
+
+# -- CLI and preview ------------------------------------------------------------------------------
+
+
+def test_cli_prefer_underside_on_bunny(tmp_path, capsys):
+    preview = tmp_path / "spots.png"
+    listing = tmp_path / "spots.json"
+    code = main(["place", str(bunny_path()), "--text", TEXT, "--version", "2",
+                 "--module-size", "1.2", "--prefer-side", "-z", "--count", "2",
+                 "--preview", str(preview), "--json", str(listing)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "min elev" in out and "--at=" in out
+    spots = json.loads(listing.read_text())
+    assert 1 <= len(spots) <= 2
+    for spot in spots:
+        assert np.dot(spot["normal"], (0, 0, -1)) > 0.5
+    image = Image.open(preview)
+    assert image.format == "PNG" and image.width > 600
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    mesh = tmp_path / "cyl.stl"
+    _cylinder().export(mesh)
+    assert main(["place", str(mesh), "--text", TEXT, "--avoid", "-10,0,0,10,10"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("shadowqr: error: --avoid must be six numbers") and \
+        err.count("\n") == 1
+    assert main(["place", str(mesh), "--text", TEXT, "--count", "0"]) == 2
+    assert main(["place", str(mesh), "--text", TEXT, "--preview", str(tmp_path / "x.jpg")]) == 2
+
+
+def test_cli_lists_several_avoid_boxes(tmp_path, capsys):
+    mesh = tmp_path / "cyl.stl"
+    _cylinder().export(mesh)
+    listing = tmp_path / "spots.json"
+    code = main(["place", str(mesh), "--text", TEXT, "--version", "2", "--count", "2",
+                 "--candidates", "120", "--avoid", "-200,-200,60,200,200,200",
+                 "-200,-200,-200,200,200,-60", "--json", str(listing)])
+    assert code == 0
+    spots = json.loads(listing.read_text())
+    # Both caps are boxed off: the spots are on the curved side.
+    assert all(abs(s["normal"][2]) < 0.1 for s in spots)
+
+
+def test_preview_marks_each_spot(tmp_path):
+    mesh = _cylinder()
+    spots = find_spots(mesh, TEXT, version=2, count=2, candidates=120)
+    path = tmp_path / "p.png"
+    views = preview_spots(mesh, spots, path)
+    assert len(views) == 3 and ("+z" in views or "-z" in views)
+    pixels = np.asarray(Image.open(path).convert("RGB")).reshape(-1, 3).astype(int)
+    # The rank colours are on the picture (rank 1 red, rank 2 orange).
+    for colour in ((230, 25, 75), (245, 130, 48)):
+        assert np.any(np.all(np.abs(pixels - colour) <= 2, axis=1))
