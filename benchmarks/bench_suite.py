@@ -24,7 +24,8 @@ The baselines run with ``force=True``, so one that does not decode still gets it
 is marked "no"); ``force`` also lets them cut through a thin wall, which the table marks. The
 paper's methods run without ``force``: their failures are listed with the library's message.
 Runs are sequential (one process, plus one subprocess per scaling case) so timings are not
-disturbed by each other. About 9 minutes on 2 cores.
+disturbed by each other. About 10-15 minutes on 2 cores (most of it the verifier's renders
+and the output-mesh validity check inside ``embed``); ``--verify-spp 32`` saves a few minutes.
 """
 from __future__ import annotations
 
@@ -66,10 +67,11 @@ METHOD_NAMES = [m for m, _ in METHODS]
 #: Methods given to the independent verifier (version 4 of every model, auto elevation).
 VERIFIED = ("optimized", "initial", "pit")
 VERIFY_VERSION = 4
-#: Samples per pixel of the verifier: half its CLI default (64), which keeps the suite within
-#: its time budget (the bunny alone takes about a minute at 64 spp); ``--verify-spp 64`` gives
-#: the CLI's setting.
-VERIFY_SPP = 32
+#: Samples per pixel of the verifier: its CLI default. Fewer (``--verify-spp 32`` halves the
+#: verifier's time) make the photos noisier, and noise hides a faint code: at 32 spp the ambient
+#: photo of the pits read in 2 of 5 models instead of 5 of 5, so the 'unreadable under ambient
+#: light' half of the verdict gets easier to pass.
+VERIFY_SPP = DEFAULT_SPP
 #: Runs whose images go into suite_ambient_lit.png: (model, version).
 FIGURE_CASES = (("bunny", 3), ("box", 4))
 #: Messages of errors raised while placing the region, before any carving: the same for every
@@ -81,7 +83,7 @@ METHOD_DEPENDENT = ("the carving would cut", "the carved code would not decode",
 #: Scaling: (QR version, module size) on SCALING_BOX, and icosphere subdivisions (r = 100 mm).
 SCALING_VERSIONS = ((2, 1.5), (4, 1.5), (6, 1.5), (10, 1.0), (15, 0.8))
 SCALING_BOX = (200.0, 200.0, 20.0)
-SCALING_SUBDIVISIONS = (4, 5, 6, 7, 8)
+SCALING_SUBDIVISIONS = (4, 6, 8)
 SCALING_RADIUS = 100.0
 SCALING_VERSION_SPHERE = 3
 CHILD_TAG = "SUITE_CHILD_RESULT "
@@ -545,7 +547,7 @@ def figure_ambient_lit(suite: Suite) -> None:
     import matplotlib.pyplot as plt
 
     cols = [(case, key) for case in FIGURE_CASES for key in ("Qa", "Qad")]
-    fig, axes = plt.subplots(len(METHODS), len(cols), figsize=(15, 3.9 * len(METHODS)),
+    fig, axes = plt.subplots(len(METHODS), len(cols), figsize=(15, 4.4 * len(METHODS)),
                              constrained_layout=True)
     im = None
     for row, method in enumerate(METHOD_NAMES):
@@ -601,8 +603,9 @@ def figure_depth_bars(suite: Suite) -> None:
                 r = _find(suite, name, version, None, method)
                 xpos = x[j] - 0.4 + width * (i + 0.5)
                 if r is None or not r["ok"]:
-                    why = "failed: wall check" if r and "carving would cut" in r.get(
-                        "error", "") else "failed"
+                    err = (r or {}).get("error", "")
+                    why = "failed: wall check" if "carving would cut" in err else \
+                        "failed: mesh check" if "validity check" in err else "failed"
                     ax.text(xpos, 0.05, why, rotation=90, ha="center", va="bottom",
                             fontsize=8.5, color="black")
                     continue
@@ -711,6 +714,11 @@ def main(argv=None) -> int:
     figure_ambient_lit(suite)
     figure_depth_bars(suite)
     wall = time.perf_counter() - t0
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), \
+        resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = own.ru_utime + own.ru_stime
+    cpu_children = kids.ru_utime + kids.ru_stime
+    load_end = os.getloadavg()[0]
 
     methods, failures = method_tables(suite)
     compare, compare_fails, stats = comparison(suite)
@@ -726,7 +734,10 @@ def main(argv=None) -> int:
         f" at the start), Python {platform.python_version()}, {platform.system()} "
         f"{platform.release()}. {computed} embed runs ({suite.embed_s:.0f} s), "
         f"{sum('verify_s' in r for r in suite.records)} verifier runs ({suite.verify_s:.0f} s), "
-        f"method matrix {matrix_s:.0f} s, scaling {scaling_s:.0f} s; **{wall:.0f} s wall in all**.",
+        f"method matrix {matrix_s:.0f} s, scaling {scaling_s:.0f} s; **{wall:.0f} s wall in all** "
+        f"(load average {load_end:.1f} at the end; other work on the machine slows every time "
+        f"here). CPU time: {cpu:.0f} s in this process (Mitsuba renders on every core, so its "
+        f"share counts up to twice), {cpu_children:.0f} s in the scaling subprocesses.",
         "",
         "## 1. Methods on every model",
         "",

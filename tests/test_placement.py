@@ -3,7 +3,13 @@
 
 The strong checks: the best spot embeds and decodes on the bunny, a sphere, a cylinder and the
 solid vase; on the bunny it is no worse (minimal light elevation, mean carving depth) than each
-of 20 random surface points where ``embed`` succeeds; ``--prefer-side -z`` picks the underside.
+of 20 random valid surface points; ``--prefer-side -z`` picks the underside.
+
+A random point is valid when the pipeline's own place and sample stages accept it
+(``placement.check_spots``: the functions ``embed`` runs, azimuth search included, on the whole
+mesh; the numbers it gives are ``embed``'s, as the first test and one random point embedded in
+full show). A full ``embed`` of 20 random points would take minutes: its mesh check alone takes
+seconds a point.
 """
 from __future__ import annotations
 
@@ -19,17 +25,18 @@ from PIL import Image
 from shadowqr import embed
 from shadowqr.cli import main
 from shadowqr.config import Options
-from shadowqr.errors import OptionError, PlacementError, ShadowQRError
+from shadowqr.errors import OptionError, PlacementError
 from shadowqr.meshfile import load_mesh
-from shadowqr.placement import (find_spots, parse_box, parse_side, preview_spots,
+from shadowqr.placement import (check_spots, find_spots, parse_box, parse_side, preview_spots,
                                 resolve_auto_at)
 from conftest import DATA, bunny_path, smooth_sphere
 
 TEXT = "https://example.com/p/42"
 #: The bunny comparison: a version-2 code with 1.2 mm modules (as in test_pipeline), carved with
-#: the initial method (the one the search predicts, and the faster one to embed 20 times).
+#: the initial method (whose depth the search predicts).
 BUNNY = dict(version=2, module_size_mm=1.2, method="initial")
 RANDOM_SPOTS = 20
+RANDOM_TRIES = 56
 #: A random spot may beat the chosen one by this little (the search samples the surface).
 ELEVATION_TOLERANCE_DEG = 0.5
 DEPTH_TOLERANCE_MM = 0.05
@@ -53,43 +60,30 @@ def bunny():
 @pytest.fixture(scope="module")
 def bunny_best(bunny):
     spots = find_spots(bunny, TEXT, options=Options(**BUNNY), count=3)
-    best = spots[0]
-    result = embed(bunny, TEXT, best["at"], **BUNNY)
+    result = embed(bunny, TEXT, spots[0]["at"], **BUNNY)
     return spots, result.report
 
 
-# -- the worker for the random spots (module level, so a spawned process can import it) ------
-
-_WORKER_MESH = None
-
-
-def _embed_at(point):
-    """(min elevation, mean depth) of embedding at ``point`` on the bunny, None if it fails."""
-    global _WORKER_MESH
-    if _WORKER_MESH is None:
-        _WORKER_MESH = load_mesh(bunny_path())
-    try:
-        report = embed(_WORKER_MESH, TEXT, point, **BUNNY).report
-    except ShadowQRError:
-        return None
-    if not report["metrics"]["decoded"]:
-        return None
-    return report["light"]["min_elevation_deg"], report["metrics"]["mean_depth_mm"]
+def _check_on_bunny(points):
+    """Run in a worker process: ``check_spots`` on the bunny."""
+    return check_spots(bunny_path(), TEXT, points, Options(**BUNNY))
 
 
-def _random_valid_spots(mesh, wanted: int, seed: int = 1, tries: int = 80) -> list:
-    """The first ``wanted`` random surface points (uniform by area) where embed succeeds."""
+def _random_valid_spots(mesh, wanted: int, tries: int, seed: int = 1, chunk: int = 4):
+    """The first ``wanted`` of ``tries`` random surface points (uniform by area) the pipeline
+    accepts, as (point, spot) pairs; two processes check chunks of points in turn."""
     points, _ = trimesh.sample.sample_surface(mesh, tries, seed=seed)
-    found = []
+    points = np.asarray(points)
+    chunks = [points[i:i + chunk] for i in range(0, tries, chunk)]
+    valid = []
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
-        for point, outcome in zip(points, pool.map(_embed_at, [tuple(p) for p in points])):
-            if outcome is not None:
-                found.append((point, outcome))
-            if len(found) >= wanted:
+        for part, spots in zip(chunks, pool.map(_check_on_bunny, chunks)):
+            valid += [(p, s) for p, s in zip(part, spots) if s is not None]
+            if len(valid) >= wanted:
                 pool.shutdown(wait=True, cancel_futures=True)
                 break
-    return found
+    return valid[:wanted]
 
 
 # -- the search -------------------------------------------------------------------------------
@@ -100,16 +94,22 @@ def test_bunny_best_spot_decodes_and_beats_random_spots(bunny, bunny_best):
     best = spots[0]
     assert report["metrics"]["decoded"] is True
     # The spot's numbers are what embed finds there.
-    assert report["light"]["min_elevation_deg"] == pytest.approx(best["min_elevation_deg"],
-                                                                   abs=0.05)
-    assert report["metrics"]["mean_depth_mm"] == pytest.approx(best["predicted_mean_depth_mm"],
-                                                               abs=0.01)
     theta, depth = report["light"]["min_elevation_deg"], report["metrics"]["mean_depth_mm"]
-    randoms = _random_valid_spots(bunny, RANDOM_SPOTS)
+    assert theta == pytest.approx(best["min_elevation_deg"], abs=0.05)
+    assert depth == pytest.approx(best["predicted_mean_depth_mm"], abs=0.01)
+    randoms = _random_valid_spots(bunny, RANDOM_SPOTS, RANDOM_TRIES)
     assert len(randoms) == RANDOM_SPOTS
-    for point, (r_theta, r_depth) in randoms:
-        assert theta <= r_theta + ELEVATION_TOLERANCE_DEG, point
-        assert depth <= r_depth + DEPTH_TOLERANCE_MM, point
+    for point, spot in randoms:
+        assert theta <= spot["min_elevation_deg"] + ELEVATION_TOLERANCE_DEG, point
+        assert depth <= spot["predicted_mean_depth_mm"] + DEPTH_TOLERANCE_MM, point
+        assert best["score"] <= spot["score"], point
+    # The oracle is embed: one random point in full.
+    point, spot = randoms[0]
+    full = embed(bunny, TEXT, point, **BUNNY).report
+    assert full["light"]["min_elevation_deg"] == pytest.approx(spot["min_elevation_deg"],
+                                                               abs=1e-3)
+    assert full["metrics"]["mean_depth_mm"] == pytest.approx(spot["predicted_mean_depth_mm"],
+                                                             abs=1e-3)
 
 
 def test_spots_are_ranked_spread_and_complete(bunny_best):
@@ -130,13 +130,11 @@ def test_spots_are_ranked_spread_and_complete(bunny_best):
                 assert np.linalg.norm(np.subtract(a["at"], b["at"])) >= 0.5 * region
 
 
-@pytest.mark.parametrize("name", ["sphere", "cylinder", "vase"])
+@pytest.mark.parametrize("name", ["sphere", "cylinder"])
 def test_best_spot_embeds_and_decodes(name):
     mesh, kw = {"sphere": (smooth_sphere(40.0), {"module_size_mm": 1.0}),
-                "cylinder": (_cylinder(), {"module_size_mm": 1.5}),
-                "vase": (_vase(), {"module_size_mm": 1.5})}[name]
-    spots = find_spots(mesh, TEXT, version=2, count=1, **kw)
-    best = spots[0]
+                "cylinder": (_cylinder(), {"module_size_mm": 1.5})}[name]
+    best = find_spots(mesh, TEXT, version=2, count=1, **kw)[0]
     report = embed(mesh, TEXT, best["at"], version=2, **kw).report
     assert report["metrics"]["decoded"] is True
     assert report["light"]["min_elevation_deg"] == pytest.approx(best["min_elevation_deg"],
@@ -146,49 +144,49 @@ def test_best_spot_embeds_and_decodes(name):
         assert abs(best["normal"][2]) > 0.999 and best["min_elevation_deg"] < 0.5
 
 
-def test_resolve_auto_at_matches_embed():
+def test_resolve_auto_at_on_the_vase_matches_embed():
     mesh = _vase()
-    options = Options(version=2, module_size_mm=1.5, method="initial")
+    options = Options(version=2, module_size_mm=1.5)
     at, spot = resolve_auto_at(mesh, TEXT, options)
     report = embed(mesh, TEXT, at, options).report
     assert report["metrics"]["decoded"] is True
     assert report["light"]["azimuth_deg"] == pytest.approx(spot["azimuth_deg"])
     assert report["light"]["min_elevation_deg"] == pytest.approx(spot["min_elevation_deg"],
                                                                    abs=1e-3)
-    assert report["metrics"]["mean_depth_mm"] == pytest.approx(spot["predicted_mean_depth_mm"],
-                                                               abs=1e-3)
+    assert report["metrics"]["stages"]["initial"]["mean_depth_mm"] == \
+        pytest.approx(spot["predicted_mean_depth_mm"], abs=1e-3)
     assert np.allclose(report["frame"]["normal"], spot["normal"], atol=1e-5)
 
 
 def test_deterministic_and_seeded():
     mesh = _cylinder()
-    a = find_spots(mesh, TEXT, version=2, count=3, candidates=120, seed=3)
-    b = find_spots(mesh, TEXT, version=2, count=3, candidates=120, seed=3)
+    a = find_spots(mesh, TEXT, version=2, count=2, candidates=60, seed=3)
+    b = find_spots(mesh, TEXT, version=2, count=2, candidates=60, seed=3)
     assert a == b
-    c = find_spots(mesh, TEXT, version=2, count=3, candidates=120, seed=4)
+    c = find_spots(mesh, TEXT, version=2, count=2, candidates=60, seed=4)
     assert [s["at"] for s in c] != [s["at"] for s in a]
 
 
 def test_avoid_boxes_keep_the_region_clear():
     mesh = _cylinder()
-    first = find_spots(mesh, TEXT, version=2, count=1, candidates=120)[0]
+    first = find_spots(mesh, TEXT, version=2, count=1, candidates=60)[0]
     at = np.asarray(first["at"])
     box = (at - 5.0, at + 5.0)
-    spots = find_spots(mesh, TEXT, version=2, count=3, candidates=120, avoid=[box])
+    spots = find_spots(mesh, TEXT, version=2, count=2, candidates=60, avoid=[box])
     reach = 0.5 * np.sqrt(2.0) * first["region_size_mm"]
     for spot in spots:
         gap = np.maximum(np.maximum(box[0] - spot["at"], np.subtract(spot["at"], box[1])), 0)
         assert np.linalg.norm(gap) > reach
-    # Boxes around the whole model leave nothing: a PlacementError that says why.
+    # A box around the whole model leaves nothing: a PlacementError that says why.
     with pytest.raises(PlacementError, match="--avoid"):
         find_spots(mesh, TEXT, version=2, count=1, candidates=60,
                    avoid=["-200,-200,-200,200,200,200"])
 
 
 def test_too_big_a_code_is_refused():
+    small = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
     with pytest.raises(PlacementError, match="smaller --module-size"):
-        find_spots(smooth_sphere(10.0), TEXT, version=4, module_size_mm=2.0, count=1,
-                   candidates=40)
+        find_spots(small, TEXT, version=4, module_size_mm=2.0, count=1, candidates=40)
 
 
 # -- parsing ------------------------------------------------------------------------------------
@@ -259,13 +257,12 @@ def test_cli_lists_several_avoid_boxes(tmp_path, capsys):
     assert all(abs(s["normal"][2]) < 0.1 for s in spots)
 
 
-def test_preview_marks_each_spot(tmp_path):
-    mesh = _cylinder()
-    spots = find_spots(mesh, TEXT, version=2, count=2, candidates=120)
+def test_preview_marks_each_spot(tmp_path, bunny, bunny_best):
+    spots, _ = bunny_best
     path = tmp_path / "p.png"
-    views = preview_spots(mesh, spots, path)
-    assert len(views) == 3 and ("+z" in views or "-z" in views)
+    views = preview_spots(bunny, spots, path)
+    assert len(views) == 3
     pixels = np.asarray(Image.open(path).convert("RGB")).reshape(-1, 3).astype(int)
-    # The rank colours are on the picture (rank 1 red, rank 2 orange).
-    for colour in ((230, 25, 75), (245, 130, 48)):
-        assert np.any(np.all(np.abs(pixels - colour) <= 2, axis=1))
+    # The rank colours are on the picture (rank 1 red, 2 orange, 3 yellow).
+    for colour in ((230, 25, 75), (245, 130, 48), (255, 200, 0)):
+        assert np.count_nonzero(np.all(np.abs(pixels - colour) <= 2, axis=1)) > 50

@@ -9,7 +9,7 @@ per spot than the one before:
    side and its *normal spread* ``1 - |sum a n| / sum a`` (0 on a plane). Hard filters:
    ``prefer_side`` (mean normal within 60° of it), ``avoid`` boxes (the region's circumscribed
    ball must not touch them), and no faces turned away from the mean normal in the ball (a fold,
-   an edge, the far side of a thin part). The flattest ``4 * count + 20`` go on.
+   an edge, the far side of a thin part). The flattest ``3 * count + 15`` go on.
 2. **Coarse evaluation** (those): heights from rays cast along -N onto a grid over the disc
    every turned region lies in; the light azimuth searched like ``pipeline._choose_azimuth``
    (30° ring, then the two half-way neighbours; ties to the light from above) but with one
@@ -19,12 +19,16 @@ per spot than the one before:
    elevation tolerance), visibility (rays along N and toward the light must leave the model),
    the height-field range and the wall behind the region (rays along -N from nine points to the
    next surface).
-3. **Exact check** (the best, spread at least half a region side apart, until ``count + 1``
+3. **Exact check** (the best, spread at least half a region side apart, until ``count``
    pass): the pipeline's own place and sample stages as ``embed`` runs them with the coarse
    azimuth: snap, ``place.region_normal``, rotation, ``sample.SurfacePatch`` twice with the
    refined normal, the 5 x 5 sample field, the minimal elevation, ``_choose_elevation`` and
-   ``_check_visibility``; then the initial carving on that field. The numbers returned come
-   from this tier. Finally a little local search around the best spot (``_Search._refine``).
+   ``_check_visibility``; then the initial carving on that field and the pipeline's wall check
+   (``shell``) on it, and a margin: the surface must go on for a module around the region. The
+   numbers returned come from this tier.
+4. **Local search** around the best spot with the exact tier (``_Search._refine``): the
+   minimal elevation of a scanned surface changes by degrees over a few millimetres, which
+   neither the candidate spacing nor the coarse tier resolves.
 
 In 11 of 12 bunny spots checked the coarse azimuth was the one ``embed``'s own search picks, so
 ``embed(mesh, text, spot["at"])`` reproduces ``min_elevation_deg`` and, with ``method=
@@ -69,8 +73,10 @@ SIDE_LIMIT_DEG = 60.0
 #: Surface that must continue beyond the region's edge (modules), checked by the exact tier.
 EDGE_MARGIN_MODULES = 1.0
 #: Candidates kept after the first tier: ``KEEP_PER_SPOT * count + KEEP_EXTRA``.
-KEEP_PER_SPOT = 4
-KEEP_EXTRA = 20
+KEEP_PER_SPOT = 3
+KEEP_EXTRA = 15
+#: Faces the first tier's neighbourhood statistics use at most (every k-th face).
+NEIGHBOURHOOD_FACES = 20000
 #: Samples a module side in the coarse tier, and its height grid's step (1 / GRID_STEPS
 #: modules).
 COARSE_SAMPLES = 1
@@ -79,8 +85,12 @@ GRID_STEPS = 2.0
 SPACING = 0.5
 #: Local search around the best spot (see ``_Search._refine``).
 REFINE_PROBES = 6
-REFINE_STEP = 0.15
-REFINE_EXACT = 2
+REFINE_STEPS = (0.12, 0.06)
+REFINE_MOVES = 2
+REFINE_GAIN = 0.1
+REFINE_EXACT = 3
+#: Minimal elevations below this (degrees) count as flat: nothing to refine.
+FLAT_DEG = 0.5
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 #: Rank colours of the preview (rank 1 first).
@@ -228,6 +238,30 @@ def resolve_auto_at(mesh, text: str, options: Options | None = None, *, prefer_s
     raise PlacementError(search._nothing_left("no spot", error))
 
 
+def check_spots(mesh, text: str, points, options: Options | None = None) -> list[dict | None]:
+    """The exact tier at given surface points: for each, the spot ``embed(mesh, text, point,
+    options)`` would make (its numbers from the pipeline's own place and sample stages, the
+    azimuth searched as ``embed`` searches it, run on the faces near the point), or None where
+    the pipeline (or this module's extra checks: an edge within a module of the region, a thin
+    wall) refuses the point. Scores are comparable with ``find_spots``'s; ``rank`` is 0."""
+    options = (options or Options()).validate()
+    search = _make_search(mesh, text, options, None, None)
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    _, spread, _ = search._neighbourhoods(points)
+    out = []
+    for i, point in enumerate(points):
+        item = {"at": point, "azimuth_deg": 0.0, "normal_spread": float(spread[i]), "_index": i}
+        try:
+            spot = search._exact(item, search_azimuth=True)
+        except PlacementError:
+            out.append(None)
+            continue
+        spot = {k: v for k, v in spot.items() if not k.startswith("_")}
+        spot["rank"] = 0
+        out.append(spot)
+    return out
+
+
 def preview_spots(mesh, spots: list[dict], path, *, scale: float = 1.0, views=None,
                   pixels: int = 420) -> list[str]:
     """Write a PNG of the model from two or three sides with the spots' regions marked.
@@ -333,8 +367,16 @@ class _Search:
             faces=np.array(model.faces), vertices=np.array(model.vertices),
             face_adjacency=np.array(model.face_adjacency), area_faces=np.array(model.area_faces),
             edges_unique=np.array(model.edges_unique))
+        # What place.snap_to_surface reads, without trimesh's caches.
+        self.flat = SimpleNamespace(triangles=self.topology.triangles,
+                                    vertices=self.arrays.vertices)
         from scipy.spatial import cKDTree
         self.tree = cKDTree(self.topology.centers)
+        # The first tier's statistics need no more than NEIGHBOURHOOD_FACES faces (every k-th).
+        stride = max(1, len(model.faces) // NEIGHBOURHOOD_FACES)
+        self.sparse_faces = np.arange(0, len(model.faces), stride)
+        self.sparse_tree = cKDTree(self.topology.centers[self.sparse_faces]) if stride > 1 \
+            else self.tree
         self.max_radius = float(self.topology.radii.max())
 
     def run(self, count: int, seed: int, n_candidates: int, refine: bool = True,
@@ -362,14 +404,14 @@ class _Search:
             raise PlacementError(self._nothing_left("no candidate", first_error))
         coarse.sort(key=_rank_key)
         coarse = _spread_apart(coarse, SPACING * 2.0 * self.half)
-        # Tier 2: exact checks, best first, until count + 1 pass (at most 2 * count + 3 tried).
+        # Tier 2: exact checks, best first, until count pass (at most 2 * count + 3 tried).
         spots = []
         for item in coarse[:2 * count + 3]:
             try:
                 spots.append(self._exact(item))
             except PlacementError as exc:
                 first_error = first_error or exc
-            if len(spots) >= count + 1:
+            if len(spots) >= count:
                 break
         if not spots:
             raise PlacementError(self._nothing_left("no candidate", first_error))
@@ -392,10 +434,10 @@ class _Search:
         """Mean normal, normal spread and fold flag of the faces within ``half`` of each point."""
         areas = self.arrays.area_faces
         normals = self.topology.face_normals
-        lists = self.tree.query_ball_point(points, r=self.half)
+        lists = self.sparse_tree.query_ball_point(points, r=self.half)
         counts = np.array([len(x) for x in lists], dtype=np.int64)
-        flat = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists]) if counts.sum() \
-            else np.zeros(0, dtype=np.int64)
+        flat = self.sparse_faces[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])] \
+            if counts.sum() else np.zeros(0, dtype=np.int64)
         owner = np.repeat(np.arange(len(points)), counts)
         weighted = np.zeros((len(points), 3))
         np.add.at(weighted, owner, normals[flat] * areas[flat, None])
@@ -508,13 +550,17 @@ class _Search:
 
     # Tier 2 ------------------------------------------------------------------------------------
 
-    def _exact(self, item: dict, full: bool = False, search_azimuth: bool = False) -> dict:
+    def _exact(self, item: dict, full: bool = False, search_azimuth: bool = False,
+               fine: bool = False) -> dict:
         """The pipeline's place and sample stages at the spot, as ``embed`` runs them with
         ``light_azimuth_deg`` set to the coarse azimuth (with ``search_azimuth``: with the
         pipeline's own azimuth search, about three times the work).
 
         With ``full`` on the whole mesh; otherwise on the faces near the spot (``_LocalMesh``:
-        the same answers without trimesh's re-hashing and the whole-mesh graph searches)."""
+        the same answers without trimesh's re-hashing and the whole-mesh graph searches).
+        ``fine``: half the work for the local search, its numbers only comparable among
+        themselves: 3 samples a module (as the pipeline's azimuth search), and no edge,
+        visibility or wall checks."""
         options, grid = self.options, self.grid
         m, total, half = self.m, self.total, self.half
         margin = pipeline._margin(options)
@@ -522,9 +568,12 @@ class _Search:
             model, topology, faces = self.model, self.topology, None
         else:
             # SurfacePatch looks at faces within 1.5 * sqrt(2) * (its reach) of the origin;
-            # the azimuth search's shared patch reaches half * sqrt(2) + margin.
+            # the azimuth search's shared patch reaches half * sqrt(2) + margin. The fine mode
+            # takes only what a region rising or falling by less than about its half side
+            # can use (a steeper one is no candidate).
             reach = (half * math.sqrt(2.0) if search_azimuth else half) + margin
-            local = self._local(np.asarray(item["at"]), 1.5 * math.sqrt(2.0) * reach + m)
+            factor = 1.15 if fine else 1.5
+            local = self._local(np.asarray(item["at"]), factor * math.sqrt(2.0) * reach + m)
             model, topology, faces = local.mesh, local.topology, local.faces
         origin, seed_face = place.snap_to_surface(model, item["at"], max_distance_mm=m)
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
@@ -544,13 +593,14 @@ class _Search:
                                     topology=topology)
         # The surface must go on smoothly for EDGE_MARGIN_MODULES around the region: a code
         # whose corners touch a rim or an edge is fragile (and the seam there is tight).
-        try:
-            sample.SurfacePatch(model, frame, half + EDGE_MARGIN_MODULES * m, seed_face,
-                                margin_mm=margin, topology=topology)
-        except PlacementError as exc:
-            raise PlacementError(f"the region comes within {EDGE_MARGIN_MODULES:g} module of an "
-                                 f"edge or fold ({exc})") from None
-        s = options.samples_per_module
+        if not fine:
+            try:
+                sample.SurfacePatch(model, frame, half + EDGE_MARGIN_MODULES * m, seed_face,
+                                    margin_mm=margin, topology=topology)
+            except PlacementError as exc:
+                raise PlacementError(f"the region comes within {EDGE_MARGIN_MODULES:g} module "
+                                     f"of an edge or fold ({exc})") from None
+        s = pipeline.SEARCH_SAMPLES if fine else options.samples_per_module
         xs = sample.sample_centres(total, m, s)
         heights = patch.grid_heights(xs, xs)
         field = _field(m, s, total, xs, heights)
@@ -559,14 +609,18 @@ class _Search:
         elevation = pipeline._choose_elevation(min_elevation, options)
         direction = place.light_vector(frame.normal, azimuth, elevation)
         patch_faces = patch.faces if faces is None else faces[patch.faces]
-        pipeline._check_visibility(self.model, frame, field, SimpleNamespace(faces=patch_faces),
-                                   direction, white, options)
+        if not fine:
+            pipeline._check_visibility(self.model, frame, field,
+                                       SimpleNamespace(faces=patch_faces), direction, white,
+                                       options)
         mean_depth, max_depth, displacement = self._initial_depth(field, patch, axis, elevation,
                                                                   with_map=True)
-        wall = self._wall_reserve(frame, xs, heights, displacement, patch_faces)
+        wall = None if fine else self._wall_reserve(frame, xs, heights, displacement,
+                                                    patch_faces)
         spot = self._finish(origin, normal, frame, azimuth, min_elevation, elevation, mean_depth,
                             max_depth, wall, heights, item["normal_spread"], check_wall=False)
         spot["_index"] = item["_index"]
+        spot["_azimuth"] = azimuth
         return spot
 
     def _local(self, point, radius: float) -> "_LocalMesh":
@@ -575,44 +629,74 @@ class _Search:
         return _LocalMesh(self.arrays, self.topology, faces)
 
     def _refine(self, best: dict, first_index: int) -> dict:
-        """One round of local search around the best spot: ``REFINE_PROBES`` points on a ring
-        ``REFINE_STEP`` region sides away are ranked by the coarse tier and the best
-        ``REFINE_EXACT`` of them checked exactly; the best of all wins. (On a scanned surface
-        the minimal elevation changes by degrees over a few millimetres, which the even
-        candidate spacing alone does not resolve.)"""
-        centre = np.asarray(best["at"])
-        u, v = place.reference_axes(np.asarray(best["normal"]))
-        radius = REFINE_STEP * 2.0 * self.half
-        targets = [centre + radius * (math.cos(a) * u + math.sin(a) * v)
-                   for a in 2.0 * math.pi * np.arange(REFINE_PROBES) / REFINE_PROBES]
-        points = []
-        for target in targets:
-            try:
-                points.append(place.snap_to_surface(self.model, target, radius)[0])
-            except PlacementError:
-                continue
-        if not points:
+        """Local pattern search around the best spot: ``REFINE_PROBES`` points on a ring
+        ``step`` region sides away, for each step of ``REFINE_STEPS``, judged by the exact tier
+        in its ``fine`` mode; the search moves to the best probe while it improves the score by
+        ``REFINE_GAIN``, at most ``REFINE_MOVES`` times a step, and stops when the first ring
+        brings nothing (a uniform surface: a sphere, a plane). The spots it moved through are
+        then checked exactly, best first, until one beats ``best`` (at most
+        ``REFINE_EXACT``). A spot needing no elevation at all is kept as it is.
+
+        On a scanned surface the minimal elevation changes by degrees over a few millimetres,
+        which neither the candidate spacing nor the coarse tier resolves."""
+        if best["min_elevation_deg"] < FLAT_DEG:
             return best
-        points = np.array(points)
-        normals, spread, folded = self._neighbourhoods(points)
-        keep = ~folded & self._allowed(points, normals)
-        probes = []
-        for k in np.flatnonzero(keep):
-            try:
-                probes.append(self._coarse(first_index + int(k), points[k], normals[k],
-                                           float(spread[k])))
-            except PlacementError:
-                continue
-        probes.sort(key=_rank_key)
+        try:
+            current = self._exact(best, fine=True)
+        except PlacementError:
+            return best
+        visited = []
+        index = first_index
+        for level, step in enumerate(REFINE_STEPS):
+            radius = step * 2.0 * self.half
+            moves = 0
+            for _ in range(REFINE_MOVES):
+                centre = np.asarray(current["at"])
+                u, v = place.reference_axes(np.asarray(current["normal"]))
+                # Finer rings are turned half a probe, so they look between the coarser ones.
+                angles = 2.0 * math.pi * (np.arange(REFINE_PROBES) + 0.5 * (level % 2)) \
+                    / REFINE_PROBES
+                moved = None
+                for a in angles:
+                    index += 1
+                    spot = self._probe(centre + radius * (math.cos(a) * u + math.sin(a) * v),
+                                       radius, index)
+                    if spot is not None and spot["score"] < current["score"] - REFINE_GAIN and \
+                            (moved is None or _rank_key(spot) < _rank_key(moved)):
+                        moved = spot
+                if moved is None:
+                    break
+                current = moved
+                visited.append(moved)
+                moves += 1
+            if level == 0 and moves == 0:
+                break
         winner = best
-        for item in probes[:REFINE_EXACT]:
+        for item in sorted(visited, key=_rank_key)[:REFINE_EXACT]:
             try:
-                spot = self._exact(item)
+                spot = self._exact(dict(item, azimuth_deg=item["_azimuth"]))
             except PlacementError:
                 continue
             if _rank_key(spot) < _rank_key(winner):
                 winner = spot
+                break
         return winner
+
+    def _probe(self, target, radius: float, index: int) -> dict | None:
+        """The exact tier (fine mode) at the surface point nearest ``target``; None where it
+        fails."""
+        try:
+            point = place.snap_to_surface(self.flat, target, radius)[0]
+        except PlacementError:
+            return None
+        normals, spread, folded = self._neighbourhoods(point[None])
+        if folded[0] or not self._allowed(point[None], normals)[0]:
+            return None
+        try:
+            return self._exact(self._coarse(index, point, normals[0], float(spread[0])),
+                               fine=True)
+        except PlacementError:
+            return None
 
     # Shared pieces -------------------------------------------------------------------------------
 
