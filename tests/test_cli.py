@@ -80,3 +80,16 @@ def test_demo(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     lit = np.asarray(Image.open(tmp_path / "Qad.png").convert("L"), dtype=np.float64) / 255
     assert decode.decode_zxing(lit) == report["payload"]
+
+
+def test_embed_at_auto(tmp_path):
+    """--at auto searches the surface and carves the best spot it found."""
+    source = tmp_path / "cylinder.stl"
+    trimesh.creation.cylinder(radius=60, height=120, sections=128).export(source)
+    out = tmp_path / "c.stl"
+    assert main(["embed", str(source), "-o", str(out), "--text", "hello", "--at", "auto",
+                 "--version", "1"]) == 0
+    report = json.loads((tmp_path / "c.report.json").read_text())
+    assert report["placement"]["auto"] is True
+    assert report["metrics"]["decoded"] is True
+    assert np.allclose(report["frame"]["origin"], report["placement"]["at"], atol=1.5)

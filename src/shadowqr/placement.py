@@ -9,7 +9,7 @@ per spot than the one before:
    side and its *normal spread* ``1 - |sum a n| / sum a`` (0 on a plane). Hard filters:
    ``prefer_side`` (mean normal within 60° of it), ``avoid`` boxes (the region's circumscribed
    ball must not touch them), and no faces turned away from the mean normal in the ball (a fold,
-   an edge, the far side of a thin part). The flattest ``3 * count + 15`` go on.
+   an edge, the far side of a thin part). The flattest ``4 * count + 20`` go on.
 2. **Coarse evaluation** (those): heights from rays cast along -N onto a grid over the disc
    every turned region lies in; the light azimuth searched like ``pipeline._choose_azimuth``
    (30° ring, then the two half-way neighbours; ties to the light from above) but with one
@@ -73,8 +73,8 @@ SIDE_LIMIT_DEG = 60.0
 #: Surface that must continue beyond the region's edge (modules), checked by the exact tier.
 EDGE_MARGIN_MODULES = 1.0
 #: Candidates kept after the first tier: ``KEEP_PER_SPOT * count + KEEP_EXTRA``.
-KEEP_PER_SPOT = 3
-KEEP_EXTRA = 15
+KEEP_PER_SPOT = 4
+KEEP_EXTRA = 20
 #: Faces the first tier's neighbourhood statistics use at most (every k-th face).
 NEIGHBOURHOOD_FACES = 20000
 #: Samples a module side in the coarse tier, and its height grid's step (1 / GRID_STEPS

@@ -20,8 +20,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="input mesh file")
     parser.add_argument("-o", "--output", required=True, help="output mesh (.stl, .3mf, .obj, .ply)")
     parser.add_argument("--text", required=True, help="the payload: a URL, a serial number...")
-    parser.add_argument("--at", required=True, metavar="X,Y,Z",
-                        help="point on the surface (mm, after --scale) where the code is centred")
+    parser.add_argument("--at", required=True, metavar="X,Y,Z|auto",
+                        help="point on the surface (mm, after --scale) where the code is centred, "
+                             "or 'auto' to search the surface for the best spot")
     add_code_args(parser)
 
 
@@ -157,9 +158,21 @@ def run(args) -> int:
         raise OptionError(f"--preview {preview_dir} exists and is not a folder")
     if preview_dir is not None:
         check_folder(preview_dir.parent)
-    at = parse_point(args.at)
+    auto_spot = None
+    if args.at.strip().lower() == "auto":
+        from ..meshfile import load_mesh
+        from ..placement import resolve_auto_at
+        with stage_progress("searching the surface") as progress:
+            progress("candidates")
+            at, auto_spot = resolve_auto_at(load_mesh(args.input, scale=options.scale),
+                                            args.text, options)
+    else:
+        at = parse_point(args.at)
     with stage_progress("embedding") as progress:
         result = embed(args.input, args.text, at, options, progress=progress)
+    if auto_spot is not None:
+        result.report["placement"] = {"auto": True, **{k: v for k, v in auto_spot.items()
+                                                        if isinstance(v, (int, float, str, list))}}
     result.report["input"]["path"] = str(args.input)
     passed = True
     if getattr(args, "verify", False):
