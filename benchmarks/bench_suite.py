@@ -21,10 +21,11 @@ one per scaling case) and the figures ``suite_ambient_lit.png`` (paper Figs. 1/2
    a 200 x 200 x 20 mm box and with the face count of a sphere of radius 100 mm.
 
 The baselines run with ``force=True``, so one that does not decode still gets its numbers (and
-is marked "no"); ``force`` also lets them cut through a thin wall, which the table marks. The
+is marked "no"); ``force`` also lets them cut into a thin wall, which the table marks. The
 paper's methods run without ``force``: their failures are listed with the library's message.
-Runs are sequential (one process, plus one subprocess per scaling case) so timings are not
-disturbed by each other. About 10-15 minutes on 2 cores (most of it the verifier's renders
+The method matrix runs on two worker processes (``--workers``, one embed per core at a time;
+``--workers 1`` for one process); the verifier then runs alone (Mitsuba uses every core), and
+the scaling cases one subprocess at a time, so their times and memory are undisturbed. About 10-15 minutes on 2 cores (most of it the verifier's renders
 and the output-mesh validity check inside ``embed``); ``--verify-spp 32`` saves a few minutes.
 """
 from __future__ import annotations
@@ -40,6 +41,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import trimesh
@@ -124,14 +126,18 @@ def _spot(name: str, version: int) -> tuple:
 
 
 class Suite:
-    """Runs the method matrix sequentially; keeps a compact record of every run."""
+    """Runs embed settings; keeps a compact record of every run, the images of the figure
+    cases and, for the verifier, the carved meshes of the verified runs (``pending``)."""
 
     def __init__(self):
         self.meshes: dict[str, trimesh.Trimesh] = {}
         self.records: list[dict] = []
         self.figure_images: dict[tuple, dict] = {}
+        self.pending: list[tuple[int, trimesh.Trimesh, dict]] = []
         self.verify_s = 0.0
         self.embed_s = 0.0
+        self.embed_cpu_s = 0.0
+        self.verify_cpu_s = 0.0
 
     def mesh(self, name: str) -> trimesh.Trimesh:
         if name not in self.meshes:
@@ -164,19 +170,23 @@ class Suite:
                 continue
             options = {**SUITE_MODELS[name][3], **extra, "version": version,
                        "light_elevation_deg": elevation}
-            t = time.perf_counter()
+            mesh = self.mesh(name)
+            t, c = time.perf_counter(), time.process_time()
             try:
-                result = embed(self.mesh(name), TEXT, at, **options)
+                result = embed(mesh, TEXT, at, **options)
             except ShadowQRError as exc:  # UserError, or a failed validity check of the output
                 rec.update(ok=False, error=f"{type(exc).__name__}: {exc}",
-                           wall_s=time.perf_counter() - t)
+                           wall_s=time.perf_counter() - t, cpu_s=time.process_time() - c)
                 if not str(exc).startswith(METHOD_DEPENDENT):
                     placement_error = rec["error"]
                 self.embed_s += rec["wall_s"]
+                self.embed_cpu_s += rec["cpu_s"]
                 self.records.append(rec)
                 continue
             rec["wall_s"] = time.perf_counter() - t
+            rec["cpu_s"] = time.process_time() - c
             self.embed_s += rec["wall_s"]
+            self.embed_cpu_s += rec["cpu_s"]
             rec.update(ok=True, **_summarize(result))
             if elevation is None:
                 auto_used[(name, version, method)] = rec["elevation_used"]
@@ -185,8 +195,8 @@ class Suite:
                     "Qa": np.asarray(result.images["Qa"]), "Qad": np.asarray(result.images["Qad"]),
                     "region_mm": result.report["qr"]["region_size_mm"], "metrics": rec}
             if version == VERIFY_VERSION and elevation is None and method in VERIFIED:
-                rec.update(_verify(result))
-                self.verify_s += rec["verify_s"]
+                # Verified later, alone on the machine (Mitsuba renders on every core).
+                self.pending.append((len(self.records), result.mesh, result.report))
             del result
             self.records.append(rec)
             print(f"  {name} v{version} {'auto' if elevation is None else f'{elevation:g}°'} "
@@ -234,9 +244,10 @@ def _summarize(result) -> dict:
 def _verify(result) -> dict:
     from shadowqr.cli.verify import verify_result
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     verdict = verify_result(result, seed=0, spp=VERIFY_SPP)
     wall = time.perf_counter() - t
+    cpu = time.process_time() - c
     payload = verdict["payload"]
     conds = {float(c["elevation_offset_deg"]): bool(c["ok"]) for c in verdict["conditions"]
              if float(c.get("azimuth_offset_deg", 0.0)) == 0.0}
@@ -244,7 +255,58 @@ def _verify(result) -> dict:
     readers = [n for n, x in (ambient.get("decoded") or {}).items() if x == payload]
     return {"verify_passed": bool(verdict["passed"]), "verify_conditions": conds,
             "verify_ambient_read": bool(readers), "verify_ambient_readers": readers,
-            "verify_reason": verdict["reason"], "verify_s": wall}
+            "verify_reason": verdict["reason"], "verify_s": wall, "verify_cpu_s": cpu}
+
+
+#: The worker process's Suite (meshes are loaded once a process).
+_WORKER: Suite | None = None
+
+
+def _matrix_task(name: str, version: int) -> tuple:
+    """One model and version, every elevation and method: (records, figure images, pending
+    verifications, embed wall s, embed CPU s). Runs in a worker process (or in this one)."""
+    global _WORKER
+    if _WORKER is None:
+        _WORKER = Suite()
+    suite = _WORKER
+    suite.records, suite.figure_images, suite.pending = [], {}, []
+    suite.embed_s = suite.embed_cpu_s = 0.0
+    auto_used: dict = {}
+    suite.run_setting(name, version, None, auto_used)
+    if name == "box":
+        for elevation in BOX_ELEVATIONS:
+            suite.run_setting(name, version, elevation, auto_used)
+    return (suite.records, suite.figure_images, suite.pending, suite.embed_s,
+            suite.embed_cpu_s)
+
+
+def run_matrix(workers: int) -> Suite:
+    """Every (model, version) task, on ``workers`` processes; results in a fixed order."""
+    tasks = [(name, version) for name in SUITE_MODELS for version in VERSIONS]
+    # The box tasks (four elevations each) are the longest: start them first.
+    order = sorted(range(len(tasks)), key=lambda i: tasks[i][0] != "box")
+    results: dict[int, tuple] = {}
+    if workers <= 1:
+        for i in order:
+            results[i] = _matrix_task(*tasks[i])
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {i: pool.submit(_matrix_task, *tasks[i]) for i in order}
+            results = {i: f.result() for i, f in futures.items()}
+    suite = Suite()
+    suite.workers = workers
+    for i in range(len(tasks)):
+        records, images, pending, wall, cpu = results[i]
+        offset = len(suite.records)
+        suite.records += records
+        suite.figure_images.update(images)
+        suite.pending += [(offset + j, mesh, report) for j, mesh, report in pending]
+        suite.embed_s += wall
+        suite.embed_cpu_s += cpu
+    return suite
 
 
 # -- scaling (one subprocess per case) -----------------------------------------------------
@@ -688,6 +750,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--no-scaling", action="store_true", help="skip the scaling section")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+                        help="processes for the method matrix (default: 2, or 1 on one core); "
+                             "1 runs it in this process, one embed at a time")
     parser.add_argument("--verify-spp", type=int, default=VERIFY_SPP, metavar="N",
                         help=f"samples per pixel of the verifier (default {VERIFY_SPP}; the "
                              f"CLI's default is {DEFAULT_SPP})")
@@ -699,25 +764,28 @@ def main(argv=None) -> int:
     VERIFY_SPP = args.verify_spp
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    suite = Suite()
-    auto_used: dict = {}
-    for name in SUITE_MODELS:
-        for version in VERSIONS:
-            suite.run_setting(name, version, None, auto_used)
-            if name == "box":
-                for elevation in BOX_ELEVATIONS:
-                    suite.run_setting(name, version, elevation, auto_used)
+    suite = run_matrix(args.workers)
     matrix_s = time.perf_counter() - t0
     t = time.perf_counter()
+    for index, mesh, report in suite.pending:
+        rec = suite.records[index]
+        rec.update(_verify(SimpleNamespace(mesh=mesh, report=report)))
+        suite.verify_s += rec["verify_s"]
+        suite.verify_cpu_s += rec["verify_cpu_s"]
+        print(f"  verify {rec['model']} v{rec['version']} {rec['method']}: "
+              f"{'passed' if rec['verify_passed'] else 'failed'}, {rec['verify_s']:.1f} s",
+              flush=True)
+    suite.pending = []
+    verify_s = time.perf_counter() - t
+    t = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     scaling = [] if args.no_scaling else run_scaling()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_children = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     scaling_s = time.perf_counter() - t
     figure_ambient_lit(suite)
     figure_depth_bars(suite)
     wall = time.perf_counter() - t0
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), \
-        resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = own.ru_utime + own.ru_stime
-    cpu_children = kids.ru_utime + kids.ru_stime
     load_end = os.getloadavg()[0]
 
     methods, failures = method_tables(suite)
@@ -732,12 +800,14 @@ def main(argv=None) -> int:
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (1-minute load average {load:.1f}"
         f" at the start), Python {platform.python_version()}, {platform.system()} "
-        f"{platform.release()}. {computed} embed runs ({suite.embed_s:.0f} s), "
-        f"{sum('verify_s' in r for r in suite.records)} verifier runs ({suite.verify_s:.0f} s), "
-        f"method matrix {matrix_s:.0f} s, scaling {scaling_s:.0f} s; **{wall:.0f} s wall in all** "
-        f"(load average {load_end:.1f} at the end; other work on the machine slows every time "
-        f"here). CPU time: {cpu:.0f} s in this process (Mitsuba renders on every core, so its "
-        f"share counts up to twice), {cpu_children:.0f} s in the scaling subprocesses.",
+        f"{platform.release()}. Wall times: method matrix {matrix_s:.0f} s ({computed} embed "
+        f"runs on {suite.workers} worker process(es): {suite.embed_s:.0f} s of embed wall time, "
+        f"{suite.embed_cpu_s:.0f} s CPU), verifier {verify_s:.0f} s "
+        f"({sum('verify_s' in r for r in suite.records)} runs, one at a time, "
+        f"{suite.verify_cpu_s:.0f} s CPU: Mitsuba renders on every core), scaling "
+        f"{scaling_s:.0f} s ({cpu_children:.0f} s CPU in its subprocesses); **{wall:.0f} s wall "
+        f"in all** (1-minute load average {load_end:.1f} at the end: other work on the machine "
+        "slows every time here; the CPU times do not depend on it much).",
         "",
         "## 1. Methods on every model",
         "",
@@ -749,6 +819,7 @@ def main(argv=None) -> int:
         "d mm. Baselines run with `force=True` (they report even when they do not decode); "
         "optimized/initial do not.",
         "",
+        f"Timings come from {suite.workers} concurrent worker process(es) (one embed per core). "
         "ModT = `timings_s['modules']` (module flipping, §5.2); CavT = `timings_s['carve']` "
         "(optimized: the carving-rate optimization §5.3; pit/engrave: building the baseline "
         "carving) or, for initial, `timings_s['initial_carve']` (the §4.1 carving); PostT = "

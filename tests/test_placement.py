@@ -192,8 +192,9 @@ def test_too_big_a_code_is_refused():
 # -- parsing ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("text,expected", [("-z", (0, 0, -1)), ("+x", (1, 0, 0)), ("Y", (0, 1, 0)),
-                                           ("0,0,-2", (0, 0, -1)), ((1, 1, 0), (0.7071, 0.7071, 0))])
+@pytest.mark.parametrize("text,expected", [
+    ("-z", (0, 0, -1)), ("+x", (1, 0, 0)), ("Y", (0, 1, 0)), ("0,0,-2", (0, 0, -1)),
+    ((1, 1, 0), (0.7071, 0.7071, 0))])
 def test_parse_side(text, expected):
     assert np.allclose(parse_side(text), expected, atol=1e-4)
 

@@ -1,39 +1,39 @@
 """Automatic placement: where on a model a code needs the lowest light and carves shallowest.
 
-``find_spots`` searches the whole surface in three tiers, each more exact and more expensive
-per spot than the one before:
+``find_spots`` searches the whole surface in four steps, each more exact and more expensive per
+spot than the one before:
 
-1. **Candidates** (all of them, vectorised): ``candidates`` points spread evenly over the
-   surface (``trimesh.sample.sample_surface_even`` with the seed, so the search is
-   reproducible). Each gets the area-weighted mean normal of the faces within the region's half
-   side and its *normal spread* ``1 - |sum a n| / sum a`` (0 on a plane). Hard filters:
-   ``prefer_side`` (mean normal within 60° of it), ``avoid`` boxes (the region's circumscribed
-   ball must not touch them), and no faces turned away from the mean normal in the ball (a fold,
-   an edge, the far side of a thin part). The flattest ``4 * count + 20`` go on.
-2. **Coarse evaluation** (those): heights from rays cast along -N onto a grid over the disc
-   every turned region lies in; the light azimuth searched like ``pipeline._choose_azimuth``
-   (30° ring, then the two half-way neighbours; ties to the light from above) but with one
-   height sample a module; the minimal elevation (``light.minimal_elevation_deg``), the design
+1. **Candidates** (all at once, vectorised): ``candidates`` points spread evenly over the
+   surface (``trimesh.sample.sample_surface_even`` with the seed: the search is reproducible).
+   Each gets the area-weighted mean normal of the faces within the region's half side and its
+   *normal spread* ``1 - |sum a n| / sum a`` (0 on a plane). Hard filters: ``prefer_side``
+   (normal within 60° of it), ``avoid`` boxes (the region's circumscribed ball must not touch
+   them), no faces turned away from the mean normal in the ball (a fold, an edge, the far side
+   of a thin part). The flattest go on, until ``4 * count + 20`` pass the next tier.
+2. **Coarse tier** (those): heights from rays cast along -N onto a grid over the disc every
+   turned region lies in, read back bilinearly at one sample a module; the light azimuth searched
+   as ``pipeline._choose_azimuth`` does (30° ring, the best one's half-way neighbours, near-ties
+   to the light from above); the minimal elevation (``light.minimal_elevation_deg``), the design
    elevation (``pipeline._choose_elevation``), the predicted mean depth of the paper's initial
-   carving (``carve.carve_samples`` on that coarse field, with the pipeline's rotation and
-   elevation tolerance), visibility (rays along N and toward the light must leave the model),
-   the height-field range and the wall behind the region (rays along -N from nine points to the
-   next surface).
-3. **Exact check** (the best, spread at least half a region side apart, until ``count``
-   pass): the pipeline's own place and sample stages as ``embed`` runs them with the coarse
-   azimuth: snap, ``place.region_normal``, rotation, ``sample.SurfacePatch`` twice with the
-   refined normal, the 5 x 5 sample field, the minimal elevation, ``_choose_elevation`` and
-   ``_check_visibility``; then the initial carving on that field and the pipeline's wall check
-   (``shell``) on it, and a margin: the surface must go on for a module around the region. The
-   numbers returned come from this tier.
-4. **Local search** around the best spot with the exact tier (``_Search._refine``): the
-   minimal elevation of a scanned surface changes by degrees over a few millimetres, which
-   neither the candidate spacing nor the coarse tier resolves.
+   carving (``carve.carve_samples``, with the pipeline's rotation and elevation tolerance),
+   visibility (rays along N and toward the light must leave the model), the wall behind the
+   region (rays along -N from nine points) and the height range.
+3. **Exact tier** (the best, spread at least half a region side apart, until ``count`` pass):
+   the pipeline's own place and sample stages as ``embed`` runs them with the coarse azimuth
+   (snap, ``place.region_normal``, rotation, ``sample.SurfacePatch`` and the refined normal, the
+   5 x 5 sample field, minimal elevation, ``_choose_elevation``, ``_check_visibility``), the
+   initial carving on that field, the pipeline's wall check (``shell``) on it at the module
+   centres, and a margin: the surface must go on for a module around the region (a code whose
+   corners touch a rim is fragile). The numbers returned come from this tier.
+4. **Local search** around the best spot (``_Search._refine``), a pattern search judged by the
+   exact tier at 3 samples a module: the minimal elevation of a scanned surface changes by
+   degrees over a few millimetres, which neither the candidate spacing nor the coarse tier
+   resolves (on the bunny it lowers the best spot's minimal elevation by 1-3°).
 
-In 11 of 12 bunny spots checked the coarse azimuth was the one ``embed``'s own search picks, so
-``embed(mesh, text, spot["at"])`` reproduces ``min_elevation_deg`` and, with ``method=
-'initial'``, ``predicted_mean_depth_mm``; ``resolve_auto_at`` checks its spot with the
-pipeline's azimuth search on the whole mesh, so its numbers are exactly ``embed``'s.
+``embed(mesh, text, spot["at"], options)`` finds the spot's ``min_elevation_deg`` again (and,
+as its initial stage, ``predicted_mean_depth_mm``) when its own azimuth search picks the same
+azimuth, as it did for 11 of 12 bunny spots checked; ``resolve_auto_at`` re-checks its spot
+with the pipeline's azimuth search on the whole mesh, so its numbers are exactly ``embed``'s.
 
 Score (lower is better), a lexicographic-ish weighted sum::
 
@@ -42,9 +42,8 @@ Score (lower is better), a lexicographic-ish weighted sum::
           + WALL_WEIGHT * max(0, WALL_COMFORT_MM - wall_mm)   # then: thin walls (0.5 / mm)
           - SIDE_WEIGHT * (normal . prefer_side)              # a small bonus toward the side
 
-One degree of minimal elevation weighs as much as 0.1 mm of mean depth. Walls thinner than the
-deepest predicted cut plus ``MIN_WALL_MM`` are refused outright (the carving would break
-through or leave an unprintable skin).
+One degree of minimal elevation weighs as much as 0.1 mm of mean depth. A carving that would
+leave less than ``options.min_wall_mm`` behind it is refused outright.
 """
 from __future__ import annotations
 
@@ -75,8 +74,17 @@ EDGE_MARGIN_MODULES = 1.0
 #: Candidates kept after the first tier: ``KEEP_PER_SPOT * count + KEEP_EXTRA``.
 KEEP_PER_SPOT = 4
 KEEP_EXTRA = 20
-#: Faces the first tier's neighbourhood statistics use at most (every k-th face).
-NEIGHBOURHOOD_FACES = 20000
+#: Surface samples behind the first tier's neighbourhood statistics, and the fewest a
+#: neighbourhood must hold.
+NEIGHBOURHOOD_SAMPLES = 20000
+MIN_SAMPLES = 8
+#: The first tier's neighbourhood is the sheet within this many half sides of the tangent plane;
+#: surface in it facing away from its mean normal by more than acos(-FOLD_COS) is a fold.
+NEAR_SHEET = 0.3
+FOLD_COS = 0.2
+#: Steps (height jumps between neighbouring coarse cells steeper by this slope than the faces
+#: hit there) enclose features the coarse tier fills, as the pipeline fills them.
+STEP_SLOPE = 1.0
 #: Samples a module side in the coarse tier, and its height grid's step (1 / GRID_STEPS
 #: modules).
 COARSE_SAMPLES = 1
@@ -177,7 +185,8 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
     candidates : int
         Surface points considered (about one per 330 mm² of a 200 mm bunny with 300).
     refine : bool
-        Search a little around the best spot (two more exact checks).
+        Run the local search around the best spot (step 4 of the module docstring; about
+        half of the search time on the bunny, worth 1-3° of minimal elevation there).
 
     Returns
     -------
@@ -246,12 +255,13 @@ def check_spots(mesh, text: str, points, options: Options | None = None) -> list
     wall) refuses the point. Scores are comparable with ``find_spots``'s; ``rank`` is 0."""
     options = (options or Options()).validate()
     search = _make_search(mesh, text, options, None, None)
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    _, spread, _ = search._neighbourhoods(points)
     out = []
-    for i, point in enumerate(points):
-        item = {"at": point, "azimuth_deg": 0.0, "normal_spread": float(spread[i]), "_index": i}
+    for i, point in enumerate(np.asarray(points, dtype=np.float64).reshape(-1, 3)):
         try:
+            point, face = place.snap_to_surface(search.flat, point, options.module_size_mm)
+            _, spread, _ = search._neighbourhoods(point[None], search.topology.face_normals[face])
+            item = {"at": point, "azimuth_deg": 0.0, "normal_spread": float(spread[0]),
+                    "_index": i}
             spot = search._exact(item, search_azimuth=True)
         except PlacementError:
             out.append(None)
@@ -290,19 +300,21 @@ def preview_spots(mesh, spots: list[dict], path, *, scale: float = 1.0, views=No
             draw.ellipse((x - r, y - r, x + r, y + r), fill=(255, 255, 255), outline=colour,
                          width=3)
             draw.text((x, y), str(rank), fill=(0, 0, 0), font=font, anchor="mm")
-        draw.text((8, 6), f"seen from {name}", fill=(30, 30, 30), font=small)
-        panels.append(panel)
+        panels.append((name, panel))
     legend_rows = max(1, len(spots))
     line = max(16, pixels // 22)
-    width = sum(p.width for p in panels) + 10 * (len(panels) + 1)
-    height = max(p.height for p in panels) + 20 + line * (legend_rows + 1)
+    title = max(16, pixels // 24)
+    width = sum(p.width for _, p in panels) + 10 * (len(panels) + 1)
+    tallest = max(p.height for _, p in panels)
+    height = 10 + title + tallest + 20 + line * (legend_rows + 1)
     sheet = Image.new("RGB", (width, height), (255, 255, 255))
-    x = 10
-    for panel in panels:
-        sheet.paste(panel, (x, 10))
-        x += panel.width + 10
     draw = ImageDraw.Draw(sheet)
-    y = max(p.height for p in panels) + 20
+    x = 10
+    for name, panel in panels:
+        draw.text((x, 8), f"seen from {name}", fill=(30, 30, 30), font=small)
+        sheet.paste(panel, (x, 10 + title))
+        x += panel.width + 10
+    y = 10 + title + tallest + 20
     legend = _font(max(12, pixels // 28))
     draw.text((10, y), "rank: centre (mm), facing, min light elevation, predicted mean depth "
                        "(initial carving), score (lower is better)", fill=(0, 0, 0), font=legend)
@@ -372,11 +384,14 @@ class _Search:
                                     vertices=self.arrays.vertices)
         from scipy.spatial import cKDTree
         self.tree = cKDTree(self.topology.centers)
-        # The first tier's statistics need no more than NEIGHBOURHOOD_FACES faces (every k-th).
-        stride = max(1, len(model.faces) // NEIGHBOURHOOD_FACES)
-        self.sparse_faces = np.arange(0, len(model.faces), stride)
-        self.sparse_tree = cKDTree(self.topology.centers[self.sparse_faces]) if stride > 1 \
-            else self.tree
+        # The first tier's statistics come from random surface samples (uniform by area, so a
+        # plain mean is the area-weighted one), which suit coarse CAD meshes with huge faces
+        # and fine scans alike.
+        samples, sample_faces = trimesh.sample.sample_surface(model, NEIGHBOURHOOD_SAMPLES,
+                                                              seed=0)
+        self.sample_points = np.asarray(samples, dtype=np.float64)
+        self.sample_tree = cKDTree(self.sample_points)
+        self.sample_normals = self.topology.face_normals[sample_faces]
         self.max_radius = float(self.topology.radii.max())
 
     def run(self, count: int, seed: int, n_candidates: int, refine: bool = True,
@@ -385,17 +400,21 @@ class _Search:
         points, faces = trimesh.sample.sample_surface_even(self.model, n_candidates, seed=seed)
         if len(points) == 0:
             raise PlacementError("the model has no surface to place a code on")
-        normals, spread, folded = self._neighbourhoods(points)
+        normals, spread, folded = self._neighbourhoods(points,
+                                                       self.topology.face_normals[faces])
         keep = ~folded & self._allowed(points, normals)
         order = np.flatnonzero(keep)
         if len(order) == 0:
             raise PlacementError(self._nothing_left("no surface point"))
         order = order[np.argsort(spread[order], kind="stable")]
-        order = order[:KEEP_PER_SPOT * count + KEEP_EXTRA]
-        # Tier 1: coarse evaluation.
+        # Tier 1: coarse evaluation of the flattest, until `keep` pass (a model with much
+        # lettering or many edges refuses many of its flattest points; at most 3 * keep tried).
+        keep = KEEP_PER_SPOT * count + KEEP_EXTRA
         coarse = []
         first_error = None
-        for i in order:
+        for tried, i in enumerate(order):
+            if len(coarse) >= keep or tried >= 3 * keep:
+                break
             try:
                 coarse.append(self._coarse(int(i), points[i], normals[i], float(spread[i])))
             except PlacementError as exc:
@@ -403,23 +422,28 @@ class _Search:
         if not coarse:
             raise PlacementError(self._nothing_left("no candidate", first_error))
         coarse.sort(key=_rank_key)
-        coarse = _spread_apart(coarse, SPACING * 2.0 * self.half)
-        # Tier 2: exact checks, best first, until count pass (at most 2 * count + 3 tried).
-        spots = []
-        for item in coarse[:2 * count + 3]:
+        # Tier 2: exact checks, best first, skipping candidates near a spot already accepted
+        # (not near a refused one: its neighbours may well pass), until count pass (at most
+        # 4 * count + 10 tried).
+        spacing = SPACING * 2.0 * self.half
+        spots, tries = [], 0
+        for item in coarse:
+            if len(spots) >= count or tries >= 4 * count + 10:
+                break
+            if any(np.linalg.norm(np.subtract(item["at"], s["at"])) < spacing for s in spots):
+                continue
+            tries += 1
             try:
                 spots.append(self._exact(item))
             except PlacementError as exc:
                 first_error = first_error or exc
-            if len(spots) >= count:
-                break
         if not spots:
             raise PlacementError(self._nothing_left("no candidate", first_error))
         spots.sort(key=_rank_key)
         if refine:
             spots[0] = self._refine(spots[0], len(points))
             spots.sort(key=_rank_key)
-        spots = _spread_apart(spots, SPACING * 2.0 * self.half)[:count]
+        spots = _spread_apart(spots, spacing)[:count]
         out = []
         for rank, spot in enumerate(spots, 1):
             if not keep_internal:
@@ -430,26 +454,37 @@ class _Search:
 
     # Tier 0 ------------------------------------------------------------------------------------
 
-    def _neighbourhoods(self, points: np.ndarray):
-        """Mean normal, normal spread and fold flag of the faces within ``half`` of each point."""
-        areas = self.arrays.area_faces
-        normals = self.topology.face_normals
-        lists = self.sparse_tree.query_ball_point(points, r=self.half)
+    def _neighbourhoods(self, points: np.ndarray, seed_normals: np.ndarray):
+        """Mean normal, normal spread and fold flag of the surface around each point, from the
+        surface samples within ``half`` of it: the sheet the point is on (samples within
+        ``NEAR_SHEET * half`` of its tangent plane, so the far side of a plate is no fold), its
+        mean normal found from the samples facing the point's own face normal."""
+        lists = self.sample_tree.query_ball_point(points, r=self.half)
         counts = np.array([len(x) for x in lists], dtype=np.int64)
-        flat = self.sparse_faces[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])] \
+        flat = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists]) \
             if counts.sum() else np.zeros(0, dtype=np.int64)
         owner = np.repeat(np.arange(len(points)), counts)
-        weighted = np.zeros((len(points), 3))
-        np.add.at(weighted, owner, normals[flat] * areas[flat, None])
-        total = np.bincount(owner, weights=areas[flat], minlength=len(points))
-        length = np.linalg.norm(weighted, axis=1)
-        mean = weighted / np.maximum(length, 1e-300)[:, None]
-        spread = 1.0 - length / np.maximum(total, 1e-300)
-        facing = np.einsum("ij,ij->i", normals[flat], mean[owner])
-        # Faces turned away from the mean inside the ball: a fold, an edge, the far side of a
-        # thin part; such spots rarely make a valid height field and never a good one.
-        away = np.bincount(owner, weights=areas[flat] * (facing < 0), minlength=len(points))
-        folded = (away > 0.02 * np.maximum(total, 1e-300)) | (length <= 0)
+        normals = self.sample_normals[flat]
+
+        def mean_of(weights):
+            summed = np.zeros((len(points), 3))
+            np.add.at(summed, owner, normals * weights[:, None])
+            length = np.linalg.norm(summed, axis=1)
+            return summed / np.maximum(length, 1e-300)[:, None], length
+
+        seeds = np.asarray(seed_normals, dtype=np.float64).reshape(-1, 3)
+        first, _ = mean_of((np.einsum("ij,ij->i", normals, seeds[owner]) > 0).astype(float))
+        height = np.einsum("ij,ij->i", self.sample_points[flat] - points[owner], first[owner])
+        near = (np.abs(height) <= NEAR_SHEET * self.half).astype(np.float64)
+        mean, length = mean_of(near)
+        total = np.bincount(owner, weights=near, minlength=len(points))
+        spread = 1.0 - length / np.maximum(total, 1.0)
+        facing = np.einsum("ij,ij->i", normals, mean[owner])
+        # Surface of this sheet turned away from its mean: a fold, an edge, a thin part's rim;
+        # such spots rarely make a valid height field and never a good one. (Steps, such as the
+        # walls of embossed lettering, stand at about 90° and are allowed.)
+        away = np.bincount(owner, weights=near * (facing < -FOLD_COS), minlength=len(points))
+        folded = (away > 0.02 * total) | (total < MIN_SAMPLES) | (length <= 0)
         return mean, spread, folded
 
     def _allowed(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -469,22 +504,29 @@ class _Search:
         options = self.options
         normal = np.asarray(normal, dtype=np.float64)
         base, _ = place.make_frame(point, normal, 90.0, 0.0)
-        # Every turned region lies within the disc of radius half * sqrt(2) around the point.
-        surface = _GridSurface.from_rays(self.model, base, self.half * math.sqrt(2.0) + self.m,
+        # The surface must reach EDGE_MARGIN_MODULES beyond the region (as the exact tier
+        # demands); every turned square of that size lies within this disc around the point.
+        outer = self.half + EDGE_MARGIN_MODULES * self.m
+        surface = _GridSurface.from_rays(self.model, base, outer * math.sqrt(2.0) + self.m,
                                          self.m / GRID_STEPS)
         s = COARSE_SAMPLES
         xs = sample.sample_centres(self.total, self.m, s)
         gx, gy = np.meshgrid(xs, xs)
+        rim = np.linspace(-outer, outer, int(round(2.0 * outer / self.m)) + 1)
+        rx, ry = np.meshgrid(rim, rim)
         white = pipeline._lit_targets(self.dark, s)
         spacing = self.m / s
+
+        def covered(frame) -> bool:
+            return bool(np.all(np.isfinite(_FramePatch(surface, frame).heights_at(rx, ry))))
 
         def thetas(azimuths):
             """(azimuth, minimal elevation) for the azimuths whose square has a surface."""
             frames = [place.make_frame(point, normal, a, self.search_rotate) for a in azimuths]
             heights = _FramePatch.many(surface, [f for f, _ in frames], gx, gy)
             return [(a, light.minimal_elevation_deg(h, white, spacing, axis))
-                    for a, h, (_, axis) in zip(azimuths, heights, frames)
-                    if np.all(np.isfinite(h))]
+                    for a, h, (f, axis) in zip(azimuths, heights, frames)
+                    if np.all(np.isfinite(h)) and covered(f)]
 
         if options.light_azimuth_deg is not None:
             azimuth = float(options.light_azimuth_deg) % 360.0
@@ -504,33 +546,38 @@ class _Search:
         frame, axis = place.make_frame(point, normal, azimuth, self.rotate)
         adapter = _FramePatch(surface, frame)
         heights = adapter.heights_at(gx.ravel(), gy.ravel()).reshape(gx.shape)
-        if not np.all(np.isfinite(heights)):
+        if not (np.all(np.isfinite(heights)) and covered(frame)):
             raise PlacementError("the surface has a gap under the region")
         min_elevation = light.minimal_elevation_deg(heights, white, spacing, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
         direction = place.light_vector(normal, azimuth, elevation)
         field = _field(self.m, s, self.total, xs, heights)
         mean_depth, max_depth = self._initial_depth(field, adapter, axis, elevation)
-        self._visible(frame, xs, heights, direction, white)
+        self._visible(frame, xs, heights, direction, white, surface.top)
         wall = self._wall(frame, adapter)
-        item = self._finish(point, normal, frame, azimuth, min_elevation, elevation, mean_depth,
-                            max_depth, wall, heights, spread)
+        # The exact tier checks the wall against the carving sample by sample; here a wall
+        # thinner than the minimum is refused and a thin one only scored.
+        if wall is not None and wall < float(getattr(options, "min_wall_mm", MIN_WALL_MM)):
+            raise PlacementError(f"the wall behind the region is {wall:.1f} mm thin")
+        item = self._finish(point if surface.seed is None else surface.seed, normal, frame,
+                            azimuth, min_elevation, elevation, mean_depth, max_depth, wall,
+                            heights, spread, check_wall=False)
         item["_index"] = index
         return item
 
-    def _visible(self, frame, xs, heights, direction, white) -> None:
+    def _visible(self, frame, xs, heights, direction, white, top: float) -> None:
         """Rays along N (the scanner) and toward the light leave the model unobstructed.
 
-        The coarse heights are interpolated, so a ray may start a little inside the surface:
-        along N only hits more than a module away count; toward the light only hits outside
-        the region's cylinder (nearer ones are the region's own relief, which the minimal
-        elevation accounts for; something above the region is caught along N)."""
+        The coarse heights came from rays cast down from ``top`` above the frame's plane, so
+        nothing is between the surface and that height: the rays along N start there. Rays
+        toward the light start on the (interpolated) surface, which may lie a little inside a
+        step; only hits outside the region's cylinder count (nearer ones are the region's own
+        relief, which the minimal elevation accounts for)."""
         gx, gy = np.meshgrid(xs, xs)
+        above = frame.to_mesh(np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, top)], axis=1))
         points = frame.to_mesh(np.stack([gx.ravel(), gy.ravel(), heights.ravel()], axis=1))
-        for ray_dir, mask in ((frame.normal, None), (direction, white.ravel())):
-            origins = points + self.lift * ray_dir
-            if mask is not None:
-                origins = origins[mask]
+        for ray_dir, origins in ((frame.normal, above),
+                                 (direction, points[white.ravel()] + self.lift * direction)):
             if len(origins) == 0:
                 continue
             _, rays, where = self.model.ray.intersects_id(
@@ -538,8 +585,8 @@ class _Search:
                 return_locations=True)
             if len(rays) == 0:
                 continue
-            if mask is None:
-                blocked = np.linalg.norm(where - origins[rays], axis=1) > self.m
+            if ray_dir is frame.normal:
+                blocked = np.ones(len(rays), dtype=bool)
             else:
                 offset = where - frame.origin
                 along = offset @ frame.normal
@@ -551,7 +598,7 @@ class _Search:
     # Tier 2 ------------------------------------------------------------------------------------
 
     def _exact(self, item: dict, full: bool = False, search_azimuth: bool = False,
-               fine: bool = False) -> dict:
+               fine: bool = False, local: "_LocalMesh | None" = None) -> dict:
         """The pipeline's place and sample stages at the spot, as ``embed`` runs them with
         ``light_azimuth_deg`` set to the coarse azimuth (with ``search_azimuth``: with the
         pipeline's own azimuth search, about three times the work).
@@ -559,21 +606,18 @@ class _Search:
         With ``full`` on the whole mesh; otherwise on the faces near the spot (``_LocalMesh``:
         the same answers without trimesh's re-hashing and the whole-mesh graph searches).
         ``fine``: half the work for the local search, its numbers only comparable among
-        themselves: 3 samples a module (as the pipeline's azimuth search), and no edge,
-        visibility or wall checks."""
+        themselves: 3 samples a module (as the pipeline's azimuth search), the region normal
+        not refined over the square, no edge, visibility or wall checks; ``local`` the faces
+        to work on (shared by the local search's probes)."""
         options, grid = self.options, self.grid
         m, total, half = self.m, self.total, self.half
         margin = pipeline._margin(options)
         if full:
             model, topology, faces = self.model, self.topology, None
         else:
-            # SurfacePatch looks at faces within 1.5 * sqrt(2) * (its reach) of the origin;
-            # the azimuth search's shared patch reaches half * sqrt(2) + margin. The fine mode
-            # takes only what a region rising or falling by less than about its half side
-            # can use (a steeper one is no candidate).
-            reach = (half * math.sqrt(2.0) if search_azimuth else half) + margin
-            factor = 1.15 if fine else 1.5
-            local = self._local(np.asarray(item["at"]), factor * math.sqrt(2.0) * reach + m)
+            if local is None:
+                local = self._local(np.asarray(item["at"]),
+                                    self._reach(search_azimuth, fine) + m)
             model, topology, faces = local.mesh, local.topology, local.faces
         origin, seed_face = place.snap_to_surface(model, item["at"], max_distance_mm=m)
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
@@ -582,15 +626,16 @@ class _Search:
                                                      options, topology)
         else:
             azimuth = float(item["azimuth_deg"])
-        frame, _ = place.make_frame(origin, normal, azimuth, self.rotate)
-        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
-                                    topology=topology)
-        normal = pipeline._area_weighted_normal(model, patch.faces, normal)
-        if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
-            raise PlacementError("the region faces away from --prefer-side")
         frame, axis = place.make_frame(origin, normal, azimuth, self.rotate)
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
                                     topology=topology)
+        if not fine:
+            normal = pipeline._area_weighted_normal(model, patch.faces, normal)
+            frame, axis = place.make_frame(origin, normal, azimuth, self.rotate)
+            patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
+                                        topology=topology)
+        if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
+            raise PlacementError("the region faces away from --prefer-side")
         # The surface must go on smoothly for EDGE_MARGIN_MODULES around the region: a code
         # whose corners touch a rim or an edge is fragile (and the seam there is tight).
         if not fine:
@@ -623,6 +668,17 @@ class _Search:
         spot["_azimuth"] = azimuth
         return spot
 
+    def _reach(self, search_azimuth: bool, fine: bool) -> float:
+        """Radius around a spot holding every face the exact tier may look at there.
+
+        SurfacePatch looks within 1.5 * sqrt(2) * (its reach) of the origin; the azimuth
+        search's shared patch reaches half * sqrt(2) + margin. The fine mode takes only what a
+        region rising or falling by less than about its half side can use (a steeper one is no
+        candidate anyway)."""
+        reach = (self.half * math.sqrt(2.0) if search_azimuth else self.half) + \
+            pipeline._margin(self.options)
+        return (1.15 if fine else 1.5) * math.sqrt(2.0) * reach
+
     def _local(self, point, radius: float) -> "_LocalMesh":
         faces = np.sort(np.asarray(self.tree.query_ball_point(point, r=radius + self.max_radius),
                                    dtype=np.int64))
@@ -641,8 +697,12 @@ class _Search:
         which neither the candidate spacing nor the coarse tier resolves."""
         if best["min_elevation_deg"] < FLAT_DEG:
             return best
+        # Probes stay within this of the start: one set of faces serves them all.
+        wander = 2.0 * self.half * sum(REFINE_MOVES * step for step in REFINE_STEPS)
+        local = self._local(np.asarray(best["at"]),
+                            self._reach(False, True) + wander + 2.0 * self.m)
         try:
-            current = self._exact(best, fine=True)
+            current = self._exact(best, fine=True, local=local)
         except PlacementError:
             return best
         visited = []
@@ -660,7 +720,7 @@ class _Search:
                 for a in angles:
                     index += 1
                     spot = self._probe(centre + radius * (math.cos(a) * u + math.sin(a) * v),
-                                       radius, index)
+                                       radius, index, local)
                     if spot is not None and spot["score"] < current["score"] - REFINE_GAIN and \
                             (moved is None or _rank_key(spot) < _rank_key(moved)):
                         moved = spot
@@ -682,19 +742,20 @@ class _Search:
                 break
         return winner
 
-    def _probe(self, target, radius: float, index: int) -> dict | None:
+    def _probe(self, target, radius: float, index: int, local) -> dict | None:
         """The exact tier (fine mode) at the surface point nearest ``target``; None where it
         fails."""
         try:
-            point = place.snap_to_surface(self.flat, target, radius)[0]
+            point, face = place.snap_to_surface(self.flat, target, radius)
         except PlacementError:
             return None
-        normals, spread, folded = self._neighbourhoods(point[None])
+        normals, spread, folded = self._neighbourhoods(point[None],
+                                                       self.topology.face_normals[face])
         if folded[0] or not self._allowed(point[None], normals)[0]:
             return None
         try:
             return self._exact(self._coarse(index, point, normals[0], float(spread[0])),
-                               fine=True)
+                               fine=True, local=local)
         except PlacementError:
             return None
 
@@ -852,7 +913,25 @@ class _GridSurface:
         # azimuths whose square needs them are skipped, as the pipeline skips them.
         h = np.full(gx.size, np.nan)
         h[inside[rays]] = (locations - frame.origin) @ frame.normal
-        return cls(frame, coords, h.reshape(gx.shape), np.unique(faces))
+        # The slope each hit face allows (a jump beyond it between neighbours is a step).
+        cosine = np.clip(np.abs(np.asarray(model.face_normals)[faces] @ frame.normal), 0.05, 1.0)
+        slope = np.full(gx.size, np.inf)
+        slope[inside[rays]] = np.sqrt(1.0 - cosine ** 2) / cosine
+        h, plain = _fill_features(h.reshape(gx.shape), slope.reshape(gx.shape),
+                                  coords[1] - coords[0])
+        surface = cls(frame, coords, h, np.unique(faces))
+        surface.top = 2.0 * radius_mm
+        # Where the point sits in a filled feature (a letter's floor), the nearest cell of the
+        # surface around it: a better seed (the pipeline grows its patch from the seed face).
+        hits = np.full((gx.size, 3), np.nan)
+        hits[inside[rays]] = locations
+        centre = np.unravel_index(int(np.argmin(np.hypot(gx, gy))), gx.shape)
+        surface.seed = None
+        if not plain[centre] and plain.any():
+            r, c = np.nonzero(plain)
+            k = int(np.argmin((r - centre[0]) ** 2 + (c - centre[1]) ** 2))
+            surface.seed = hits.reshape(gx.shape + (3,))[r[k], c[k]]
+        return surface
 
     def heights_at(self, x_mm, y_mm):
         from scipy.ndimage import map_coordinates
@@ -861,15 +940,54 @@ class _GridSurface:
         return map_coordinates(self.grid, [y, x], order=1, mode="nearest", prefilter=False)
 
 
+def _fill_features(h: np.ndarray, slope: np.ndarray, step: float) -> np.ndarray:
+    """Engraved or embossed features enclosed by steps (lettering on a face) replaced by the
+    harmonic interpolation of the surface around them, as ``sample.SurfacePatch`` fills them
+    for the pipeline. A step is a jump between neighbouring heights that the faces hit there
+    do not explain: more than ``(their slope + STEP_SLOPE) * step``; the surface is what the
+    disc's rim reaches without crossing one. NaN (no surface) stays NaN. Returns the heights
+    and the mask of that surface."""
+    from scipy import ndimage
+
+    finite = np.isfinite(h)
+    with np.errstate(invalid="ignore"):
+        allow_x = (np.maximum(slope[:, 1:], slope[:, :-1]) + STEP_SLOPE) * step
+        allow_y = (np.maximum(slope[1:, :], slope[:-1, :]) + STEP_SLOPE) * step
+        jump_x = np.abs(np.diff(h, axis=1)) > allow_x
+        jump_y = np.abs(np.diff(h, axis=0)) > allow_y
+    if not (jump_x.any() or jump_y.any()):
+        return h, finite
+    steps = np.zeros(h.shape, dtype=bool)
+    steps[:, 1:] |= jump_x
+    steps[:, :-1] |= jump_x
+    steps[1:, :] |= jump_y
+    steps[:-1, :] |= jump_y
+    plain = finite & ~steps
+    labels, _ = ndimage.label(plain)
+    # The rim: plain cells next to no-surface (outside the disc, off the model) or the border.
+    edge = ~ndimage.binary_erosion(finite, border_value=0)
+    outer = np.unique(labels[edge & plain])
+    surface = plain & np.isin(labels, outer[outer > 0])
+    unknown = finite & ~surface
+    if not unknown.any() or not surface.any():
+        return h, surface
+    # Laplace needs every neighbour finite: give the no-surface cells their nearest surface
+    # value first (they stay NaN in the result).
+    index = ndimage.distance_transform_edt(~surface, return_distances=False, return_indices=True)
+    values = h[tuple(index)]
+    values[unknown] = sample._harmonic_fill(np.where(unknown, 0.0, values), unknown)
+    return np.where(finite, values, np.nan), surface
+
+
 class _LocalMesh:
     """The faces ``faces`` of a mesh, with what ``place`` and ``sample.SurfacePatch`` read from
     a mesh and its topology (vertex and edge ids stay global, face ids are local).
 
-    Both give the same answers as on the whole mesh when the faces they would look at are all
-    here (``SurfacePatch`` itself only looks within 1.5 * sqrt(2) of its reach). The one
-    difference: a patch with holes counts far pieces of this subset as enclosed, so it may
-    refuse a spot the whole mesh accepts, never the other way round... in practice: the
-    hole-filling only runs when the patch's boundary has several loops."""
+    Both answer as on the whole mesh when every face they would look at is here
+    (``SurfacePatch`` itself looks no farther than 1.5 * sqrt(2) times its reach). One caveat:
+    when a patch's boundary has several loops (holes), pieces of this subset cut off from the
+    rest count as enclosed, so such a patch may be refused here and accepted on the whole mesh
+    (``resolve_auto_at`` re-checks its spot on the whole mesh)."""
 
     def __init__(self, arrays, topology, faces: np.ndarray):
         self.faces = faces
@@ -986,6 +1104,28 @@ def _render_view(model, spots, d, pixels: int):
     key /= np.linalg.norm(key)
     shade = 0.25 + 0.75 * np.clip(normals @ key, 0.0, 1.0)
     image[rays] = (shade[:, None] * np.array([205.0, 205.0, 210.0]))
+    # Outlines where the depth jumps (silhouettes, steps such as lettering) make flat CAD
+    # faces legible.
+    depth = np.full(h * w, np.nan)
+    depth[rays] = (where - origins[rays]) @ d
+    depth = depth.reshape(h, w)
+    # A jump is more than the surface's own slope explains (plus three pixels' worth).
+    c = np.clip(np.abs(normals @ d), 0.05, 1.0)
+    slope = np.zeros(h * w)
+    slope[rays] = np.sqrt(1.0 - c ** 2) / c
+    slope = slope.reshape(h, w)
+    jump = np.zeros((h, w), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        dx = ~(np.abs(np.diff(depth, axis=1))
+               <= size * (np.maximum(slope[:, 1:], slope[:, :-1]) + 3.0))
+        dy = ~(np.abs(np.diff(depth, axis=0))
+               <= size * (np.maximum(slope[1:, :], slope[:-1, :]) + 3.0))
+    hit = np.isfinite(depth)
+    dx &= hit[:, 1:] | hit[:, :-1]
+    dy &= hit[1:, :] | hit[:-1, :]
+    jump[:, 1:] |= dx
+    jump[1:, :] |= dy
+    image.reshape(h, w, 3)[jump] *= 0.45
     centres = {}
     for i in reversed(range(len(spots))):      # rank 1 drawn last, on top
         spot = spots[i]

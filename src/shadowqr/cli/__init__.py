@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from .. import __version__
-from ..errors import UserError
+from ..errors import ShadowQRError, UserError
 from . import demo, embed, place, sweep, verify
 
 COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place}
@@ -39,6 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"shadowqr: error: {exc}", file=sys.stderr)
         return 2
+    except ShadowQRError as exc:
+        # A refusal shadowqr did not expect (an internal limit, not a user error): still one
+        # line and nothing written, but a distinct exit code so it can be reported.
+        print(f"shadowqr: internal error: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("shadowqr: interrupted; nothing was written", file=sys.stderr)
         return 130

@@ -25,7 +25,8 @@ class _Parser(argparse.ArgumentParser):
     takes them for options (``--avoid`` takes every box that follows it)."""
 
     def parse_known_args(self, args=None, namespace=None):
-        return super().parse_known_args(_bind_values(list(args or [])), namespace)
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(_bind_values(args), namespace)
 
 
 def _bind_values(args: list[str]) -> list[str]:
@@ -122,9 +123,10 @@ def run(args) -> int:
           f"--at={at} --module-size {args.module_size:g}"
           + (f" --version {args.qr_version}" if args.qr_version else "")
           + (f" --scale {args.scale:g}" if args.scale != 1.0 else ""))
-    print(f"searched {args.candidates} candidates in {elapsed:.1f} s; depth = predicted mean "
-          "depth of the initial carving (the optimized one is about half); min elev = lowest "
-          "light that reaches every white module", file=sys.stderr)
+    print(f"searched {args.candidates} candidates in {elapsed:.1f} s. min elev: the lowest light "
+          "(degrees above the surface) reaching every white module; depth: predicted mean depth "
+          "of the initial carving (the optimized one is typically about half); wall: material "
+          "behind the region", file=sys.stderr)
     if preview is not None:
         preview_spots(args.input, spots, preview, scale=args.scale)
         print(f"wrote {preview}", file=sys.stderr)
