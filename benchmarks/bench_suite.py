@@ -25,8 +25,10 @@ is marked "no"); ``force`` also lets them cut into a thin wall, which the table 
 paper's methods run without ``force``: their failures are listed with the library's message.
 The method matrix runs on two worker processes (``--workers``, one embed per core at a time;
 ``--workers 1`` for one process); the verifier then runs alone (Mitsuba uses every core), and
-the scaling cases one subprocess at a time, so their times and memory are undisturbed. About 10-15 minutes on 2 cores (most of it the verifier's renders
-and the output-mesh validity check inside ``embed``); ``--verify-spp 32`` saves a few minutes.
+the scaling cases one subprocess at a time, so their times and memory are undisturbed. About
+7.5 minutes on 2 cores with little else running (matrix 3.5, verifier 3, scaling 1.2); other
+work on the machine stretches it (up to 15-20 minutes seen). ``--verify-spp 32`` halves the
+verifier's part but makes its ambient check weaker (see ``VERIFY_SPP``).
 """
 from __future__ import annotations
 
@@ -51,9 +53,11 @@ from benchmarks.bench_optimize import (BUNNY, BUNNY_V4_AT, MODELS, RESULTS, TEXT
 from shadowqr.cli.verify import DEFAULT_SPP
 from shadowqr.errors import ShadowQRError
 from shadowqr.meshfile import load_mesh
+from shadowqr.config import Options
 from shadowqr.pipeline import embed
 
 ROOT = Path(__file__).resolve().parents[1]
+_OPT = Options()
 VERSIONS = (3, 4, 5, 6)
 #: Explicit light elevations tried on the box besides 'auto' (which is 12° there).
 BOX_ELEVATIONS = (6.0, 12.0, 20.0)
@@ -353,7 +357,8 @@ def _child(spec: dict) -> None:
         error = f"{type(exc).__name__}: {exc}"
     else:
         rep = result.report
-        out = {"decoded": rep["metrics"]["decoded"], "mean_depth_mm": rep["metrics"]["mean_depth_mm"],
+        out = {"decoded": rep["metrics"]["decoded"],
+               "mean_depth_mm": rep["metrics"]["mean_depth_mm"],
                "elevation_used": rep["light"]["elevation_deg"], "timings": rep["timings_s"],
                "modules": rep["qr"]["modules"], "quiet": rep["qr"]["quiet_zone_modules"],
                "region_mm": rep["qr"]["region_size_mm"], "out_faces": int(len(result.mesh.faces))}
@@ -475,8 +480,9 @@ def verify_table(suite: Suite) -> list[str]:
     rows = []
     for name in SUITE_MODELS:
         for method in VERIFIED:
-            recs = [r for r in suite.records if r["model"] == name and r["version"] == VERIFY_VERSION
-                    and r["elevation_requested"] is None and r["method"] == method]
+            recs = [r for r in suite.records if r["model"] == name
+                    and r["version"] == VERIFY_VERSION and r["elevation_requested"] is None
+                    and r["method"] == method]
             if not recs:
                 continue
             r = recs[0]
@@ -842,9 +848,11 @@ def main(argv=None) -> int:
         f"### Independent verifier, version {VERIFY_VERSION}, auto elevation",
         "",
         "`shadowqr.cli.verify.verify_result(result, seed=0)`: Mitsuba path-traces the carved "
-        f"mesh ({VERIFY_SPP} spp; the CLI default is {DEFAULT_SPP}) under the report's light at −2.5 / 0 / +2.5° "
-        "from the design elevation and under ambient light alone; a phone-camera model takes the photos; zxing-cpp and "
-        "OpenCV read them. The verdict passes when the design light decodes and ambient light "
+        f"mesh ({VERIFY_SPP} spp"
+        + ("" if VERIFY_SPP == DEFAULT_SPP else f"; the CLI default is {DEFAULT_SPP}")
+        + ") under the report's light at −2.5 / 0 / +2.5° from the design elevation and under "
+        "ambient light alone; a phone-camera model takes the photos; zxing-cpp and OpenCV read "
+        "them. The verdict passes when the design light decodes and ambient light "
         "alone does not (so a pit, meant to be read under ambient light, 'fails' by design when "
         "its ambient photo reads).",
         "",
@@ -943,16 +951,19 @@ def _observations(suite: Suite, stats: dict) -> str:
                 "depth grows with tan(elevation) × the run length (and §5 only roughly halves "
                 "it), while a pit's depth is set by the module size alone (ambient occlusion of "
                 "a square hole) and does not depend on any light. The automatic elevation is "
-                "the lowest one that still lights every white module (+5°, at least 12°): flat "
-                "spots get 12°, curved ones much more — there the paper's carving is as deep as "
-                "the pits or deeper. It is the curvature of the spot (through the elevation), "
-                "not the QR version, that decides.")
+                "the lowest one that still lights every white module "
+                f"(+{_OPT.elevation_margin_deg:g}°, at least {_OPT.elevation_floor_deg:g}°): "
+                f"flat spots get {_OPT.elevation_floor_deg:g}°, curved ones much more, and on a "
+                "curved spot the more the larger the code (higher version) — there the paper's "
+                "carving is as deep as the pits or deeper. On the flat box the ratio hardly "
+                "depends on the version; the light elevation decides.")
         deep = [(r["max_depth_mm"], p["max_depth_mm"], r) for _, _, r, p in pairs]
         worst = max(deep, key=lambda d: d[0] / max(d[1], 1e-9))
         out.append(f"- Maximum depths: the paper's method reaches {min(d[0] for d in deep):.2f}–"
                    f"{max(d[0] for d in deep):.2f} mm, the pits {min(d[1] for d in deep):.2f}–"
-                   f"{max(d[1] for d in deep):.2f} mm (worst ratio {worst[0]:.1f} vs "
-                   f"{worst[1]:.2f} mm at {where(worst[2])}): a low D̄ hides a few deep cuts.")
+                   f"{max(d[1] for d in deep):.2f} mm (largest gap: {worst[0]:.2f} vs "
+                   f"{worst[1]:.2f} mm at {where(worst[2])}): a low D̄ hides a few deep cuts "
+                   "(outward ones included), which matter for the wall behind and for printing.")
     worse = []
     for r in opt:
         for label in ("engrave 1.0", "engrave 2.0"):
