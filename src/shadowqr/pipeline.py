@@ -236,18 +236,20 @@ def embed(mesh, text: str, at, options: Options | None = None,
     warnings: list[str] = []
     with timer.stage("build"):
         carved = build.build(model, frame, field, carving.vertex_heights_mm, patch.boundary_loop())
-        mesh_check = printability.check_mesh(carved, input_watertight=bool(model.is_watertight))
+        # Self-intersections can only come from the edit: test the faces around the region
+        # (everything the carving could reach), not the whole model.
+        reach = np.sqrt(2.0) * half + float(np.abs(carving.displacement(field)).max()) + 2 * m
+        watertight_in = bool(model.is_watertight)
+        mesh_check = printability.check_mesh(carved, watertight_in,
+                                             crossing_faces=_faces_near(carved, origin, reach))
         if mesh_check["self_intersections"]:
-            # Scanned models often intersect themselves somewhere already: only crossings the
-            # carving adds are ours.
-            before = printability.self_intersections(model.vertices, model.faces)
+            # Scanned models may cross themselves there already: only added crossings count.
+            before = printability.self_intersections(
+                model.vertices, model.faces[_faces_near(model, origin, reach)])
             mesh_check["input_self_intersections"] = int(before)
-            if mesh_check["self_intersections"] <= before:
-                mesh_check["ok"] = all(mesh_check[k] for k in ("watertight", "winding_consistent")
-                                       if model.is_watertight) and \
-                    mesh_check["degenerate_faces"] == 0 and mesh_check["duplicate_faces"] == 0 \
-                    and (mesh_check["manifold_status"] == "NoError" or not model.is_watertight)
-                warnings.append(f"the input mesh already intersects itself "
+            mesh_check["ok"] = printability.is_ok(mesh_check, watertight_in, before)
+            if mesh_check["ok"]:
+                warnings.append(f"the input mesh already intersects itself near the code "
                                 f"({before} crossing edges); the carving adds none")
         if not mesh_check["ok"]:
             raise ShadowQRError(f"internal error: the carved mesh failed its validity check "
@@ -294,6 +296,14 @@ def embed(mesh, text: str, at, options: Options | None = None,
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _faces_near(mesh: trimesh.Trimesh, point: np.ndarray, radius_mm: float) -> np.ndarray:
+    """Indices of the faces of ``mesh`` that come within ``radius_mm`` of ``point``."""
+    triangles = mesh.triangles
+    centres = triangles.mean(axis=1)
+    spans = np.linalg.norm(triangles - centres[:, None, :], axis=2).max(axis=1)
+    return np.flatnonzero(np.linalg.norm(centres - point, axis=1) <= radius_mm + spans)
 
 
 def _check_summary(result: dict) -> str:

@@ -41,7 +41,8 @@ _BARYCENTRIC_TOLERANCE = 1e-9
 # -- the solid --------------------------------------------------------------------------------
 
 
-def check_mesh(mesh: trimesh.Trimesh, input_watertight: bool) -> dict:
+def check_mesh(mesh: trimesh.Trimesh, input_watertight: bool,
+               crossing_faces: np.ndarray | None = None) -> dict:
     """Check that ``mesh`` is a clean, printable solid.
 
     Parameters
@@ -50,6 +51,9 @@ def check_mesh(mesh: trimesh.Trimesh, input_watertight: bool) -> dict:
     input_watertight : bool
         Whether the mesh it was made from was watertight. If not, the output cannot be either,
         and ``ok`` does not ask for it (nor for a manifold status, nor for a volume).
+    crossing_faces : (k,) int, optional
+        Look for self-intersections among these faces only (the neighbourhood of an edit);
+        every other check covers the whole mesh.
 
     Returns
     -------
@@ -76,15 +80,26 @@ def check_mesh(mesh: trimesh.Trimesh, input_watertight: bool) -> dict:
         duplicate = int(len(faces) - unique)
     else:
         degenerate = duplicate = 0
-    crossings = self_intersections(vertices, faces)
+    tested = faces if crossing_faces is None else faces[np.asarray(crossing_faces, dtype=np.int64)]
+    crossings = self_intersections(vertices, tested)
     volume = float(mesh.volume) if len(faces) else 0.0
-    ok = degenerate == 0 and duplicate == 0 and crossings == 0 and len(faces) > 0
+    result = {"watertight": watertight, "winding_consistent": winding, "manifold_status": status,
+              "degenerate_faces": degenerate, "duplicate_faces": duplicate,
+              "self_intersections": int(crossings), "volume_mm3": volume}
+    result["ok"] = is_ok(result, input_watertight) and len(faces) > 0
+    return result
+
+
+def is_ok(result: dict, input_watertight: bool, allowed_crossings: int = 0) -> bool:
+    """The verdict of ``check_mesh``'s measurements; ``allowed_crossings`` self-intersections
+    are accepted (those the input already had where it was edited)."""
+    ok = result["degenerate_faces"] == 0 and result["duplicate_faces"] == 0 \
+        and result["self_intersections"] <= allowed_crossings
     if input_watertight:
-        ok = ok and watertight and winding and status in ("NoError", "unavailable") \
-            and volume > 0
-    return {"watertight": watertight, "winding_consistent": winding, "manifold_status": status,
-            "degenerate_faces": degenerate, "duplicate_faces": duplicate,
-            "self_intersections": int(crossings), "volume_mm3": volume, "ok": bool(ok)}
+        ok = ok and result["watertight"] and result["winding_consistent"] \
+            and result["manifold_status"] in ("NoError", "unavailable") \
+            and result["volume_mm3"] > 0
+    return bool(ok)
 
 
 def manifold_status(vertices: np.ndarray, faces: np.ndarray) -> str:
