@@ -23,7 +23,8 @@ from pathlib import Path
 from shadowqr.config import Options
 from shadowqr.meshfile import load_mesh
 from shadowqr.pipeline import embed
-from shadowqr.placement import find_spots, preview_spots, resolve_auto_at
+from shadowqr.placement import (find_spots, largest_module_size, preview_spots, resolve_auto,
+                                resolve_auto_at)
 
 RESULTS = Path(__file__).parent / "results"
 #: The payload of the end-to-end tests (fits version 2 at ECC M).
@@ -82,6 +83,19 @@ def main(argv=None) -> int:
     auto_row = (f"`resolve_auto_at` (the `--at auto` path, version {PREVIEW[0]}, "
                 f"{PREVIEW[1]} mm): {walls[0]:.2f} s wall, {cpus[0]:.2f} s CPU; spot "
                 f"({', '.join(f'{c:.1f}' for c in at)}), {spot['min_elevation_deg']:.1f}°.")
+    (size, info), walls, cpus = _timed(
+        lambda: largest_module_size(bunny, TEXT, at, Options(version=PREVIEW[0])), 1)
+    size_row = (f"`largest_module_size` (`--module-size auto`) at that spot: {size:g} mm in "
+                f"{walls[0]:.2f} s wall ({len(info['tried'])} sizes tried: "
+                f"{', '.join(f'{t[0]:g}' for t in info['tried'])}); the next size up: "
+                f"{info['limit']}.")
+    (at2, chosen, _, _), walls, cpus = _timed(
+        lambda: resolve_auto(bunny, TEXT, Options(version=PREVIEW[0]), module_size_auto=True),
+        1)
+    both_row = (f"`resolve_auto` (`--at auto --module-size auto`, version {PREVIEW[0]}): "
+                f"{walls[0]:.2f} s wall, {cpus[0]:.2f} s CPU; spot "
+                f"({', '.join(f'{c:.1f}' for c in at2)}), {chosen.module_size_mm:g} mm modules.")
+    print(auto_row, size_row, both_row, sep="\n", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     png = RESULTS / "place_bunny.png"
     preview_spots(bunny, previewed, png)
@@ -104,6 +118,10 @@ def main(argv=None) -> int:
         *rows,
         "",
         auto_row,
+        "",
+        size_row,
+        "",
+        both_row,
         "",
         f"Preview of the version {PREVIEW[0]}, {PREVIEW[1]} mm spots: `{png.name}`.",
     ]

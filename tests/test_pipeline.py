@@ -154,3 +154,29 @@ def test_payload_too_long_for_version():
     mesh, at, kw = _sphere()
     with pytest.raises(PayloadError, match="does not fit"):
         embed(mesh, "x" * 200, at, version=2, **kw)
+
+
+@pytest.mark.parametrize("name,version", [("bunny", 2), ("vase", 3), ("sphere", 4)])
+def test_report_gives_the_margin_and_the_predicted_decode_window(results, name, version):
+    _, result = results(name, version)
+    light = result.report["light"]
+    e = light["elevation_deg"]
+    assert light["margin_deg"] == pytest.approx(e - light["min_elevation_deg"], abs=1e-3)
+    assert light["margin_deg"] >= 7.0 - 1e-6          # the default margin (auto elevation)
+    low, high = light["predicted_window_deg"]
+    # The shadow lines are cut for e + 3° and outward ramps keep e - 3° clear: the simulator
+    # reads the code at least that far either way.
+    assert low <= e - 2.5 and high >= e + 2.5
+
+
+def test_decode_window_walks_out_to_the_first_failure():
+    from shadowqr.pipeline import WINDOW_REACH_DEG, _decode_window
+    seen = []
+
+    def decodes(e):
+        seen.append(e)
+        return 17.2 <= e <= 23.9
+    assert _decode_window(decodes, 20.0) == [18.0, 23.0]
+    assert 17.0 in seen and 24.0 in seen and 16.0 not in seen
+    assert _decode_window(lambda e: True, 10.0) == [1.0, 10.0 + WINDOW_REACH_DEG]
+    assert _decode_window(lambda e: False, 30.0) == [30.0, 30.0]

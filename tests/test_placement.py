@@ -27,8 +27,10 @@ from shadowqr.cli import main
 from shadowqr.config import Options
 from shadowqr.errors import OptionError, PlacementError
 from shadowqr.meshfile import load_mesh
-from shadowqr.placement import (check_spots, find_spots, parse_box, parse_side, preview_spots,
-                                resolve_auto_at)
+from shadowqr.cli.verify import verify_result
+from shadowqr.placement import (AUTO_MAX_ELEVATION_DEG, check_spots, find_spots,
+                                largest_module_size, parse_box, parse_side, preview_spots,
+                                resolve_auto, resolve_auto_at)
 from conftest import DATA, bunny_path, smooth_sphere
 
 TEXT = "https://example.com/p/42"
@@ -156,6 +158,119 @@ def test_resolve_auto_at_on_the_vase_matches_embed():
     assert report["metrics"]["stages"]["initial"]["mean_depth_mm"] == \
         pytest.approx(spot["predicted_mean_depth_mm"], abs=1e-3)
     assert np.allclose(report["frame"]["normal"], spot["normal"], atol=1e-5)
+
+
+#: ``--at auto`` acceptance meshes with the module size each gets (a 40 mm sphere is too curved
+#: for a version-2 code of 1.2 mm modules at a sane elevation; 1.0 mm is what test_pipeline uses).
+AUTO_SCENES = {"bunny": (lambda: load_mesh(bunny_path()), 1.2),
+               "sphere": (lambda: smooth_sphere(40.0), 1.0),
+               "cylinder": (_cylinder, 1.5),
+               "vase": (_vase, 1.5)}
+
+
+@pytest.mark.parametrize("name", list(AUTO_SCENES))
+def test_auto_spot_embeds_and_passes_the_independent_verification(name):
+    """Issue 7's acceptance: ``--at auto`` (default method) embeds, and the physically based
+    render decodes at the design light and +-2.5 degrees."""
+    make, size = AUTO_SCENES[name]
+    mesh = make()
+    at, options, spot, info = resolve_auto(mesh, TEXT, Options(version=2, module_size_mm=size))
+    assert info is None and options.module_size_mm == size
+    result = embed(mesh, TEXT, at, options)
+    report = result.report
+    assert report["metrics"]["decoded"] is True
+    assert report["light"]["min_elevation_deg"] == pytest.approx(spot["min_elevation_deg"],
+                                                                   abs=1e-3)
+    verdict = verify_result(result, original_mesh=mesh)
+    assert verdict["passed"] is True, verdict["reason"]
+    assert all(c["ok"] for c in verdict["conditions"]), verdict["conditions"]
+    assert verdict["ambient"]["ok"] is True
+
+
+def _box():
+    return trimesh.creation.box((80.0, 80.0, 20.0))
+
+
+def test_largest_module_size_on_a_box_face_stops_at_the_edge():
+    # A version-2 code is 33 modules with its quiet zone, plus a module of margin each side:
+    # 35 x 2.2 = 77 mm fits the 80 mm face, 35 x 2.3 = 80.5 mm does not.
+    size, info = largest_module_size(_box(), TEXT, (0, 0, 10), Options(version=2))
+    assert size == pytest.approx(2.2)
+    assert "edge" in info["limit"]
+    assert info["spot"]["region_size_mm"] == pytest.approx(33 * 2.2)
+    sizes = [t[0] for t in info["tried"]]
+    assert sizes[0] == pytest.approx(1.2) and 2.3 in sizes and len(sizes) == len(set(sizes))
+    # The oracle: the exact tier itself accepts 2.2 mm and refuses 2.3 mm there.
+    ok, refused = (check_spots(_box(), TEXT, [(0, 0, 10)], Options(version=2, module_size_mm=m))[0]
+                   for m in (2.2, 2.3))
+    assert ok is not None and refused is None
+    result = embed(_box(), TEXT, (0, 0, 10), version=2, module_size_mm=size)
+    assert result.report["metrics"]["decoded"] is True
+
+
+def test_largest_module_size_on_a_sphere_stops_at_the_elevation_limit():
+    mesh = smooth_sphere(150.0)
+    size, info = largest_module_size(mesh, TEXT, (0, 0, 150), Options(version=2))
+    assert size > 1.2
+    assert info["spot"]["min_elevation_deg"] <= AUTO_MAX_ELEVATION_DEG
+    assert "elevation" in info["limit"]
+    bigger = [t for t in info["tried"] if t[0] > size]
+    assert bigger and all(t[1] is None or t[1] > AUTO_MAX_ELEVATION_DEG for t in bigger)
+    assert any(abs(t[0] - size - 0.1) < 1e-9 for t in bigger)
+
+
+def test_largest_module_size_refuses_a_spot_nothing_fits():
+    small = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    with pytest.raises(PlacementError, match="even 1.2 mm modules do not fit"):
+        largest_module_size(small, TEXT, (0, 0, 10), Options(version=4))
+
+
+def test_cli_module_size_auto_light_margin_and_window(tmp_path, capsys):
+    mesh = tmp_path / "box.stl"
+    _box().export(mesh)
+    out = tmp_path / "out.stl"
+    code = main(["embed", str(mesh), "-o", str(out), "--text", TEXT, "--at", "0,0,10",
+                 "--version", "2", "--module-size", "auto", "--light-margin", "15",
+                 "--method", "initial"])
+    assert code == 0, capsys.readouterr().err
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["qr"]["module_size_mm"] == pytest.approx(2.2)
+    assert report["qr"]["module_size_auto"]["module_size_mm"] == pytest.approx(2.2)
+    light = report["light"]
+    # A flat face needs no elevation: the design is the margin, and the margin is reported.
+    assert light["min_elevation_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert light["elevation_deg"] == pytest.approx(15.0) and light["margin_deg"] == \
+        pytest.approx(15.0)
+    low, high = light["predicted_window_deg"]
+    assert low <= 15.0 - 2.5 and high >= 15.0 + 2.5
+    assert main(["embed", str(mesh), "-o", str(out), "--text", TEXT, "--at", "0,0,10",
+                 "--module-size", "big"]) == 2
+    assert main(["embed", str(mesh), "-o", str(out), "--text", TEXT, "--at", "0,0,10",
+                 "--light-margin", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--module-size must be millimetres or 'auto'" in err and "--light-margin" in err
+
+
+def test_at_and_size_auto_together_grow_the_code(tmp_path):
+    """Both automatic: a spot, then the largest code there (the search reruns at that size)."""
+    at, options, spot, info = resolve_auto(_box(), TEXT, Options(version=2),
+                                           module_size_auto=True)
+    assert options.module_size_mm == info["module_size_mm"] >= 2.0
+    assert spot["region_size_mm"] == pytest.approx(33 * options.module_size_mm)
+    assert abs(at[2] - 10.0) < 1e-6
+    result = embed(_box(), TEXT, at, options)
+    assert result.report["metrics"]["decoded"] is True
+
+
+def test_place_cli_module_size_auto(tmp_path, capsys):
+    mesh = tmp_path / "box.stl"
+    _box().export(mesh)
+    assert main(["place", str(mesh), "--text", TEXT, "--version", "2", "--count", "1",
+                 "--candidates", "40", "--module-size", "auto"]) == 0
+    out = capsys.readouterr().out
+    assert "module size auto:" in out
+    size = float(out.split("--module-size ")[1].split()[0])
+    assert 1.2 < size <= 2.2
 
 
 def test_deterministic_and_seeded():

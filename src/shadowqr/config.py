@@ -104,6 +104,9 @@ class Options:
             raise OptionError(f"--depth must be between 0 and 100 mm, got {self.depth_mm}")
         if not self.min_wall_mm >= 0:
             raise OptionError(f"--min-wall must be zero or more mm, got {self.min_wall_mm}")
+        if not 0 <= self.elevation_margin_deg <= 45:
+            raise OptionError(f"--light-margin must be 0-45 degrees, got "
+                              f"{self.elevation_margin_deg}")
         if self.scale <= 0:
             raise OptionError(f"--scale must be positive, got {self.scale}")
         return self

@@ -25,6 +25,10 @@ from .types import CarvePlan, EmbedResult, Frame, ModuleGrid
 AZIMUTH_STEP_DEG = 30.0
 #: Samples a module side used while searching the azimuth (coarse, fast).
 SEARCH_SAMPLES = 3
+#: The decode window the simulator predicts (report: light.predicted_window_deg) is found in
+#: steps of this many degrees, at most this far from the design elevation.
+WINDOW_STEP_DEG = 1.0
+WINDOW_REACH_DEG = 15.0
 
 
 class _Timer:
@@ -233,6 +237,17 @@ def embed(mesh, text: str, at, options: Options | None = None,
     if reason is not None and not options.force:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
                               "--module-size, a flatter spot, or --force to write it anyway")
+    window = None
+    if options.method != "pit" and reason is None:
+        with timer.stage("window"):
+            def decodes_at(e: float) -> bool:
+                d = place.light_vector(frame.normal, azimuth, e)
+                lit = shader.images(field.heights_mm, carving.sample_heights_mm,
+                                    np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
+                return check.failure_reason(check.readability(
+                    lit.Qad, grid, options.samples_per_module,
+                    intended_dark=plan.dark[q:-q, q:-q])) is None
+            window = _decode_window(decodes_at, elevation)
     warnings: list[str] = []
     with timer.stage("build"):
         carved = build.build(model, frame, field, carving.vertex_heights_mm, patch.boundary_loop())
@@ -260,6 +275,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
                      model, carved, patch.filled_faces, rotate)
+    report["light"]["margin_deg"] = round(float(elevation - min_elevation), 4) \
+        if np.isfinite(min_elevation) else None
+    report["light"]["predicted_window_deg"] = window
     report["warnings"] = warnings
     metrics = report["metrics"]
     metrics["method"] = options.method if module_plan is not None or options.method != "optimized" \
@@ -296,6 +314,22 @@ def embed(mesh, text: str, at, options: Options | None = None,
 
 
 # -- helpers ------------------------------------------------------------------------------------
+
+
+def _decode_window(decodes_at: Callable[[float], bool], elevation: float) -> list[float]:
+    """[low, high]: the light elevations (degrees, WINDOW_STEP_DEG apart, at most
+    WINDOW_REACH_DEG from the design ``elevation``, which decodes) around the design elevation
+    at which ``decodes_at`` still holds, walking outward until the first failure each way."""
+    bounds = []
+    for sign in (-1.0, 1.0):
+        last = elevation
+        for k in range(1, int(WINDOW_REACH_DEG / WINDOW_STEP_DEG) + 1):
+            e = elevation + sign * k * WINDOW_STEP_DEG
+            if not 0.5 <= e <= 89.0 or not decodes_at(e):
+                break
+            last = e
+        bounds.append(round(float(last), 4))
+    return bounds
 
 
 def _faces_near(mesh: trimesh.Trimesh, point: np.ndarray, radius_mm: float) -> np.ndarray:

@@ -47,8 +47,10 @@ leave less than ``options.min_wall_mm`` behind it is refused outright.
 """
 from __future__ import annotations
 
+import copy
 import io
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -99,6 +101,12 @@ REFINE_GAIN = 0.1
 REFINE_EXACT = 3
 #: Minimal elevations below this (degrees) count as flat: nothing to refine.
 FLAT_DEG = 0.5
+#: ``--module-size auto`` (``largest_module_size``): the sizes tried, the resolution, and the
+#: paper's recommendation for the minimal light elevation a region may need.
+AUTO_MIN_MODULE_MM = 1.2
+AUTO_MAX_MODULE_MM = 4.0
+AUTO_STEP_MM = 0.1
+AUTO_MAX_ELEVATION_DEG = 20.0
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 #: Rank colours of the preview (rank 1 first).
@@ -258,18 +266,152 @@ def check_spots(mesh, text: str, points, options: Options | None = None) -> list
     out = []
     for i, point in enumerate(np.asarray(points, dtype=np.float64).reshape(-1, 3)):
         try:
-            point, face = place.snap_to_surface(search.flat, point, options.module_size_mm)
-            _, spread, _ = search._neighbourhoods(point[None], search.topology.face_normals[face])
-            item = {"at": point, "azimuth_deg": 0.0, "normal_spread": float(spread[0]),
-                    "_index": i}
-            spot = search._exact(item, search_azimuth=True)
+            out.append(search.check(point, i))
         except PlacementError:
             out.append(None)
-            continue
-        spot = {k: v for k, v in spot.items() if not k.startswith("_")}
-        spot["rank"] = 0
-        out.append(spot)
     return out
+
+
+def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
+                        max_module_size_mm: float = AUTO_MAX_MODULE_MM,
+                        max_elevation_deg: float = AUTO_MAX_ELEVATION_DEG) -> tuple[float, dict]:
+    """``--module-size auto``: the largest module size (at least ``AUTO_MIN_MODULE_MM``, in
+    ``AUTO_STEP_MM`` steps, at most ``max_module_size_mm``) whose code still fits at ``at``.
+
+    A size fits when the exact tier (``check_spots``: the pipeline's place and sample stages,
+    the azimuth search, the edge margin and the wall) accepts the spot and its minimal light
+    elevation stays at most ``max_elevation_deg`` (the paper recommends regions needing at most
+    20°) or, where even the smallest code needs more, at most what the smallest needs: a larger
+    code never asks for a steeper light than the smallest one would. The code's version is
+    ``options.version`` or the smallest holding ``text``, whatever the size. The search is a
+    bisection between the smallest size (which must fit) and the cap: a size it returns was
+    checked, the next one up was refused (or is the cap).
+
+    Returns
+    -------
+    module_size_mm : float
+    info : dict
+        ``module_size_mm``, ``limit`` (``'cap'``, or why the next size up was refused: the
+        pipeline's refusal or the elevation it would need), ``max_elevation_deg``, ``tried`` ([size, min elevation or None] in the order tried) and ``spot``
+        (``check_spots``' entry at the chosen size).
+
+    Raises
+    ------
+    PlacementError
+        Not even the smallest size fits at ``at``.
+    """
+    options = (options or Options()).validate()
+    model = load_mesh(mesh, scale=options.scale)
+    at = np.asarray(at, dtype=np.float64)
+    base = replace(options, scale=1.0, module_size_mm=AUTO_MIN_MODULE_MM)
+    step = AUTO_STEP_MM
+    lo_index, hi_index = 0, int(round((max_module_size_mm - AUTO_MIN_MODULE_MM) / step))
+    if hi_index < 0:
+        raise OptionError(f"the largest module size must be at least {AUTO_MIN_MODULE_MM} mm, "
+                          f"got {max_module_size_mm}")
+    tried: list[list] = []
+    refusals: dict[int, str] = {}
+
+    search = _make_search(model, text, base, None, None)
+
+    def attempt(index: int, limit_deg: float | None):
+        size = round(AUTO_MIN_MODULE_MM + index * step, 4)
+        try:
+            spot = search.resized(size).check(at, 0)
+        except PlacementError as exc:
+            tried.append([size, None])
+            refusals[index] = str(exc)
+            return None
+        tried.append([size, spot["min_elevation_deg"]])
+        if limit_deg is not None and spot["min_elevation_deg"] > limit_deg:
+            refusals[index] = (f"{size:g} mm modules would need {spot['min_elevation_deg']:.1f}° "
+                               f"of light elevation, above {limit_deg:.1f}°")
+            return None
+        return spot
+
+    best = attempt(0, None)
+    if best is None:
+        raise PlacementError(f"even {AUTO_MIN_MODULE_MM} mm modules do not fit at "
+                             f"{tuple(round(float(c), 2) for c in at)}: {refusals[0]}; choose "
+                             "another --at (or --at auto)")
+    limit_deg = max(float(max_elevation_deg), best["min_elevation_deg"])
+    # Galloping: 1, 2, 4, ... steps up until a size is refused (most spots stop within a few
+    # steps, and refused sizes are the expensive ones), then bisection below it.
+    refused, probe = None, 1
+    while probe <= hi_index:
+        spot = attempt(probe, limit_deg)
+        if spot is None:
+            refused = probe
+            break
+        lo_index, best = probe, spot
+        probe = hi_index + 1 if probe == hi_index else min(2 * probe, hi_index)
+    if refused is None:
+        limit = "cap"
+    else:
+        while refused - lo_index > 1:
+            middle = (lo_index + refused) // 2
+            spot = attempt(middle, limit_deg)
+            if spot is None:
+                refused = middle
+            else:
+                lo_index, best = middle, spot
+        limit = refusals[refused]
+    size = round(AUTO_MIN_MODULE_MM + lo_index * step, 4)
+    return size, {"module_size_mm": size, "limit": limit,
+                  "max_elevation_deg": round(limit_deg, 3), "tried": tried, "spot": best}
+
+
+def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
+                 module_size_auto: bool = False, prefer_side=None, avoid=None):
+    """``--at auto`` and ``--module-size auto``, together or apart: the spot and module size
+    for ``embed(mesh, text, at, options)``.
+
+    ``at=None`` searches the surface (``resolve_auto_at``); ``module_size_auto`` grows the code
+    at the spot (``largest_module_size``). With both, the search runs again at the size found
+    (a spot chosen for a small code may sit too near an edge for a larger one) and the size
+    grows again, as long as that gives a larger size (three searches at most).
+
+    Returns
+    -------
+    at : tuple of 3 float
+    options : Options
+        ``options`` with the chosen ``module_size_mm`` (its ``scale`` unchanged).
+    spot : dict or None
+        ``resolve_auto_at``'s entry at the returned spot and size (when ``at`` was None).
+    size : dict or None
+        ``largest_module_size``'s info, its spot left out (when ``module_size_auto``).
+    """
+    options = (options or Options()).validate()
+    model = load_mesh(mesh, scale=options.scale)
+    unscaled = replace(options, scale=1.0)
+    if module_size_auto:
+        unscaled = replace(unscaled, module_size_mm=AUTO_MIN_MODULE_MM).validate()
+    spot = info = None
+    for _ in range(3 if at is None and module_size_auto else 1):
+        if at is None or spot is not None:
+            try:
+                here, here_spot = resolve_auto_at(model, text, unscaled,
+                                                  prefer_side=prefer_side, avoid=avoid)
+            except PlacementError:
+                if spot is None:
+                    raise
+                break       # no spot for the larger code: keep the last one
+        else:
+            here, here_spot = at, None
+        if not module_size_auto:
+            at, spot = here, here_spot
+            break
+        size, here_info = largest_module_size(model, text, here, unscaled)
+        if info is not None and size <= info["module_size_mm"]:
+            break
+        at, spot, info = here, here_spot, here_info
+        unscaled = replace(unscaled, module_size_mm=size)
+    if info is not None:
+        if spot is not None:
+            # The spot as embed will see it at the chosen size.
+            spot = {**spot, **{k: v for k, v in info["spot"].items() if k != "rank"}}
+        info = {k: v for k, v in info.items() if k != "spot"}
+    return (tuple(float(c) for c in at), replace(unscaled, scale=options.scale), spot, info)
 
 
 def preview_spots(mesh, spots: list[dict], path, *, scale: float = 1.0, views=None,
@@ -453,6 +595,25 @@ class _Search:
         return out
 
     # Tier 0 ------------------------------------------------------------------------------------
+
+    def resized(self, module_size_mm: float) -> "_Search":
+        """This search for modules of another size (the model's preparation is shared)."""
+        other = copy.copy(self)
+        other.options = replace(self.options, module_size_mm=module_size_mm).validate()
+        other.m = other.options.module_size_mm
+        other.half = 0.5 * other.total * other.m
+        return other
+
+    def check(self, point, index: int) -> dict:
+        """``check_spots`` at one point: its spot, or PlacementError."""
+        point, face = place.snap_to_surface(self.flat, point, self.m)
+        _, spread, _ = self._neighbourhoods(point[None], self.topology.face_normals[face])
+        item = {"at": point, "azimuth_deg": 0.0, "normal_spread": float(spread[0]),
+                "_index": index}
+        spot = self._exact(item, search_azimuth=True)
+        spot = {k: v for k, v in spot.items() if not k.startswith("_")}
+        spot["rank"] = 0
+        return spot
 
     def _neighbourhoods(self, points: np.ndarray, seed_normals: np.ndarray):
         """Mean normal, normal spread and fold flag of the surface around each point, from the
@@ -640,8 +801,12 @@ class _Search:
         # whose corners touch a rim or an edge is fragile (and the seam there is tight).
         if not fine:
             try:
-                sample.SurfacePatch(model, frame, half + EDGE_MARGIN_MODULES * m, seed_face,
-                                    margin_mm=margin, topology=topology)
+                outer = half + EDGE_MARGIN_MODULES * m
+                grown = sample.SurfacePatch(model, frame, outer, seed_face, margin_mm=margin,
+                                            topology=topology)
+                # Its footprint must cover the grown square (a rim's vertical faces have none).
+                ring = np.linspace(-outer, outer, total + 3)
+                grown.grid_heights(ring, ring)
             except PlacementError as exc:
                 raise PlacementError(f"the region comes within {EDGE_MARGIN_MODULES:g} module "
                                      f"of an edge or fold ({exc})") from None

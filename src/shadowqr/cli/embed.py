@@ -29,9 +29,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 def add_code_args(parser: argparse.ArgumentParser) -> None:
     """Options shared by every command that makes a code."""
     defaults = Options()
-    parser.add_argument("--module-size", type=float, default=defaults.module_size_mm, metavar="MM",
+    parser.add_argument("--module-size", default=str(defaults.module_size_mm), metavar="MM|auto",
                         help=f"module side in mm (default {defaults.module_size_mm}; "
-                             "the paper's readability floor is 1.2)")
+                             "the paper's readability floor is 1.2), or 'auto': the largest "
+                             "(1.2-4 mm) that fits the spot")
     parser.add_argument("--ecc", default=defaults.ecc, type=str.upper, choices=list("LMQH"),
                         help="error-correction level (default M)")
     parser.add_argument("--version", type=int, default=None, dest="qr_version", metavar="N",
@@ -41,6 +42,9 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--light-elevation", default="auto", metavar="DEG|auto",
                         help="light angle above the surface in degrees, or 'auto' (the lowest that "
                              "lights every white module, plus a margin)")
+    parser.add_argument("--light-margin", type=float, default=defaults.elevation_margin_deg,
+                        metavar="DEG", help="with --light-elevation auto: degrees above the "
+                        "lowest elevation that lights every white module (default %(default)s)")
     parser.add_argument("--light-azimuth", type=float, default=None, metavar="DEG",
                         help="in-plane light direction, counter-clockwise from the reference right "
                              "(90 = from above); default: the direction needing the lowest "
@@ -88,7 +92,24 @@ def parse_point(text: str) -> tuple[float, float, float]:
     return values
 
 
+def parse_module_size(text) -> float | None:
+    """``--module-size``: millimetres, or None for 'auto'."""
+    if isinstance(text, (int, float)):
+        return float(text)
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise OptionError(f"--module-size must be millimetres or 'auto', got {text!r}") from None
+
+
 def options_from(args) -> Options:
+    """The Options of the command line; with ``--module-size auto`` the module size is the
+    smallest ``auto`` tries (``module_size_auto(args)`` says whether it was asked for)."""
+    from ..placement import AUTO_MIN_MODULE_MM
+
+    size = parse_module_size(args.module_size)
     elevation = args.light_elevation
     if isinstance(elevation, str):
         if elevation.strip().lower() == "auto":
@@ -109,8 +130,10 @@ def options_from(args) -> Options:
             except ValueError:
                 raise OptionError(f"--rotate must be degrees (a multiple of 90) or 'auto', got "
                                   f"{args.rotate!r}") from None
-    return Options(module_size_mm=args.module_size, ecc=args.ecc, version=args.qr_version,
-                   mask=args.mask, light_elevation_deg=elevation,
+    return Options(module_size_mm=AUTO_MIN_MODULE_MM if size is None else size, ecc=args.ecc,
+                   version=args.qr_version, mask=args.mask, light_elevation_deg=elevation,
+                   elevation_margin_deg=getattr(args, "light_margin",
+                                                Options().elevation_margin_deg),
                    light_azimuth_deg=args.light_azimuth, rotate_deg=rotate, scale=args.scale,
                    method=args.method, force=args.force, seed=args.seed,
                    min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm),
@@ -158,21 +181,23 @@ def run(args) -> int:
         raise OptionError(f"--preview {preview_dir} exists and is not a folder")
     if preview_dir is not None:
         check_folder(preview_dir.parent)
-    auto_spot = None
-    if args.at.strip().lower() == "auto":
-        from ..meshfile import load_mesh
-        from ..placement import resolve_auto_at
+    auto_spot = auto_size = None
+    size_auto = parse_module_size(args.module_size) is None
+    at = None if args.at.strip().lower() == "auto" else parse_point(args.at)
+    if at is None or size_auto:
+        from ..placement import resolve_auto
         with stage_progress("searching the surface") as progress:
-            progress("candidates")
-            at, auto_spot = resolve_auto_at(load_mesh(args.input, scale=options.scale),
-                                            args.text, options)
-    else:
-        at = parse_point(args.at)
+            progress("spot and size" if at is None and size_auto else
+                     "candidates" if at is None else "module size")
+            at, options, auto_spot, auto_size = resolve_auto(
+                args.input, args.text, options, at, module_size_auto=size_auto)
     with stage_progress("embedding") as progress:
         result = embed(args.input, args.text, at, options, progress=progress)
     if auto_spot is not None:
         result.report["placement"] = {"auto": True, **{k: v for k, v in auto_spot.items()
                                                         if isinstance(v, (int, float, str, list))}}
+    if auto_size is not None:
+        result.report["qr"]["module_size_auto"] = auto_size
     result.report["input"]["path"] = str(args.input)
     passed = True
     if getattr(args, "verify", False):

@@ -11,6 +11,7 @@ from pathlib import Path
 from ..config import METHODS, Options
 from ..errors import OptionError
 from ..meshfile import atomic_write_bytes, check_folder
+from .embed import parse_module_size
 
 HELP = ("find the spots on a mesh where a code needs the lowest light and the shallowest "
         "carving; prints a table (and a preview image) to choose --at from")
@@ -50,8 +51,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     defaults = Options()
     parser.add_argument("input", help="input mesh file (STL, OBJ, PLY, OFF, 3MF)")
     parser.add_argument("--text", required=True, help="the payload (it fixes the code's size)")
-    parser.add_argument("--module-size", type=float, default=defaults.module_size_mm,
-                        metavar="MM", help=f"module side in mm (default {defaults.module_size_mm})")
+    parser.add_argument("--module-size", default=str(defaults.module_size_mm), metavar="MM|auto",
+                        help=f"module side in mm (default {defaults.module_size_mm}), or 'auto': "
+                             "rank the spots for 1.2 mm modules and grow the best spot's code "
+                             "to the largest size that fits there")
+    parser.add_argument("--light-margin", type=float, default=defaults.elevation_margin_deg,
+                        metavar="DEG", help="degrees added to the lowest elevation lighting "
+                        "every white module, for the design elevation (default %(default)s)")
     parser.add_argument("--ecc", default=defaults.ecc, type=str.upper, choices=list("LMQH"),
                         help="error-correction level (default M)")
     parser.add_argument("--version", type=int, default=None, dest="qr_version", metavar="N",
@@ -97,12 +103,15 @@ def table(spots: list[dict]) -> str:
 
 
 def run(args) -> int:
-    from ..placement import find_spots, preview_spots
+    from ..placement import (AUTO_MIN_MODULE_MM, find_spots, largest_module_size,
+                             preview_spots)
 
     if args.count < 1:
         raise OptionError(f"--count must be at least 1, got {args.count}")
-    options = Options(module_size_mm=args.module_size, ecc=args.ecc, version=args.qr_version,
-                      scale=args.scale, method=args.method, seed=args.seed).validate()
+    size = parse_module_size(args.module_size)
+    options = Options(module_size_mm=AUTO_MIN_MODULE_MM if size is None else size, ecc=args.ecc,
+                      version=args.qr_version, scale=args.scale, method=args.method,
+                      seed=args.seed, elevation_margin_deg=args.light_margin).validate()
     preview = Path(args.preview) if args.preview else None
     if preview is not None:
         if preview.suffix.lower() != ".png":
@@ -115,14 +124,23 @@ def run(args) -> int:
     spots = find_spots(args.input, args.text, options=options, prefer_side=args.prefer_side,
                        avoid=args.avoid or None, count=args.count, seed=args.seed,
                        candidates=args.candidates)
-    elapsed = time.perf_counter() - started
     print(table(spots))
     best = spots[0]
+    chosen = options.module_size_mm
+    if size is None:
+        chosen, info = largest_module_size(args.input, args.text, best["at"], options)
+        print(f"\nmodule size auto: {chosen:g} mm fits the best spot (a "
+              f"{info['spot']['region_size_mm']:.1f} mm code needing "
+              f"{info['spot']['min_elevation_deg']:.1f}° of light elevation); larger: "
+              f"{'the 4 mm cap' if info['limit'] == 'cap' else info['limit']}")
+    elapsed = time.perf_counter() - started
     at = ",".join(f"{c:.2f}" for c in best["at"])
     print(f"\nbest: shadowqr embed {args.input} -o OUT.stl --text {_quote(args.text)} "
-          f"--at={at} --module-size {args.module_size:g}"
+          f"--at={at} --module-size {chosen:g}"
           + (f" --version {args.qr_version}" if args.qr_version else "")
-          + (f" --scale {args.scale:g}" if args.scale != 1.0 else ""))
+          + (f" --scale {args.scale:g}" if args.scale != 1.0 else "")
+          + (f" --light-margin {args.light_margin:g}"
+             if args.light_margin != Options().elevation_margin_deg else ""))
     print(f"searched {args.candidates} candidates in {elapsed:.1f} s. min elev: the lowest light "
           "(degrees above the surface) reaching every white module; depth: predicted mean depth "
           "of the initial carving (the optimized one is typically about half); wall: material "
