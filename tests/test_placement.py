@@ -382,3 +382,17 @@ def test_preview_marks_each_spot(tmp_path, bunny, bunny_best):
     # The rank colours are on the picture (rank 1 red, 2 orange, 3 yellow).
     for colour in ((230, 25, 75), (245, 130, 48), (255, 200, 0)):
         assert np.count_nonzero(np.all(np.abs(pixels - colour) <= 2, axis=1)) > 50
+
+
+def test_cli_at_auto_with_scale(tmp_path, capsys):
+    """--at auto on a model drawn in cm: the spot is found on the scaled model, once."""
+    mesh = tmp_path / "box_cm.stl"
+    trimesh.creation.box((8.0, 8.0, 2.0)).export(mesh)
+    out = tmp_path / "out.stl"
+    assert main(["embed", str(mesh), "-o", str(out), "--text", TEXT, "--at", "auto",
+                 "--scale", "10", "--version", "1", "--method", "initial"]) == 0, \
+        capsys.readouterr().err
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["placement"]["auto"] is True
+    assert report["frame"]["origin"][2] == pytest.approx(10.0)
+    assert report["metrics"]["decoded"] is True
