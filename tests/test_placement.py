@@ -387,10 +387,10 @@ def test_preview_marks_each_spot(tmp_path, bunny, bunny_best):
 def test_cli_at_auto_with_scale(tmp_path, capsys):
     """--at auto on a model drawn in cm: the spot is found on the scaled model, once."""
     mesh = tmp_path / "box_cm.stl"
-    trimesh.creation.box((8.0, 8.0, 2.0)).export(mesh)
+    trimesh.creation.box((8.0, 8.0, 2.0)).export(mesh)   # 80 x 80 x 20 mm
     out = tmp_path / "out.stl"
     assert main(["embed", str(mesh), "-o", str(out), "--text", TEXT, "--at", "auto",
-                 "--scale", "10", "--version", "1", "--method", "initial"]) == 0, \
+                 "--scale", "10", "--version", "2", "--method", "initial"]) == 0, \
         capsys.readouterr().err
     report = json.loads(out.with_suffix(".report.json").read_text())
     assert report["placement"]["auto"] is True
