@@ -20,6 +20,7 @@ def test_module_flips_stay_in_budget(version, ecc, axis):
     assert np.all(grid.dark[changed])
     assert not plan.dark[:q].any() and not plan.dark[-q:].any()
     assert len(plan.flipped) == int(changed.sum())
+    assert sorted(map(tuple, plan.flipped)) == sorted(map(tuple, np.argwhere(changed).tolist()))
     # Codewords touched per block within floor(0.5 * capacity), counted independently.
     touched = {}
     for r, c in np.argwhere(changed):
@@ -65,11 +66,24 @@ def test_optimized_is_shallower_and_less_visible(box_pair):
     assert all(b["objective"] <= a["objective"] + 1e-9 for a, b in zip(history, history[1:]))
 
 
-def test_quiet_zone_stays_uncarved(box_pair):
+def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
+    """The quiet zone is never carved inward; only its ring next to the symbol, on the light's
+    side of a black run, may be raised (outward carving of a quiet-zone occluder), so the
+    region's outer three modules stay untouched and the seam sits on the original surface."""
     _, optimized = box_pair
     depth = optimized.images["depth"]
     s = optimized.report["options"]["samples_per_module"]
     q = optimized.report["qr"]["quiet_zone_modules"]
     border = np.ones(depth.shape, bool)
     border[q * s:-q * s, q * s:-q * s] = False
-    assert np.abs(depth[border]).max() == 0.0
+    assert depth[border].min() == 0.0
+    outer = np.ones(depth.shape, bool)
+    outer[(q - 1) * s:-(q - 1) * s, (q - 1) * s:-(q - 1) * s] = False
+    assert np.abs(depth[outer]).max() == 0.0
+    raised = optimized.report["metrics"]["raised_quiet_zone_modules"]
+    n = depth.shape[0] // s
+    module_max = depth.reshape(n, s, n, s).max(axis=(1, 3))
+    ring = np.zeros((n, n), bool)
+    ring[q - 1:n - q + 1, q - 1:n - q + 1] = True
+    ring[q:n - q, q:n - q] = False
+    assert raised > 0 and np.count_nonzero(module_max[ring] > 0) == raised

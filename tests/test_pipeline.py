@@ -164,19 +164,20 @@ def test_report_gives_the_margin_and_the_predicted_decode_window(results, name, 
     assert light["margin_deg"] == pytest.approx(e - light["min_elevation_deg"], abs=1e-3)
     assert light["margin_deg"] >= 7.0 - 1e-6          # the default margin (auto elevation)
     low, high = light["predicted_window_deg"]
-    # The shadow lines are cut for e + 3° and outward ramps keep e - 3° clear: the simulator
-    # reads the code at least that far either way.
+    # The shadow lines are cut for e + 2° and outward ramps keep e - 2° clear; past that the
+    # carved floors are lit at grazing angles only: the simulator reads the code 2.5° either way.
     assert low <= e - 2.5 and high >= e + 2.5
 
 
 def test_decode_window_walks_out_to_the_first_failure():
-    from shadowqr.pipeline import WINDOW_REACH_DEG, _decode_window
+    from shadowqr.pipeline import _decode_window
     seen = []
 
     def decodes(e):
         seen.append(e)
         return 17.2 <= e <= 23.9
-    assert _decode_window(decodes, 20.0) == [18.0, 23.0]
+    assert _decode_window(decodes, 20.0, step=1.0) == [18.0, 23.0]
     assert 17.0 in seen and 24.0 in seen and 16.0 not in seen
-    assert _decode_window(lambda e: True, 10.0) == [1.0, 10.0 + WINDOW_REACH_DEG]
+    assert _decode_window(decodes, 20.0, step=0.5) == [17.5, 23.5]
+    assert _decode_window(lambda e: True, 10.0, step=1.0, reach=15.0) == [1.0, 25.0]
     assert _decode_window(lambda e: False, 30.0) == [30.0, 30.0]

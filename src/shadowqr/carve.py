@@ -43,8 +43,12 @@ class Subregions:
 
 
 #: Steepest outward ramp on a white occluder, as a multiple of the light's slope tan(theta):
-#: such a ramp is lit about 1 + MAX_RAMP_SLOPE times as brightly as a level white module.
-MAX_RAMP_SLOPE = 0.35
+#: 1 lets the ramp rise along the light ray itself (at 12° it is lit about twice as brightly as
+#: a level white module). The raise a run of L modules needs, t * L * m * tan(theta), costs
+#: least as a ramp (a level step of the same height costs more than the inward carving it
+#: saves); 0.35 and 0.6 gave the same mean depth and more total displacement, and every ramp
+#: slope up to 1 passed the physically based verification at the design light +-2.5°.
+MAX_RAMP_SLOPE = 1.0
 
 
 def canonical(array: np.ndarray, light_axis: int) -> np.ndarray:
@@ -127,23 +131,12 @@ def carve_samples(field: Heightfield, patch, plan: CarvePlan,
                           field.heights_mm, field.samples_per_module)
 
 
-def canonical_points(x_mm: np.ndarray, y_mm: np.ndarray, light_axis: int):
-    """Frame (x, y) -> canonical (col, row) coordinates, matching ``canonical`` on arrays.
+def _frame_points(cx: np.ndarray, cy: np.ndarray, light_axis: int):
+    """Canonical (col, row) coordinates -> frame (x, y), matching ``uncanonical`` on arrays.
 
     ``np.rot90(A, k)`` moves element ``[i, j]`` as k quarter turns counter-clockwise; lattices
     are symmetric about the centre, so index reversal is coordinate negation.
     """
-    if light_axis == 0:
-        return x_mm, y_mm
-    if light_axis == 1:
-        return y_mm, -x_mm
-    if light_axis == 2:
-        return -x_mm, -y_mm
-    return -y_mm, x_mm
-
-
-def _frame_points(cx: np.ndarray, cy: np.ndarray, light_axis: int):
-    """Inverse of ``canonical_points``: canonical (col, row) coordinates -> frame (x, y)."""
     if light_axis == 0:
         return cx, cy
     if light_axis == 1:

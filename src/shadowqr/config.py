@@ -44,9 +44,12 @@ class Options:
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
     """... but never below this, so white modules are bright enough to read."""
-    elevation_tolerance_deg: float = 3.0
-    """Black modules stay in shadow for lights up to this much above the design elevation, and
-    outward carving never shadows the next module's centre for lights this much below it."""
+    elevation_tolerance_deg: float = 2.0
+    """Black modules stay in shadow for lights up to this much above the design elevation
+    (beyond it their floors are lit at grazing angles only, which still reads dark)."""
+    low_light_tolerance_deg: float = 3.0
+    """Outward carving never shadows the next module's centre for lights this much below the
+    design elevation."""
 
     min_feature_mm: float = 0.3
     """Smallest step, wall or ridge the printer makes (0.3 resin; about 0.8 for FDM)."""

@@ -1,7 +1,9 @@
 """Unobtrusive carving (paper §5): module optimization, carving optimization, post-processing.
 
 * ``optimize_modules`` (§5.2, eq. 7): greedy black-module suppression. Each step flips the
-  data/EC module whose flip shortens the black runs along the light the most; the depth a run
+  data/EC module whose flip shortens the black runs along the light the most (flips inside an
+  already corrupted codeword first, as they are free; otherwise in the codeword whose modules
+  together gain most); the depth a run
   needs grows with its length (§4.1), so its cost is the run's carved-depth integral, which is
   proportional to ``L**2`` for a run of ``L`` modules. The readability loss of eq. 7 is replaced
   by a hard budget: at most ``ecc_budget`` of each Reed-Solomon block's correction capacity may
@@ -79,10 +81,19 @@ def optimize_modules(grid: ModuleGrid, light_axis: int, ecc_budget: float,
         has_budget = np.zeros_like(dark)
         valid_block = block >= 0
         has_budget[valid_block] = used[block[valid_block]] < allowed[block[valid_block]]
-        feasible = (gain > 0) & (free | has_budget)
-        if not feasible.any():
-            break
-        score = np.where(feasible, gain, -1)
+        # Flips inside an already corrupted codeword cost no budget: take those first. Else
+        # spend one codeword of budget where it buys the most: the codeword whose flippable
+        # modules together gain most, starting with its best module.
+        cheap = (gain > 0) & free
+        if cheap.any():
+            score = np.where(cheap, gain, -1)
+        else:
+            new = (gain > 0) & has_budget
+            if not new.any():
+                break
+            totals = np.bincount(codeword[new], weights=gain[new])
+            chosen = int(np.argmax(totals))   # first maximum: deterministic
+            score = np.where(new & (codeword == chosen), gain, -1)
         best = int(np.argmax(score))          # first maximum in row-major order: deterministic
         r, c = divmod(best, n)
         dark[r, c] = False
@@ -91,22 +102,13 @@ def optimize_modules(grid: ModuleGrid, light_axis: int, ecc_budget: float,
             touched.add(cw)
             used[block[r, c]] += 1
         flipped.append((r, c))
-    plan_dark = uncanonical(dark, light_axis)
-    # Report flips in symbol coordinates of the code as read.
-    original = grid.padded_dark()
-    changed = np.argwhere(original != plan_dark)
-    order = {tuple(uncanonical_index(rc, n, light_axis)): i for i, rc in enumerate(flipped)}
-    changed = sorted((tuple(rc) for rc in changed), key=lambda rc: order.get(rc, 0))
-    return ModulePlan(dark=plan_dark, flipped=[(int(r - q), int(c - q)) for r, c in changed],
+    # Report flips in flip order, in symbol coordinates of the code as read: ``position`` holds
+    # each canonical element's flat index in the unrotated matrix.
+    position = canonical(np.arange(n * n).reshape(n, n), light_axis)
+    symbol = [divmod(int(position[r, c]), n) for r, c in flipped]
+    return ModulePlan(dark=uncanonical(dark, light_axis),
+                      flipped=[(r - q, c - q) for r, c in symbol],
                       budget_used=used, budget_allowed=allowed)
-
-
-def uncanonical_index(rc, n: int, light_axis: int) -> tuple[int, int]:
-    """Position in the unrotated array of element ``rc`` of ``canonical(array, light_axis)``."""
-    marker = np.zeros((n, n), dtype=bool)
-    marker[rc[0], rc[1]] = True
-    r, c = np.argwhere(uncanonical(marker, light_axis))[0]
-    return int(r), int(c)
 
 
 @dataclass(frozen=True)
@@ -117,13 +119,16 @@ class RateResult:
     """[{iteration, objective, mean_depth_mm, visual_disparity}] one entry per evaluation round."""
     subregions: int
     raised_quiet_zone_modules: int = 0
-    """Quiet-zone occluders raised because a thin wall left no room for inward carving."""
+    """Quiet-zone occluders raised (outward carving just outside the symbol)."""
 
 
-def subregion_ids(dark: np.ndarray, light_axis: int, quiet_zone: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def subregion_ids(dark: np.ndarray, light_axis: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, N) int id of the carving subregion each module belongs to (-1 none), and (N, N) bool
-    marking the occluders whose rate may vary (not in the quiet zone, which stays uncarved)."""
+    marking its occluder (the white module whose rate sets the subregion's carving).
+
+    Occluders in the quiet zone count too: a raised quiet-zone module stays light to a decoder,
+    and without it the long runs of the finder patterns on the light's side (7 modules) could
+    only be carved inward, the deepest carving of the code."""
     n = dark.shape[0]
     dk = canonical(dark, light_axis)
     sub = subregions(dk)
@@ -135,10 +140,7 @@ def subregion_ids(dark: np.ndarray, light_axis: int, quiet_zone: int
     cols = np.broadcast_to(np.arange(n)[None, :], (n, n))
     black = dk & (sub.run_start > 0)
     ids[black] = occ_index[sub.run_start[black] - 1, cols[black]]
-    inner = np.zeros((n, n), dtype=bool)
-    inner[quiet_zone:n - quiet_zone, quiet_zone:n - quiet_zone] = True
-    variable = occluder & canonical(inner, light_axis)
-    return uncanonical(ids, light_axis), uncanonical(variable, light_axis)
+    return uncanonical(ids, light_axis), uncanonical(occluder, light_axis)
 
 
 def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
@@ -153,29 +155,11 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     """
     s = field.samples_per_module
     n = field.total_modules
-    quiet = _quiet_zone(n, plan)
-    ids, variable = subregion_ids(plan.dark, plan.light_axis, quiet)
+    ids, variable = subregion_ids(plan.dark, plan.light_axis)
     count = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
     sample_ids = np.repeat(np.repeat(ids, s, axis=0), s, axis=1).ravel()
     inside = sample_ids >= 0
     sid = sample_ids[inside]
-    raised_quiet = 0
-    if inward_limit is not None and count:
-        # On a thin shell a run whose occluder is in the quiet zone may be too deep for the
-        # wall: then (only then) that quiet-zone module is raised too, as a level plateau,
-        # which stays white to a decoder.
-        base = carving_stage.carve_samples(field, carving_stage.SampledSurface(field),
-                                           replace(plan, rates=np.zeros((n, n))), tan_elevation)
-        excess = np.maximum(0.0, -(base - field.heights_mm) - np.maximum(inward_limit, 0.0))
-        worst = np.zeros(count)
-        np.maximum.at(worst, sid, excess.ravel()[inside])
-        dk = canonical(plan.dark, plan.light_axis)
-        occluders_c = (~dk) & (subregions(dk).occluder_run_length > 0)
-        occluders = uncanonical(occluders_c, plan.light_axis)
-        need = occluders & ~variable & (ids >= 0)
-        need[need] = worst[ids[need]] > 0
-        raised_quiet = int(need.sum())
-        variable = variable | need
     if count == 0 or not variable.any():
         return RateResult(rates=np.zeros((n, n)), history=[], subregions=count)
     # A raised occluder lengthens its shadow when the light is lower than designed: cap t so the
@@ -185,11 +169,8 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     lengths_frame = uncanonical(
         subregions(canonical(plan.dark, plan.light_axis)).occluder_run_length, plan.light_axis)
     run_length[ids[variable]] = lengths_frame[variable]
-    if tan_low is None:
-        t_cap = np.ones(count)
-    else:
-        t_cap = np.clip(run_length * tan_low / np.maximum(run_length, 1) / tan_elevation
-                        - 0.05, 0.0, 1.0)
+    cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
+    t_cap = np.where(run_length > 0, cap, 0.0)
     members = np.bincount(sid, minlength=count).astype(np.float64)
     U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
     occ_ids = ids[variable]                       # subregion id of each variable occluder
@@ -282,8 +263,11 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     record(2, t_final)
     rates = np.zeros((n, n))
     rates[variable] = t_final[occ_ids]
+    q = _quiet_zone(n, plan)
+    border = np.ones((n, n), dtype=bool)
+    border[q:n - q, q:n - q] = False
     return RateResult(rates=rates, history=history, subregions=count,
-                      raised_quiet_zone_modules=raised_quiet)
+                      raised_quiet_zone_modules=int(np.count_nonzero(border & (rates > 0))))
 
 
 def _dilated_membership(ids: np.ndarray, count: int):

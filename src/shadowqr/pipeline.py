@@ -27,7 +27,7 @@ AZIMUTH_STEP_DEG = 30.0
 SEARCH_SAMPLES = 3
 #: The decode window the simulator predicts (report: light.predicted_window_deg) is found in
 #: steps of this many degrees, at most this far from the design elevation.
-WINDOW_STEP_DEG = 1.0
+WINDOW_STEP_DEG = 0.5
 WINDOW_REACH_DEG = 15.0
 
 
@@ -137,7 +137,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     # The shadow lines are cut for a light a little steeper than designed, so black modules stay
     # dark when the user's lamp is a few degrees off (§4.1 with a tolerance instead of Delta).
     tan_e = np.tan(np.radians(min(elevation + options.elevation_tolerance_deg, 89.0)))
-    tan_low = np.tan(np.radians(max(elevation - options.elevation_tolerance_deg, 0.5)))
+    tan_low = np.tan(np.radians(max(elevation - options.low_light_tolerance_deg, 0.5)))
     light_frame = np.array([direction @ frame.u, direction @ frame.v, direction @ frame.normal])
     shader = shade.Shader(field.sample_spacing_mm, options.samples_per_module, options.shade)
     q = grid.quiet_zone
@@ -182,7 +182,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     module_plan = None
     history: list = []
     notes: list[str] = []
-    compensated = 0
+    compensated = raised_quiet = 0
     if options.method == "optimized":
         with timer.stage("modules"):
             module_plan = optimize.optimize_modules(grid, light_axis, options.ecc_budget)
@@ -194,9 +194,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
                                             options.alpha, options.beta, tan_low=tan_low,
                                             inward_limit=limit)
         history = rates.history
-        if rates.raised_quiet_zone_modules:
-            notes.append(f"{rates.raised_quiet_zone_modules} quiet-zone modules were raised (level) "
-                         "because the wall behind the code is too thin for inward carving")
+        raised_quiet = rates.raised_quiet_zone_modules
         rated = replace(flipped_plan, rates=rates.rates)
         carving_opt, images_opt = evaluate(rated, "carve")
         final_plan = rated
@@ -284,6 +282,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
         else "initial (fallback)"
     metrics["flipped_modules"] = len(module_plan.flipped) if module_plan is not None else 0
     metrics["compensated_modules"] = compensated
+    metrics["raised_quiet_zone_modules"] = raised_quiet if module_plan is not None else 0
     metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
     metrics["stages"] = stages
     feature = printability.min_feature_mm(carving.vertex_heights_mm, field.vertex_x_mm,
@@ -316,15 +315,16 @@ def embed(mesh, text: str, at, options: Options | None = None,
 # -- helpers ------------------------------------------------------------------------------------
 
 
-def _decode_window(decodes_at: Callable[[float], bool], elevation: float) -> list[float]:
-    """[low, high]: the light elevations (degrees, WINDOW_STEP_DEG apart, at most
-    WINDOW_REACH_DEG from the design ``elevation``, which decodes) around the design elevation
-    at which ``decodes_at`` still holds, walking outward until the first failure each way."""
+def _decode_window(decodes_at: Callable[[float], bool], elevation: float,
+                   step: float = WINDOW_STEP_DEG, reach: float = WINDOW_REACH_DEG) -> list[float]:
+    """[low, high]: the light elevations (degrees, ``step`` apart, at most ``reach`` from the
+    design ``elevation``, which decodes) around the design elevation at which ``decodes_at``
+    still holds, walking outward until the first failure each way."""
     bounds = []
     for sign in (-1.0, 1.0):
         last = elevation
-        for k in range(1, int(WINDOW_REACH_DEG / WINDOW_STEP_DEG) + 1):
-            e = elevation + sign * k * WINDOW_STEP_DEG
+        for k in range(1, int(round(reach / step)) + 1):
+            e = elevation + sign * k * step
             if not 0.5 <= e <= 89.0 or not decodes_at(e):
                 break
             last = e
@@ -401,11 +401,9 @@ def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:
 def _choose_rotation(grid: ModuleGrid, options: Options) -> float:
     """The quarter turn (0, 90, 180, 270) whose black runs are cheapest to carve.
 
-    A run's depth grows with its length (§4.1): its cost is ``L**2``. Runs whose occluder lies
-    in the quiet zone cannot use outward carving (the quiet zone stays uncarved), so they count
-    fully; the others are roughly halved by the carving optimization (§5.3) and count 0.35.
+    A run's depth grows with its length (§4.1): its cost is ``L**2``, after the module
+    optimization when that will run.
     """
-    q = grid.quiet_zone
     best = None
     for k in range(4):
         if options.method == "optimized":
@@ -413,9 +411,7 @@ def _choose_rotation(grid: ModuleGrid, options: Options) -> float:
         else:
             dark = grid.padded_dark()
         runs = carve.subregions(carve.canonical(dark, k)).occluder_run_length
-        rows = np.arange(runs.shape[0])[:, None]
-        weight = np.where(rows < q, 1.0, 0.35) if options.method == "optimized" else 1.0
-        cost = float((weight * runs.astype(np.float64) ** 2).sum())
+        cost = float((runs.astype(np.float64) ** 2).sum())
         if best is None or cost < best[0] - 1e-9:
             best = (cost, 90.0 * k)
     return best[1]

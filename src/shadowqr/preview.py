@@ -2,12 +2,9 @@
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 import numpy as np
 from PIL import Image
-
-from .meshfile import atomic_write_bytes
 
 #: Long side of the grey previews in pixels (nearest-neighbour upscaled from the sample grid).
 PREVIEW_PIXELS = 820
@@ -59,12 +56,3 @@ def preview_files(images: dict, module_size_mm: float, samples_per_module: int) 
             out[f"{key}.png"] = depth_png(depth, size_mm, f"carving depth after '{stage}'")
     return out
 
-
-def write_previews(folder, images: dict, module_size_mm: float, samples_per_module: int) -> list:
-    """Write the previews of ``preview_files`` into ``folder``; returns the names."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    files = preview_files(images, module_size_mm, samples_per_module)
-    for name, data in files.items():
-        atomic_write_bytes(folder / name, data)
-    return list(files)
