@@ -283,16 +283,17 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
     elevation stays at most ``max_elevation_deg`` (the paper recommends regions needing at most
     20°) or, where even the smallest code needs more, at most what the smallest needs: a larger
     code never asks for a steeper light than the smallest one would. The code's version is
-    ``options.version`` or the smallest holding ``text``, whatever the size. The search is a
-    bisection between the smallest size (which must fit) and the cap: a size it returns was
-    checked, the next one up was refused (or is the cap).
+    ``options.version`` or the smallest holding ``text``, whatever the size. The search gallops
+    up from the smallest size (which must fit) by 1, 2, 4, ... steps to the first refusal, then
+    bisects below it: the size returned was checked, the next one up was refused (or is the cap).
 
     Returns
     -------
     module_size_mm : float
     info : dict
         ``module_size_mm``, ``limit`` (``'cap'``, or why the next size up was refused: the
-        pipeline's refusal or the elevation it would need), ``max_elevation_deg``, ``tried`` ([size, min elevation or None] in the order tried) and ``spot``
+        pipeline's refusal or the elevation it would need), ``max_elevation_deg`` (the limit
+        applied), ``tried`` ([size, min elevation or None] in the order tried) and ``spot``
         (``check_spots``' entry at the chosen size).
 
     Raises
@@ -594,8 +595,6 @@ class _Search:
             out.append(spot)
         return out
 
-    # Tier 0 ------------------------------------------------------------------------------------
-
     def resized(self, module_size_mm: float) -> "_Search":
         """This search for modules of another size (the model's preparation is shared)."""
         other = copy.copy(self)
@@ -614,6 +613,8 @@ class _Search:
         spot = {k: v for k, v in spot.items() if not k.startswith("_")}
         spot["rank"] = 0
         return spot
+
+    # Tier 0 ------------------------------------------------------------------------------------
 
     def _neighbourhoods(self, points: np.ndarray, seed_normals: np.ndarray):
         """Mean normal, normal spread and fold flag of the surface around each point, from the

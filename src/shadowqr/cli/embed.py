@@ -106,7 +106,7 @@ def parse_module_size(text) -> float | None:
 
 def options_from(args) -> Options:
     """The Options of the command line; with ``--module-size auto`` the module size is the
-    smallest ``auto`` tries (``module_size_auto(args)`` says whether it was asked for)."""
+    smallest that ``auto`` tries (``run`` resolves it, with ``placement.resolve_auto``)."""
     from ..placement import AUTO_MIN_MODULE_MM
 
     size = parse_module_size(args.module_size)
