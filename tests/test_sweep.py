@@ -134,8 +134,9 @@ def test_reference_geometry_matches_the_renderer(carved, tilt):
     def correlation(dr, dc):
         return np.corrcoef(np.roll(photo, (dr, dc), (0, 1)).ravel(), paper.ravel())[0, 1]
 
-    # The photo is not binary: the outward ramps rise along the light and are lit up to about
-    # twice as brightly as level white modules (0.84 at 30° tilt); alignment is the shift test.
+    # The photo is not binary: the outward ramps face the light and are lit more brightly than
+    # level white modules (0.84 at 30° tilt with ramps as steep as the light); alignment is the
+    # shift test below.
     assert correlation(0, 0) > 0.8
     for shift in (-2, 2):
         assert correlation(0, shift) < correlation(0, 0)

@@ -42,13 +42,13 @@ class Subregions:
     """int: for a white module, the length of the black run right behind it (0 if none)."""
 
 
-#: Steepest outward ramp on a white occluder, as a multiple of the light's slope tan(theta):
-#: 1 lets the ramp rise along the light ray itself (at 12° it is lit about twice as brightly as
-#: a level white module). The raise a run of L modules needs, t * L * m * tan(theta), costs
-#: least as a ramp (a level step of the same height costs more than the inward carving it
-#: saves); 0.35 and 0.6 gave the same mean depth and more total displacement, and every ramp
-#: slope up to 1 passed the physically based verification at the design light +-2.5°.
-MAX_RAMP_SLOPE = 1.0
+#: Steepest outward ramp on a white occluder, as a multiple of the light's slope tan(theta)
+#: (at 12° such a ramp is lit about 1.7 times as brightly as a level white module). The raise a
+#: run of L modules needs, t * L * m * tan(theta), costs least as a ramp (a level step of the
+#: same height costs more than the inward carving it saves). 0.6 and 1.0 give the same mean
+#: depth; with 1.0 the ramp runs parallel to the shadow line and on one bunny spot (v3, 1.5 mm,
+#: 29°) the simulated code no longer read; 0.35 leaves more total displacement.
+MAX_RAMP_SLOPE = 0.6
 
 
 def canonical(array: np.ndarray, light_axis: int) -> np.ndarray:

@@ -44,9 +44,10 @@ class Options:
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
     """... but never below this, so white modules are bright enough to read."""
-    elevation_tolerance_deg: float = 2.0
+    elevation_tolerance_deg: float = 2.75
     """Black modules stay in shadow for lights up to this much above the design elevation
-    (beyond it their floors are lit at grazing angles only, which still reads dark)."""
+    (the verification's +2.5° and a quarter degree more: cut for exactly +2.5°, the simulated
+    40 mm sphere v4 no longer read at +2.5°)."""
     low_light_tolerance_deg: float = 3.0
     """Outward carving never shadows the next module's centre for lights this much below the
     design elevation."""
