@@ -155,27 +155,21 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     """
     s = field.samples_per_module
     n = field.total_modules
-    ids, variable = subregion_ids(plan.dark, plan.light_axis)
+    ids, occluder = subregion_ids(plan.dark, plan.light_axis)
     count = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
     sample_ids = np.repeat(np.repeat(ids, s, axis=0), s, axis=1).ravel()
     inside = sample_ids >= 0
     sid = sample_ids[inside]
-    if count == 0 or not variable.any():
+    if count == 0:
         return RateResult(rates=np.zeros((n, n)), history=[], subregions=count)
     # A raised occluder lengthens its shadow when the light is lower than designed: cap t so the
     # module after the run stays lit from its front edge down to the slope tan_low. With the
     # edge raised by t*L*m*tan and the ray at tan_low, that is t < tan_low / tan (less 0.05).
-    run_length = np.zeros(count)
-    lengths_frame = uncanonical(
-        subregions(canonical(plan.dark, plan.light_axis)).occluder_run_length, plan.light_axis)
-    run_length[ids[variable]] = lengths_frame[variable]
     cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
-    t_cap = np.where(run_length > 0, cap, 0.0)
+    t_cap = np.full(count, cap)
     members = np.bincount(sid, minlength=count).astype(np.float64)
     U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
-    occ_ids = ids[variable]                       # subregion id of each variable occluder
-    var_mask = np.zeros(count, dtype=bool)
-    var_mask[occ_ids] = True
+    occ_ids = ids[occluder]                       # subregion id of each occluder
 
     surface = carving_stage.SampledSurface(field)
     # Raising or lowering a subregion changes the ambient occlusion of its neighbours too, so
@@ -186,7 +180,7 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         """Per-subregion (disparity, depth) for rates t_sub (count,)."""
         t_sub = np.minimum(t_sub, t_cap)
         rates = np.zeros((n, n))
-        rates[variable] = t_sub[occ_ids]
+        rates[occluder] = t_sub[occ_ids]
         trial = replace(plan, rates=rates)
         heights = carving_stage.carve_samples(field, surface, trial, tan_elevation)
         Qa = shader.tone_map(shader.illumination(heights, None), None)
@@ -231,7 +225,7 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         disp, dbar, _, _ = evaluate(np.full(count, t))
         values[i] = objective(disp, dbar)
     best = np.argmin(values, axis=0)
-    t_best = np.minimum(np.where(var_mask, grid_t[best], 0.0), t_cap)
+    t_best = np.minimum(grid_t[best], t_cap)
     record(1, t_best)
     # Golden-section refinement inside the bracket around each subregion's best grid point.
     step = 1.0 / (grid_points - 1)
@@ -255,14 +249,14 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # Keep a subregion's grid optimum where the refinement did not improve on it.
     grid_best = values[best, np.arange(count)]
     t_final = np.where(objective(final_disp, final_dbar) <= grid_best, candidate, t_best)
-    t_final = np.minimum(np.where(var_mask, t_final, 0.0), t_cap)
+    t_final = np.minimum(t_final, t_cap)
     # Subregions interact a little (shared ambient occlusion): keep the refinement only if the
     # whole objective did not get worse.
     if objective(*evaluate(t_final)[:2]).sum() > objective(*evaluate(t_best)[:2]).sum():
         t_final = t_best
     record(2, t_final)
     rates = np.zeros((n, n))
-    rates[variable] = t_final[occ_ids]
+    rates[occluder] = t_final[occ_ids]
     q = _quiet_zone(n, plan)
     border = np.ones((n, n), dtype=bool)
     border[q:n - q, q:n - q] = False

@@ -253,12 +253,12 @@ def embed(mesh, text: str, at, options: Options | None = None,
         # (everything the carving could reach), not the whole model.
         reach = np.sqrt(2.0) * half + float(np.abs(carving.displacement(field)).max()) + 2 * m
         watertight_in = bool(model.is_watertight)
-        mesh_check = printability.check_mesh(carved, watertight_in,
-                                             crossing_faces=_faces_near(carved, origin, reach))
+        mesh_check = printability.check_mesh(
+            carved, watertight_in, crossing_faces=sample.faces_near(carved.triangles, origin, reach))
         if mesh_check["self_intersections"]:
             # Scanned models may cross themselves there already: only added crossings count.
             before = printability.self_intersections(
-                model.vertices, model.faces[_faces_near(model, origin, reach)])
+                model.vertices, model.faces[topology.faces_near(origin, reach)])
             mesh_check["input_self_intersections"] = int(before)
             mesh_check["ok"] = printability.is_ok(mesh_check, watertight_in, before)
             if mesh_check["ok"]:
@@ -330,14 +330,6 @@ def _decode_window(decodes_at: Callable[[float], bool], elevation: float,
             last = e
         bounds.append(round(float(last), 4))
     return bounds
-
-
-def _faces_near(mesh: trimesh.Trimesh, point: np.ndarray, radius_mm: float) -> np.ndarray:
-    """Indices of the faces of ``mesh`` that come within ``radius_mm`` of ``point``."""
-    triangles = mesh.triangles
-    centres = triangles.mean(axis=1)
-    spans = np.linalg.norm(triangles - centres[:, None, :], axis=2).max(axis=1)
-    return np.flatnonzero(np.linalg.norm(centres - point, axis=1) <= radius_mm + spans)
 
 
 def _check_summary(result: dict) -> str:

@@ -128,35 +128,29 @@ def parse_side(side) -> np.ndarray | None:
             vector = np.zeros(3)
             vector[_AXES[name]] = -1.0 if text.startswith("-") else 1.0
             return vector
-        try:
-            values = [float(p) for p in text.split(",")]
-        except ValueError:
-            values = []
-    else:
-        values = side
-    try:
-        vector = np.asarray(values, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        vector = np.zeros(0)
+    vector = _numbers(side)
     if vector.shape != (3,) or not np.all(np.isfinite(vector)) or np.linalg.norm(vector) == 0:
         raise OptionError(f"--prefer-side must be an axis such as -z or +x, or three numbers "
                           f"X,Y,Z, got {side!r}")
     return vector / np.linalg.norm(vector)
 
 
+def _numbers(value) -> np.ndarray:
+    """``'1, 2, 3'`` or a sequence of numbers -> flat float64 array (empty if unreadable)."""
+    if isinstance(value, str):
+        try:
+            value = [float(p) for p in value.replace(" ", "").split(",")]
+        except ValueError:
+            return np.zeros(0)
+    try:
+        return np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        return np.zeros(0)
+
+
 def parse_box(box) -> tuple[np.ndarray, np.ndarray]:
     """``'X0,Y0,Z0,X1,Y1,Z1'`` or ``((x0, y0, z0), (x1, y1, z1))`` -> (lower, upper) corners."""
-    if isinstance(box, str):
-        try:
-            values = [float(p) for p in box.replace(" ", "").split(",")]
-        except ValueError:
-            values = []
-    else:
-        values = box
-    try:
-        values = np.asarray(values, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        values = np.zeros(0)
+    values = _numbers(box)
     if values.shape != (6,) or not np.all(np.isfinite(values)):
         raise OptionError(f"--avoid must be six numbers X0,Y0,Z0,X1,Y1,Z1 (two opposite corners "
                           f"of a box, mm), got {box!r}")

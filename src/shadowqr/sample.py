@@ -32,12 +32,24 @@ class MeshTopology:
         self.nonmanifold_edge = counts > 2
         self.triangles = np.asarray(mesh.triangles)
         self.face_normals = np.asarray(mesh.face_normals)
-        self.centers = self.triangles.mean(axis=1)
-        self.radii = np.linalg.norm(self.triangles - self.centers[:, None, :], axis=2).max(axis=1)
+        self.centers, self.radii = _bounding_balls(self.triangles)
 
     def faces_near(self, point: np.ndarray, radius_mm: float) -> np.ndarray:
         """(F,) bool: faces that may come within ``radius_mm`` of ``point``."""
         return np.linalg.norm(self.centers - point, axis=1) <= radius_mm + self.radii
+
+
+def faces_near(triangles: np.ndarray, point: np.ndarray, radius_mm: float) -> np.ndarray:
+    """(k,) int: the faces of ``triangles`` (F, 3, 3) that may come within ``radius_mm`` of
+    ``point`` (``MeshTopology.faces_near`` for a mesh without its topology)."""
+    centers, radii = _bounding_balls(np.asarray(triangles))
+    return np.flatnonzero(np.linalg.norm(centers - point, axis=1) <= radius_mm + radii)
+
+
+def _bounding_balls(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid of each triangle and the distance from it to the farthest corner."""
+    centers = triangles.mean(axis=1)
+    return centers, np.linalg.norm(triangles - centers[:, None, :], axis=2).max(axis=1)
 
 
 class SurfacePatch:
