@@ -111,6 +111,38 @@ def optimize_modules(grid: ModuleGrid, light_axis: int, ecc_budget: float,
                       budget_used=used, budget_allowed=allowed)
 
 
+def run_cost(dark: np.ndarray, light_axis: int) -> float:
+    """Carving cost of a padded module matrix with the light from ``light_axis``: the sum of
+    ``L**2`` over its black runs along the light (a run's carved-depth integral, §4.1)."""
+    runs = subregions(canonical(dark, light_axis)).occluder_run_length
+    return float((runs.astype(np.float64) ** 2).sum())
+
+
+def choose_layout(grids: list, turns: list[int], ecc_budget: float | None,
+                  shortlist: int = 8) -> tuple[int, int]:
+    """The (grid index, quarter turn) whose black runs along the light are cheapest to carve.
+
+    Every mask pattern of a QR symbol is as standard as the next (a reader tries the one the
+    format information names), and the mask moves every data module: it is the module
+    optimization's largest lever. Each candidate is costed by ``run_cost``; with
+    ``ecc_budget`` (the optimized method) the ``shortlist`` cheapest are costed again after
+    ``optimize_modules``, which is what will be carved. Ties keep the earlier candidate (list
+    the preferred grid first: segno's ISO 18004 choice).
+    """
+    candidates = [(i, k) for i, _ in enumerate(grids) for k in turns]
+    raw = [run_cost(grids[i].padded_dark(), k) for i, k in candidates]
+    order = sorted(range(len(candidates)), key=lambda j: (raw[j], j))
+    if ecc_budget is None:
+        return candidates[order[0]]
+    best = None
+    for j in sorted(order[:shortlist]):
+        i, k = candidates[j]
+        cost = run_cost(optimize_modules(grids[i], k, ecc_budget).dark, k)
+        if best is None or cost < best[0] - 1e-9:
+            best = (cost, candidates[j])
+    return best[1]
+
+
 @dataclass(frozen=True)
 class RateResult:
     rates: np.ndarray
@@ -145,13 +177,22 @@ def subregion_ids(dark: np.ndarray, light_axis: int) -> tuple[np.ndarray, np.nda
 
 def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
                    alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
-                   tan_low: float | None = None, inward_limit: np.ndarray | None = None
-                   ) -> RateResult:
-    """Carving rates minimising eq. 9 for every subregion at once.
+                   tan_low: float | None = None, inward_limit: np.ndarray | None = None,
+                   rounds: int = 6) -> RateResult:
+    """Carving rates minimising eq. 5 over the rates (eq. 9), every subregion at once.
 
-    The objective of subregion i is ``alpha * disp_i(t) / sum(disp(0)) + beta * D_i(t)**2 /
-    sum(D(0)**2)`` with ``disp_i`` the squared ambient difference ``Q_a - U`` over its samples
-    and ``D_i`` its mean carving depth; both normalised by their initial values (§5.5).
+    The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2``: ``Disp`` the
+    squared ambient difference ``Q_a - U`` summed over the subregions (each over its modules
+    grown by one, as carving one changes its neighbours' ambient occlusion) and ``D`` the mean
+    depth over the carved samples (eq. 6), both normalised by their initial values (§5.5).
+
+    ``D = S / C`` (summed depth over carved count) is not a sum over subregions, but its square
+    is, to first order, about the present ``D``: ``d(D**2) = 2 D (dS - D dC) / C``. Each round
+    therefore minimises the separable surrogate ``alpha * disp_i / Disp(0) + beta * 2 D (S_i -
+    D C_i) / (C D(0)**2)`` for every subregion at once (a grid of rates, then a vectorised
+    golden-section search), updates ``D`` from the result, and stops when the rates settle; a
+    round is kept only if the true objective went down (Dinkelbach's method for the depth
+    ratio alone).
     """
     s = field.samples_per_module
     n = field.total_modules
@@ -167,7 +208,6 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # edge raised by t*L*m*tan and the ray at tan_low, that is t < tan_low / tan (less 0.05).
     cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
     t_cap = np.full(count, cap)
-    members = np.bincount(sid, minlength=count).astype(np.float64)
     U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
     occ_ids = ids[occluder]                       # subregion id of each occluder
 
@@ -175,9 +215,10 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # Raising or lowering a subregion changes the ambient occlusion of its neighbours too, so
     # its disparity is summed over its modules grown by one module in every direction.
     footprint = _dilated_membership(ids, count)
+    penalty = [0.0]
 
     def evaluate(t_sub: np.ndarray):
-        """Per-subregion (disparity, depth) for rates t_sub (count,)."""
+        """Per-subregion disparity, summed depth and carved count for rates t_sub (count,)."""
         t_sub = np.minimum(t_sub, t_cap)
         rates = np.zeros((n, n))
         rates[occluder] = t_sub[occ_ids]
@@ -194,74 +235,94 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
             worst = np.zeros(count)
             np.maximum.at(worst, sid, excess.ravel()[inside])
             disp = disp + penalty[0] * worst / field.module_size_mm
-        dbar = np.bincount(sid, weights=depth, minlength=count) / np.maximum(members, 1)
-        return disp, dbar, heights, Qa
+        total = np.bincount(sid, weights=depth, minlength=count)
+        carved = np.bincount(sid, weights=(depth > 1e-9).astype(np.float64), minlength=count)
+        return disp, total, carved
 
-    penalty = [0.0]
-    disp0, dbar0, h0, qa0 = evaluate(np.zeros(count))
+    disp0, total0, carved0 = evaluate(np.zeros(count))
     norm_disp = max(float(disp0.sum()), 1e-12)
     penalty[0] = 1e3 * norm_disp
-    norm_depth = max(float((dbar0 ** 2).sum()), 1e-12)
+    mean0 = max(float(total0.sum()) / max(float(carved0.sum()), 1.0), 1e-12)
 
-    def objective(disp, dbar):
-        return alpha * disp / norm_disp + beta * dbar ** 2 / norm_depth
+    def true_objective(disp, total, carved) -> float:
+        mean = float(total.sum()) / max(float(carved.sum()), 1.0)
+        return alpha * float(disp.sum()) / norm_disp + beta * (mean / mean0) ** 2
 
     history = []
 
     def record(iteration, t_sub):
-        disp, dbar, heights, Qa = evaluate(t_sub)
-        d = heights - field.heights_mm
-        carved = np.abs(d) > 1e-9
+        disp, total, carved = evaluate(t_sub)
+        heights = carving_stage.carve_samples(field, surface, replace(
+            plan, rates=_rates(n, occluder, occ_ids, np.minimum(t_sub, t_cap))), tan_elevation)
+        Qa = shader.tone_map(shader.illumination(heights, None), None)
         history.append({"iteration": iteration,
-                        "objective": round(float(objective(disp, dbar).sum()), 6),
-                        "mean_depth_mm": round(float(np.abs(d[carved]).mean()) if carved.any()
-                                               else 0.0, 5),
+                        "objective": round(true_objective(disp, total, carved), 6),
+                        "mean_depth_mm": round(float(total.sum()) / max(float(carved.sum()), 1.0),
+                                               5),
                         "visual_disparity": round(float(np.sqrt(np.mean((Qa - U) ** 2))), 5)})
 
     record(0, np.zeros(count))
     grid_t = np.linspace(0.0, 1.0, grid_points)
-    values = np.empty((grid_points, count))
-    for i, t in enumerate(grid_t):
-        disp, dbar, _, _ = evaluate(np.full(count, t))
-        values[i] = objective(disp, dbar)
-    best = np.argmin(values, axis=0)
-    t_best = np.minimum(grid_t[best], t_cap)
-    record(1, t_best)
-    # Golden-section refinement inside the bracket around each subregion's best grid point.
+    cached = [evaluate(np.full(count, t)) for t in grid_t]
+    columns = np.arange(count)
+    t_now = np.zeros(count)
+    state = (disp0, total0, carved0)
+    f_now = true_objective(*state)
     step = 1.0 / (grid_points - 1)
-    lo = np.clip(t_best - step, 0, 1)
-    hi = np.clip(t_best + step, 0, 1)
-    x1 = hi - GOLDEN * (hi - lo)
-    x2 = lo + GOLDEN * (hi - lo)
-    f1 = objective(*evaluate(x1)[:2])
-    f2 = objective(*evaluate(x2)[:2])
-    for k in range(refine_steps):
-        left = f1 < f2
-        hi = np.where(left, x2, hi)
-        lo = np.where(left, lo, x1)
-        new_x1 = np.where(left, hi - GOLDEN * (hi - lo), x2)
-        new_x2 = np.where(left, x1, lo + GOLDEN * (hi - lo))
-        f_new = objective(*evaluate(np.where(left, new_x1, new_x2))[:2])
-        f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
-        x1, x2 = new_x1, new_x2
-    candidate = np.where(f1 < f2, x1, x2)
-    final_disp, final_dbar, _, _ = evaluate(candidate)
-    # Keep a subregion's grid optimum where the refinement did not improve on it.
-    grid_best = values[best, np.arange(count)]
-    t_final = np.where(objective(final_disp, final_dbar) <= grid_best, candidate, t_best)
-    t_final = np.minimum(t_final, t_cap)
-    # Subregions interact a little (shared ambient occlusion): keep the refinement only if the
-    # whole objective did not get worse.
-    if objective(*evaluate(t_final)[:2]).sum() > objective(*evaluate(t_best)[:2]).sum():
-        t_final = t_best
-    record(2, t_final)
-    rates = np.zeros((n, n))
-    rates[occluder] = t_final[occ_ids]
+    for round_ in range(rounds):
+        mean = float(state[1].sum()) / max(float(state[2].sum()), 1.0)
+        weight = beta * 2.0 * mean / (max(float(state[2].sum()), 1.0) * mean0 ** 2)
+
+        def surrogate(disp, total, carved):
+            return alpha * disp / norm_disp + weight * (total - mean * carved)
+
+        values = np.stack([surrogate(*c) for c in cached])
+        best = np.argmin(values, axis=0)
+        t_grid = np.minimum(grid_t[best], t_cap)
+        # Golden-section refinement inside the bracket around each subregion's best grid point.
+        lo = np.clip(t_grid - step, 0, 1)
+        hi = np.clip(t_grid + step, 0, 1)
+        x1 = hi - GOLDEN * (hi - lo)
+        x2 = lo + GOLDEN * (hi - lo)
+        f1 = surrogate(*evaluate(x1))
+        f2 = surrogate(*evaluate(x2))
+        for _ in range(refine_steps):
+            left = f1 < f2
+            hi = np.where(left, x2, hi)
+            lo = np.where(left, lo, x1)
+            new_x1 = np.where(left, hi - GOLDEN * (hi - lo), x2)
+            new_x2 = np.where(left, x1, lo + GOLDEN * (hi - lo))
+            f_new = surrogate(*evaluate(np.where(left, new_x1, new_x2)))
+            f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
+            x1, x2 = new_x1, new_x2
+        refined = np.where(f1 < f2, x1, x2)
+        # Keep a subregion's grid optimum where the refinement did not improve on it.
+        better = np.minimum(f1, f2) <= values[best, columns]
+        t_next = np.minimum(np.where(better, refined, t_grid), t_cap)
+        next_state = evaluate(t_next)
+        f_next = true_objective(*next_state)
+        if f_next >= f_now - 1e-9:
+            break
+        settled = np.max(np.abs(t_next - t_now)) < 1e-3
+        t_now, state, f_now = t_next, next_state, f_next
+        record(round_ + 1, t_now)
+        if settled:
+            break
+    if len(history) == 1:
+        record(1, t_now)
+    rates = _rates(n, occluder, occ_ids, np.minimum(t_now, t_cap))
     q = _quiet_zone(n, plan)
     border = np.ones((n, n), dtype=bool)
     border[q:n - q, q:n - q] = False
     return RateResult(rates=rates, history=history, subregions=count,
                       raised_quiet_zone_modules=int(np.count_nonzero(border & (rates > 0))))
+
+
+def _rates(n: int, occluder: np.ndarray, occ_ids: np.ndarray, t_sub: np.ndarray) -> np.ndarray:
+    """(N, N) rates with each occluder holding its subregion's rate."""
+    rates = np.zeros((n, n))
+    rates[occluder] = t_sub[occ_ids]
+    return rates
 
 
 def _dilated_membership(ids: np.ndarray, count: int):

@@ -98,7 +98,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
         raise OptionError("--text must be a non-empty string")
     timer = _Timer(progress)
     with timer.stage("qr"):
-        grid = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
+        grid, rotate = choose_symbol(text, options)
     with timer.stage("load"):
         source_name, digest = _describe_source(mesh)
         model = load_mesh(mesh, scale=options.scale)
@@ -111,8 +111,6 @@ def embed(mesh, text: str, at, options: Options | None = None,
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
         azimuth, min_elevation, searched = _choose_azimuth(model, origin, normal, seed_face, grid,
                                                            options, topology)
-        rotate = _choose_rotation(grid, options) if options.rotate_deg is None \
-            else options.rotate_deg
         frame, light_axis = place.make_frame(origin, normal, azimuth, rotate)
         # Refine N over the actual square region (§4.1: mean normal of the region).
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
@@ -390,23 +388,27 @@ def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:
     return out
 
 
-def _choose_rotation(grid: ModuleGrid, options: Options) -> float:
-    """The quarter turn (0, 90, 180, 270) whose black runs are cheapest to carve.
+def choose_symbol(text: str, options: Options) -> tuple[ModuleGrid, float]:
+    """The QR symbol to carve and its quarter turn on the surface (``rotate_deg``).
 
-    A run's depth grows with its length (§4.1): its cost is ``L**2``, after the module
-    optimization when that will run.
+    segno encodes ``text`` and picks the mask by the ISO 18004 penalty rules. With the optimized
+    method and no ``mask`` given, the eight masks of the same version and level compete too:
+    the mask and turn whose black runs along the light, after the module optimization, are
+    cheapest to carve win (segno's mask on a tie). ``rotate_deg`` given keeps the turn.
     """
-    best = None
-    for k in range(4):
-        if options.method == "optimized":
-            dark = optimize.optimize_modules(grid, k, options.ecc_budget).dark
-        else:
-            dark = grid.padded_dark()
-        runs = carve.subregions(carve.canonical(dark, k)).occluder_run_length
-        cost = float((runs.astype(np.float64) ** 2).sum())
-        if best is None or cost < best[0] - 1e-9:
-            best = (cost, 90.0 * k)
-    return best[1]
+    base = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
+    grids = [base]
+    if options.method == "optimized" and options.mask is None:
+        grids += [qr.encode(text, version=base.version, ecc=base.ecc, mask=m)
+                  for m in range(8) if m != base.mask]
+    if options.rotate_deg is None:
+        turns = [0, 1, 2, 3]
+    else:
+        turns = [int(round(options.rotate_deg / 90.0)) % 4]
+    budget = options.ecc_budget if options.method == "optimized" else None
+    index, turn = optimize.choose_layout(grids, turns, budget)
+    rotate = 90.0 * turn if options.rotate_deg is None else float(options.rotate_deg)
+    return grids[index], rotate
 
 
 def _margin(options: Options) -> float:

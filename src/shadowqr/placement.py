@@ -56,7 +56,7 @@ from types import SimpleNamespace
 import numpy as np
 import trimesh
 
-from . import carve, light, pipeline, place, qr, sample
+from . import carve, light, pipeline, place, sample
 from .config import Options
 from .errors import OptionError, PlacementError
 from .meshfile import atomic_write_bytes, load_mesh
@@ -489,13 +489,14 @@ def _make_search(mesh, text, options: Options, prefer_side, avoid) -> "_Search":
     if avoid is not None and (isinstance(avoid, str) or np.ndim(avoid) == 2):
         avoid = [avoid]          # one box given without the list around it
     boxes = [parse_box(b) for b in (avoid or [])]
-    grid = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
+    grid, rotate = pipeline.choose_symbol(text, options)
     model = load_mesh(mesh, scale=options.scale)
-    return _Search(model, grid, options, side, boxes)
+    return _Search(model, grid, rotate, options, side, boxes)
 
 
 class _Search:
-    def __init__(self, model: trimesh.Trimesh, grid, options: Options, side, boxes):
+    def __init__(self, model: trimesh.Trimesh, grid, rotate: float, options: Options, side,
+                 boxes):
         self.model = model
         self.grid = grid
         self.options = options
@@ -506,8 +507,7 @@ class _Search:
         self.half = 0.5 * self.total * self.m
         self.dark = grid.padded_dark()
         self.topology = sample.MeshTopology(model)
-        self.rotate = pipeline._choose_rotation(grid, options) if options.rotate_deg is None \
-            else float(options.rotate_deg)
+        self.rotate = float(rotate)
         # The pipeline searches the azimuth with the code unrotated unless a turn is given.
         self.search_rotate = options.rotate_deg or 0.0
         self.lift = 1e-3 * max(1.0, float(np.abs(model.bounds).max()))
