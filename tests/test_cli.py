@@ -45,7 +45,9 @@ def test_embed_writes_mesh_report_previews(embedded):
     assert report["payload"] == "hello shadowqr"
     assert report["metrics"]["decoded"] is True
     assert {"U.png", "Qa.png", "Qad.png", "depth.png", "depth_initial.png", "depth_modules.png",
-            "depth_carve.png"} <= set(report["outputs"]["previews"])
+            "depth_carve.png", "profile.png", "convergence.png"} <= set(report["outputs"]["previews"])
+    for name in ("profile.png", "convergence.png"):
+        assert Image.open(out / "prev" / name).size[0] > 600
     lit = np.asarray(Image.open(out / "prev" / "Qad.png").convert("L"), dtype=np.float64) / 255
     assert decode.decode_zxing(lit) == "hello shadowqr"
     assert np.allclose(np.linalg.norm(report["light"]["direction"]), 1.0)

@@ -4,8 +4,12 @@ import pytest
 import trimesh
 
 import shadowqr
-from shadowqr import optimize, qr
+from shadowqr import optimize, pipeline, preview, qr
 from shadowqr.carve import canonical, subregions
+from shadowqr.cli.demo import bundled_model
+from shadowqr.config import Options
+
+TEXT = "https://example.com/p/42"
 
 
 @pytest.mark.parametrize("version,ecc", [(2, "L"), (4, "M"), (7, "Q")])
@@ -64,6 +68,78 @@ def test_optimized_is_shallower_and_less_visible(box_pair):
     history = optimized.report["optimization"]["history"]
     assert history[0]["objective"] == 1.0 and history[-1]["objective"] < 0.7
     assert all(b["objective"] <= a["objective"] + 1e-9 for a, b in zip(history, history[1:]))
+
+
+def test_flat_face_meets_the_depth_target(box_pair):
+    """The issue's target: D̄ <= 0.25 mm for 1.5 mm modules at 12° on a flat face (measured
+    from the carved heights, mean over the carved samples as eq. 6)."""
+    initial, optimized = box_pair
+    report = optimized.report
+    assert report["light"]["elevation_deg"] == pytest.approx(12.0)
+    assert report["qr"]["module_size_mm"] == 1.5
+    depth = optimized.images["depth"]
+    measured = float(np.abs(depth[np.abs(depth) > 1e-9]).mean())
+    assert measured == pytest.approx(report["metrics"]["mean_depth_mm"], abs=1e-4)
+    assert measured <= 0.25
+    # The initial method carves segno's mask; the optimized one chose its own.
+    assert initial.report["qr"]["mask"] == qr.encode(TEXT, version=4).mask
+
+
+def test_mask_and_turn_are_chosen_for_the_carving():
+    options = Options(version=4)
+    grid, rotate = pipeline.choose_symbol(TEXT, options)
+    turn = int(rotate // 90)
+
+    def cost(g, k):
+        return optimize.run_cost(optimize.optimize_modules(g, k, 0.5).dark, k)
+
+    chosen = cost(grid, turn)
+    segno_grid = qr.encode(TEXT, version=4)
+    assert chosen <= min(cost(segno_grid, k) for k in range(4))
+    # Every mask is costed: the choice is at least as cheap as the best of the eight at the
+    # same turn.
+    assert chosen <= min(cost(qr.encode(TEXT, version=4, mask=m), turn) for m in range(8)) + 1e-9
+    assert (grid.version, grid.ecc) == (segno_grid.version, segno_grid.ecc)
+    # What the user fixes stays fixed; the baselines carve the standard (ISO-chosen) symbol.
+    assert pipeline.choose_symbol(TEXT, Options(version=4, mask=5))[0].mask == 5
+    assert pipeline.choose_symbol(TEXT, Options(version=4, rotate_deg=270.0))[1] == 270.0
+    for method in ("initial", "engrave", "pit"):
+        assert pipeline.choose_symbol(TEXT, Options(version=4, method=method))[0].mask == \
+            segno_grid.mask
+
+
+def test_beta_trades_disparity_for_depth():
+    """The α/β weights of eq. 5 do what they say: all weight on the depth gives a shallower
+    carving than all weight on the visual disparity, and vice versa."""
+    box = trimesh.creation.box((120, 120, 20))
+    runs = {ab: shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, alpha=ab[0], beta=ab[1])
+            for ab in ((1.0, 0.0), (0.0, 1.0))}
+    depth_only, disparity_only = runs[(0.0, 1.0)].report, runs[(1.0, 0.0)].report
+    assert depth_only["metrics"]["mean_depth_mm"] < disparity_only["metrics"]["mean_depth_mm"]
+    assert disparity_only["metrics"]["visual_disparity"] <= \
+        depth_only["metrics"]["visual_disparity"] + 1e-3
+    for r in runs.values():
+        history = r.report["optimization"]["history"]
+        assert history[-1]["objective"] < history[0]["objective"]
+
+
+def test_brightness_compensation_lifts_white_modules_that_read_dark():
+    """§5.4 on a scanned surface with little light margin: some white modules of the carved
+    code read darker than the threshold; compensation tilts them and fewer remain, which the
+    report's stage metrics and the previews show."""
+    result = shadowqr.embed(bundled_model(), TEXT, at=(1.6, -25.3, 123.8), version=3,
+                            module_size_mm=1.2, elevation_margin_deg=1.0)
+    metrics = result.report["metrics"]
+    assert metrics["method"] == "optimized" and metrics["decoded"]
+    assert metrics["compensated_modules"] > 0
+    stages = metrics["stages"]
+    assert stages["carve"]["white_below_threshold"] > 0
+    assert stages["post"]["white_below_threshold"] < stages["carve"]["white_below_threshold"]
+    assert int(result.images["compensated"].sum()) == metrics["compensated_modules"]
+    # The tilted modules appear in the profile preview's data and in the post depth map.
+    assert result.images["profile"]["compensated"].any()
+    files = preview.preview_files(result.images, 1.2, 5, result.report["optimization"]["history"])
+    assert {"depth_post.png", "profile.png", "convergence.png"} <= set(files)
 
 
 def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):

@@ -178,7 +178,7 @@ def subregion_ids(dark: np.ndarray, light_axis: int) -> tuple[np.ndarray, np.nda
 def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
                    alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
                    tan_low: float | None = None, inward_limit: np.ndarray | None = None,
-                   rounds: int = 6) -> RateResult:
+                   rounds: int = 6, refine_passes: int = 2) -> RateResult:
     """Carving rates minimising eq. 5 over the rates (eq. 9), every subregion at once.
 
     The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2``: ``Disp`` the
@@ -189,10 +189,10 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     ``D = S / C`` (summed depth over carved count) is not a sum over subregions, but its square
     is, to first order, about the present ``D``: ``d(D**2) = 2 D (dS - D dC) / C``. Each round
     therefore minimises the separable surrogate ``alpha * disp_i / Disp(0) + beta * 2 D (S_i -
-    D C_i) / (C D(0)**2)`` for every subregion at once (a grid of rates, then a vectorised
-    golden-section search), updates ``D`` from the result, and stops when the rates settle; a
-    round is kept only if the true objective went down (Dinkelbach's method for the depth
-    ratio alone).
+    D C_i) / (C D(0)**2)`` for every subregion at once on a grid of rates (evaluated once, for
+    all subregions together), updates ``D`` from the result, and stops when the rates settle
+    or the true objective stops falling (for the depth alone this is Dinkelbach's method for
+    a ratio); a vectorised golden-section search then refines every rate at once.
     """
     s = field.samples_per_module
     n = field.total_modules
@@ -218,14 +218,14 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     penalty = [0.0]
 
     def evaluate(t_sub: np.ndarray):
-        """Per-subregion disparity, summed depth and carved count for rates t_sub (count,)."""
+        """Per-subregion disparity, summed depth and carved count for rates t_sub (count,),
+        and the RMS visual disparity of the whole region."""
         t_sub = np.minimum(t_sub, t_cap)
-        rates = np.zeros((n, n))
-        rates[occluder] = t_sub[occ_ids]
-        trial = replace(plan, rates=rates)
+        trial = replace(plan, rates=_rates(n, occluder, occ_ids, t_sub))
         heights = carving_stage.carve_samples(field, surface, trial, tan_elevation)
         Qa = shader.tone_map(shader.illumination(heights, None), None)
-        module_diff2 = ((Qa - U) ** 2).reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
+        diff2 = (Qa - U) ** 2
+        module_diff2 = diff2.reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
         depth = np.abs(heights - field.heights_mm).ravel()[inside]
         disp = footprint @ module_diff2
         if inward_limit is not None:
@@ -237,51 +237,62 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
             disp = disp + penalty[0] * worst / field.module_size_mm
         total = np.bincount(sid, weights=depth, minlength=count)
         carved = np.bincount(sid, weights=(depth > 1e-9).astype(np.float64), minlength=count)
-        return disp, total, carved
+        return disp, total, carved, float(np.sqrt(diff2.mean()))
 
-    disp0, total0, carved0 = evaluate(np.zeros(count))
+    state = evaluate(np.zeros(count))
+    disp0, total0, carved0, _ = state
     norm_disp = max(float(disp0.sum()), 1e-12)
     penalty[0] = 1e3 * norm_disp
     mean0 = max(float(total0.sum()) / max(float(carved0.sum()), 1.0), 1e-12)
 
-    def true_objective(disp, total, carved) -> float:
-        mean = float(total.sum()) / max(float(carved.sum()), 1.0)
-        return alpha * float(disp.sum()) / norm_disp + beta * (mean / mean0) ** 2
+    def mean_depth(st) -> float:
+        return float(st[1].sum()) / max(float(st[2].sum()), 1.0)
+
+    def true_objective(st) -> float:
+        return alpha * float(st[0].sum()) / norm_disp + beta * (mean_depth(st) / mean0) ** 2
 
     history = []
 
-    def record(iteration, t_sub):
-        disp, total, carved = evaluate(t_sub)
-        heights = carving_stage.carve_samples(field, surface, replace(
-            plan, rates=_rates(n, occluder, occ_ids, np.minimum(t_sub, t_cap))), tan_elevation)
-        Qa = shader.tone_map(shader.illumination(heights, None), None)
-        history.append({"iteration": iteration,
-                        "objective": round(true_objective(disp, total, carved), 6),
-                        "mean_depth_mm": round(float(total.sum()) / max(float(carved.sum()), 1.0),
-                                               5),
-                        "visual_disparity": round(float(np.sqrt(np.mean((Qa - U) ** 2))), 5)})
+    def record(st):
+        history.append({"iteration": len(history),
+                        "objective": round(true_objective(st), 6),
+                        "mean_depth_mm": round(mean_depth(st), 5),
+                        "visual_disparity": round(st[3], 5)})
 
-    record(0, np.zeros(count))
+    def surrogate_for(st):
+        """The separable surrogate about state ``st`` (see above), per subregion."""
+        mean = mean_depth(st)
+        weight = beta * 2.0 * mean / (max(float(st[2].sum()), 1.0) * mean0 ** 2)
+        return lambda disp, total, carved, _rms: alpha * disp / norm_disp \
+            + weight * (total - mean * carved)
+
+    record(state)
     grid_t = np.linspace(0.0, 1.0, grid_points)
     cached = [evaluate(np.full(count, t)) for t in grid_t]
-    columns = np.arange(count)
     t_now = np.zeros(count)
-    state = (disp0, total0, carved0)
-    f_now = true_objective(*state)
-    step = 1.0 / (grid_points - 1)
-    for round_ in range(rounds):
-        mean = float(state[1].sum()) / max(float(state[2].sum()), 1.0)
-        weight = beta * 2.0 * mean / (max(float(state[2].sum()), 1.0) * mean0 ** 2)
-
-        def surrogate(disp, total, carved):
-            return alpha * disp / norm_disp + weight * (total - mean * carved)
-
+    f_now = true_objective(state)
+    # Rounds on the grid of rates (its evaluations are cached): each moves every subregion to
+    # its best grid rate for the present surrogate, until the rates settle or stop helping.
+    for _ in range(rounds):
+        surrogate = surrogate_for(state)
         values = np.stack([surrogate(*c) for c in cached])
-        best = np.argmin(values, axis=0)
-        t_grid = np.minimum(grid_t[best], t_cap)
-        # Golden-section refinement inside the bracket around each subregion's best grid point.
-        lo = np.clip(t_grid - step, 0, 1)
-        hi = np.clip(t_grid + step, 0, 1)
+        t_next = np.minimum(grid_t[np.argmin(values, axis=0)], t_cap)
+        if np.array_equal(t_next, t_now):
+            break
+        next_state = evaluate(t_next)
+        f_next = true_objective(next_state)
+        if f_next >= f_now - 1e-12:
+            break
+        t_now, state, f_now = t_next, next_state, f_next
+        record(state)
+    # Golden-section refinement of every subregion's rate inside the bracket around its grid
+    # rate, for the surrogate about the present state; a second pass about the refined state.
+    step = 1.0 / (grid_points - 1)
+    centre = t_now.copy()
+    for _ in range(refine_passes):
+        surrogate = surrogate_for(state)
+        lo = np.clip(centre - step, 0, 1)
+        hi = np.clip(centre + step, 0, 1)
         x1 = hi - GOLDEN * (hi - lo)
         x2 = lo + GOLDEN * (hi - lo)
         f1 = surrogate(*evaluate(x1))
@@ -295,21 +306,20 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
             f_new = surrogate(*evaluate(np.where(left, new_x1, new_x2)))
             f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
             x1, x2 = new_x1, new_x2
-        refined = np.where(f1 < f2, x1, x2)
-        # Keep a subregion's grid optimum where the refinement did not improve on it.
-        better = np.minimum(f1, f2) <= values[best, columns]
-        t_next = np.minimum(np.where(better, refined, t_grid), t_cap)
-        next_state = evaluate(t_next)
-        f_next = true_objective(*next_state)
-        if f_next >= f_now - 1e-9:
+        # Keep a subregion's rate where the refinement did not improve on it.
+        at_now = surrogate(*state)
+        t_refined = np.minimum(np.where(np.minimum(f1, f2) < at_now,
+                                        np.where(f1 < f2, x1, x2), t_now), t_cap)
+        refined_state = evaluate(t_refined)
+        # Subregions interact a little (shared ambient occlusion, the global mean): keep the
+        # refinement only if the whole objective went down.
+        f_refined = true_objective(refined_state)
+        if f_refined >= f_now - 1e-12:
             break
-        settled = np.max(np.abs(t_next - t_now)) < 1e-3
-        t_now, state, f_now = t_next, next_state, f_next
-        record(round_ + 1, t_now)
-        if settled:
-            break
+        t_now, state, f_now = t_refined, refined_state, f_refined
+        record(state)
     if len(history) == 1:
-        record(1, t_now)
+        record(state)
     rates = _rates(n, occluder, occ_ids, np.minimum(t_now, t_cap))
     q = _quiet_zone(n, plan)
     border = np.ones((n, n), dtype=bool)
@@ -377,17 +387,9 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
     tan_e = np.tan(theta)
     i_ref = cfg.ambient_lux * cfg.albedo * np.pi + cfg.directional_lux * cfg.albedo * lz
     need = (threshold + margin) ** (1.0 / cfg.gamma) * i_ref
-    lo3 = s // 3
-
-    def blocks(a):
-        return a.reshape(n, s, n, s)[:, lo3:s - lo3, :, lo3:s - lo3].mean(axis=(1, 3))
-
-    value = blocks(images.Qad)
-    oa = blocks(images.ambient_occlusion)
-    white = ~plan.dark
-    inner = np.zeros((n, n), dtype=bool)
-    inner[quiet_zone:n - quiet_zone, quiet_zone:n - quiet_zone] = True
-    target = white & inner & (value < threshold + margin)
+    value = module_centres(images.Qad, n, s)
+    oa = module_centres(images.ambient_occlusion, n, s)
+    target = dim_white_modules(plan.dark, images.Qad, s, threshold, quiet_zone, margin)
     tilts = np.zeros((n, n)) if plan.tilts is None else plan.tilts.copy()
     if not target.any():
         return tilts, 0
@@ -416,6 +418,22 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
     # every (N, N) array of a plan they are stored in the code's own orientation.
     tilts = tilts + add
     return tilts, int(target.sum())
+
+
+def module_centres(image: np.ndarray, n: int, s: int) -> np.ndarray:
+    """(N, N) mean of each module's central third (where a decoder samples it)."""
+    lo3 = s // 3
+    return image.reshape(n, s, n, s)[:, lo3:s - lo3, :, lo3:s - lo3].mean(axis=(1, 3))
+
+
+def dim_white_modules(dark: np.ndarray, lit: np.ndarray, s: int, threshold: float,
+                      quiet_zone: int, margin: float = 0.03) -> np.ndarray:
+    """(N, N) bool: symbol modules meant to be white whose lit centre reads darker than
+    ``threshold + margin`` (what brightness compensation lifts)."""
+    n = dark.shape[0]
+    inner = np.zeros((n, n), dtype=bool)
+    inner[quiet_zone:n - quiet_zone, quiet_zone:n - quiet_zone] = True
+    return ~dark & inner & (module_centres(lit, n, s) < threshold + margin)
 
 
 def _slope_for(nl_value: np.ndarray, theta: float) -> np.ndarray:

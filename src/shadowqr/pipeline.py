@@ -18,7 +18,7 @@ from . import __version__, baselines, build, carve, printability, check, light, 
 from .config import Options
 from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError
 from .meshfile import load_mesh
-from .types import CarvePlan, EmbedResult, Frame, ModuleGrid
+from .types import CarvePlan, EmbedResult, Frame, Heightfield, ModuleGrid
 
 #: Azimuth candidates tried when the light azimuth is automatic: a coarse ring, then the two
 #: half-way neighbours of the best one.
@@ -150,8 +150,11 @@ def embed(mesh, text: str, at, options: Options | None = None,
         with timer.stage("shade"):
             lit = shader.images(field.heights_mm, result.sample_heights_mm, light_frame)
         d = result.displacement(field)
-        phi, _ = check.contrast_and_threshold(lit.Qad)
+        phi, psi = check.contrast_and_threshold(lit.Qad)
         stages[label] = _depth_metrics(d, lit, phi)
+        # White modules a decoder would read as black (what brightness compensation lifts).
+        stages[label]["white_below_threshold"] = int(optimize.dim_white_modules(
+            trial.dark, lit.Qad, options.samples_per_module, psi, q, margin=0.0).sum())
         depths[label] = d
         return result, lit
 
@@ -204,9 +207,10 @@ def embed(mesh, text: str, at, options: Options | None = None,
                     field, final_plan, images_opt, psi, light_frame, options.shade, q)
                 if count == 0:
                     break
-                compensated = max(compensated, count)
                 final_plan = replace(final_plan, tilts=tilts)
                 carving_opt, images_opt = evaluate(final_plan, "post")
+            if final_plan.tilts is not None:
+                compensated = int(np.count_nonzero(final_plan.tilts > 0))
         if "post" not in stages:
             stages["post"] = stages["carve"]
             depths["post"] = depths["carve"]
@@ -279,7 +283,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     metrics["method"] = options.method if module_plan is not None or options.method != "optimized" \
         else "initial (fallback)"
     metrics["flipped_modules"] = len(module_plan.flipped) if module_plan is not None else 0
-    metrics["compensated_modules"] = compensated
+    metrics["compensated_modules"] = compensated if module_plan is not None else 0
     metrics["raised_quiet_zone_modules"] = raised_quiet if module_plan is not None else 0
     metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
     metrics["stages"] = stages
@@ -304,7 +308,10 @@ def embed(mesh, text: str, at, options: Options | None = None,
         "budget_allowed_per_block": module_plan.budget_allowed.tolist() if module_plan else [],
         "block_capacity": grid.block_capacity.tolist(),
     }
-    images_out = {"U": images.U, "Qa": images.Qa, "Qad": images.Qad, "depth": displacement}
+    images_out = {"U": images.U, "Qa": images.Qa, "Qad": images.Qad, "depth": displacement,
+                  "compensated": np.zeros(plan.dark.shape, dtype=bool) if plan.tilts is None
+                  else plan.tilts > 0,
+                  "profile": _profile(field, carving, plan, elevation)}
     for label, d in depths.items():
         images_out[f"depth_{label}"] = d
     return EmbedResult(mesh=carved, report=report, images=images_out)
@@ -353,6 +360,29 @@ def _depth_metrics(displacement: np.ndarray, images, contrast: float) -> dict:
             "max_outward_mm": round(float(max(0.0, displacement.max())), 5),
             "visual_disparity": round(float(np.sqrt(np.mean((images.Qa - images.U) ** 2))), 5),
             "symbol_contrast": round(float(contrast), 5)}
+
+
+def _profile(field: Heightfield, carving, plan: CarvePlan, elevation: float) -> dict:
+    """A cut through the region along the light (the paper's 1D views): the module column
+    with the most brightness-compensated modules, else the one carved most."""
+    k = plan.light_axis
+    s = field.samples_per_module
+    n = field.total_modules
+    dark = carve.canonical(plan.dark, k)
+    tilted = carve.canonical(plan.tilts > 0, k) if plan.tilts is not None \
+        else np.zeros(dark.shape, dtype=bool)
+    original = carve.canonical(field.vertex_heights_mm, k)
+    carved = carve.canonical(carving.vertex_heights_mm, k)
+    per = s + 1                                   # lattice vertices a module (walls)
+    carving_per_column = np.abs(carved - original).sum(axis=0)
+    per_module = carving_per_column.reshape(n, per).sum(axis=1)
+    column = int(np.argmax(tilted.sum(axis=0))) if tilted.any() else int(np.argmax(per_module))
+    line = column * per + per // 2
+    return {"position_mm": field.vertex_x_mm - field.vertex_x_mm[0],
+            "original_mm": original[:, line], "carved_mm": carved[:, line],
+            "dark": dark[:, column], "compensated": tilted[:, column],
+            "module_size_mm": field.module_size_mm, "elevation_deg": float(elevation),
+            "column": column}
 
 
 def _min_wall_angle(vertex_heights: np.ndarray, field) -> float:

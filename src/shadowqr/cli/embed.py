@@ -151,7 +151,8 @@ def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | N
         opts = report["options"]
         preview_dir.mkdir(parents=True, exist_ok=True)
         previews = preview_files(result.images, opts["module_size_mm"],
-                                 opts["samples_per_module"])
+                                 opts["samples_per_module"],
+                                 report.get("optimization", {}).get("history"))
         files.update({preview_dir / name: data for name, data in previews.items()})
         report["outputs"]["preview_dir"] = str(preview_dir)
         report["outputs"]["previews"] = list(previews)
