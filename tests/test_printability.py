@@ -145,6 +145,16 @@ def test_narrowest_groove_between_walls():
     assert result["features"] == 3 * len(y)           # groove, ridge, groove on every row
 
 
+def test_steep_groove_floor_is_not_a_wall():
+    """A groove whose floor climbs steeper than 45° inside the module (steep lights, curved
+    spots) is one feature between the lattice's two walls, not features of zero width."""
+    heights, x, y, original = _lattice([0, 0, -0.5, 0, 0])
+    groove = slice(2 * PER, 3 * PER)
+    heights[:, groove] = original[:, groove] - np.linspace(2.5, 0.1, PER)[None, :]
+    result = min_feature_mm(heights, x, y, original)
+    assert result["min_feature_mm"] == pytest.approx(M - WALL)
+
+
 def test_two_module_features_are_wider():
     heights, x, y, original = _lattice([0, -0.5, -0.5, 0, 0, -0.3, -0.3, 0])
     assert min_feature_mm(heights, x, y, original)["min_feature_mm"] == \

@@ -311,13 +311,25 @@ def _narrowest_run(disp: np.ndarray, coords: np.ndarray, tol: float, slope: floa
     dx = np.diff(coords)
     dd = np.diff(disp, axis=1)
     step = (np.abs(dd) > tol) & (np.abs(dd) > slope * np.abs(dx)[None, :])
+    narrow = np.abs(dx) < 0.5 * np.median(np.abs(dx))
+    if narrow.any():
+        # A lattice with wall intervals (the mesh lattice: two vertices a wall_mm apart at
+        # every module edge): only those are steps; a steep groove floor is not a wall.
+        step &= narrow[None, :]
     best_width, best_where, count = np.inf, None, 0
     for row in np.flatnonzero(step.any(axis=1)):
         s = np.flatnonzero(step[row])           # step k lies between points k and k + 1
-        if len(s) < 2:
+        # Neighbouring steps that climb (or fall) the same way are one wall over several
+        # lattice intervals, not a feature of zero width between two walls.
+        sign = np.sign(dd[row, s])
+        new_wall = np.ones(len(s), dtype=bool)
+        new_wall[1:] = (np.diff(s) > 1) | (sign[1:] != sign[:-1])
+        wall_first = s[new_wall]
+        wall_last = s[np.append(new_wall[1:], True)]
+        if len(wall_first) < 2:
             continue
-        first = s[:-1] + 1                      # a run starts after one step ...
-        last = s[1:]                            # ... and ends where the next one begins
+        first = wall_last[:-1] + 1              # a run starts after one wall ...
+        last = wall_first[1:]                   # ... and ends where the next one begins
         widths = coords[last] - coords[first]
         count += len(widths)
         k = int(np.argmin(widths))
