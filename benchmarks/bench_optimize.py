@@ -45,7 +45,9 @@ BUNNY = DATA / "src" / "shadowqr" / "data" / "bunny.ply"
 VASE = DATA / "tests" / "data" / "vase_solid_gcf.off"
 
 VERSIONS = (3, 4, 5, 6)
-BOX_ELEVATIONS = (12.0, 20.0)
+BOX_ELEVATIONS = (6.0, 12.0, 20.0)
+#: Tried on the curved spots too (most need a steeper light: reported as not run).
+CURVED_ELEVATIONS = (20.0,)
 GROWTH_VERSIONS = tuple(range(2, 11))
 TIMING_REPEATS = 3
 ALPHA_BETA = ((1.0, 0.0), (0.5, 0.5), (0.0, 1.0))
@@ -232,8 +234,8 @@ def section_methods(runner: Runner, flags: list[str]):
     for name in MODELS:
         for version in VERSIONS:
             configs.append((name, version, None))
-            if name == "box":
-                configs += [(name, version, e) for e in BOX_ELEVATIONS]
+            extra = BOX_ELEVATIONS if name == "box" else CURVED_ELEVATIONS
+            configs += [(name, version, e) for e in extra]
     min_elev: dict[tuple, float] = {}
     for name, version, elev in configs:
         label = "auto" if elev is None else f"{elev:g}°"
@@ -282,14 +284,16 @@ def section_methods(runner: Runner, flags: list[str]):
             md = r["mesh_depth"]
             rot = r["report"].get("rotate_deg")
             rows.append([name, version, f"{label} → {used:.1f}",
-                         "" if rot is None else f"{rot:g}", m["method"],
+                         "" if rot is None else f"{rot:g}", r["report"]["qr"]["mask"], m["method"],
                          f3(m["mean_depth_mm"]), f3(md["mean"]), f3(md["mean_reported"]),
+                         f3(m["mean_depth_mm"] * m["carved_fraction"]),
                          f3(m["max_inward_mm"]),
                          f3(m["max_outward_mm"]), f"{m['visual_disparity']:.4f}",
                          f"{m['symbol_contrast']:.3f}", "yes" if m["decoded"] else "NO",
                          m["flipped_modules"], ratio, own, down])
-    header = ["model", "v", "elev. req → used (°)", "rot (°)", "method", "D̄ (mm)",
-              "D̄ mesh (mm)", "D̄ mesh @report-carved (mm)", "max in (mm)", "max out (mm)", "disparity",
+    header = ["model", "v", "elev. req → used (°)", "rot (°)", "mask", "method", "D̄ (mm)",
+              "D̄ mesh (mm)", "D̄ mesh @report-carved (mm)", "mean |d| over region (mm)",
+              "max in (mm)", "max out (mm)", "disparity",
               "contrast", "decoded", "flipped", "D̄ opt/init", "D̄ opt/own §4.1 stage",
               "disparity down"]
     return table(header, rows), skipped
@@ -522,6 +526,25 @@ def section_stages(runner: Runner):
                   "disparity", "contrast"], rows)
 
 
+def section_compensation(runner: Runner):
+    """Brightness compensation (§5.4) where it has work: the bunny spot with little light
+    margin (the default 7° leaves every white module bright enough)."""
+    rows = []
+    for margin in (1.0, 2.0, 4.0, 7.0):
+        r = runner.run("compensation", "bunny", version=3, elevation_margin_deg=margin)
+        if not r["ok"]:
+            rows.append([f"{margin:g}", "", short_error(r["error"]), "", "", "", ""])
+            continue
+        m = r["report"]["metrics"]
+        st = m["stages"]
+        rows.append([f"{margin:g}", f"{r['report']['light']['elevation_deg']:.1f}", m["method"],
+                     st["carve"]["white_below_threshold"], m["compensated_modules"],
+                     st["post"]["white_below_threshold"], "yes" if m["decoded"] else "NO"])
+    return table(["light margin (°)", "elevation (°)", "method",
+                  "white modules reading black after carving", "tilted by compensation",
+                  "white modules reading black after post", "decoded"], rows)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.parse_args(argv)
@@ -536,6 +559,7 @@ def main(argv=None) -> int:
     alpha_beta = section_alpha_beta(runner, flags)
     convergence = section_convergence(runner, flags)
     stages = section_stages(runner)
+    compensation = section_compensation(runner)
     wall = time.perf_counter() - t0
     computed = sum(1 for r in runner.rows if not r["shared_run"])
     optimized = [r for r in runner.rows if r["ok"] and r.get("method") == "optimized"]
@@ -593,6 +617,15 @@ def main(argv=None) -> int:
         "## 5. Depth after each stage (paper Fig. 2 b-d) — `stages.png`",
         "",
         *stages,
+        "",
+        "## 6. Brightness compensation (§5.4)",
+        "",
+        "Bunny v3, 1.2 mm modules at the spot above, with less light margin than the default "
+        "7° (`--light-margin`): white modules the carving leaves darker than the decoder's "
+        "threshold (simulated, design light), how many compensation tilts, and how many still "
+        "read black afterwards (stage metric `white_below_threshold`).",
+        "",
+        *compensation,
         "",
         "## Flags",
         "",

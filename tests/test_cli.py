@@ -95,3 +95,19 @@ def test_embed_at_auto(tmp_path):
     assert report["placement"]["auto"] is True
     assert report["metrics"]["decoded"] is True
     assert np.allclose(report["frame"]["origin"], report["placement"]["at"], atol=1.5)
+
+
+def test_objective_and_budget_flags_reach_the_options():
+    import argparse
+
+    from shadowqr.cli import embed as embed_cli
+
+    parser = argparse.ArgumentParser()
+    embed_cli.add_args(parser)
+    args = parser.parse_args(["in.stl", "-o", "out.stl", "--text", "x", "--at", "0,0,0",
+                              "--alpha", "1", "--beta", "0", "--ecc-budget", "0.25"])
+    options = embed_cli.options_from(args)
+    assert (options.alpha, options.beta, options.ecc_budget) == (1.0, 0.0, 0.25)
+    defaults = embed_cli.options_from(parser.parse_args(["in.stl", "-o", "out.stl", "--text",
+                                                          "x", "--at", "0,0,0"]))
+    assert (defaults.alpha, defaults.beta, defaults.ecc_budget) == (0.5, 0.5, 0.5)

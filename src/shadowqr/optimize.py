@@ -182,9 +182,10 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     """Carving rates minimising eq. 5 over the rates (eq. 9), every subregion at once.
 
     The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2``: ``Disp`` the
-    squared ambient difference ``Q_a - U`` summed over the subregions (each over its modules
-    grown by one, as carving one changes its neighbours' ambient occlusion) and ``D`` the mean
-    depth over the carved samples (eq. 6), both normalised by their initial values (§5.5).
+    squared ambient difference ``||Q_a - U||**2`` over the region and ``D`` the mean depth over
+    the carved samples (eq. 6), both normalised by their initial values (§5.5). Per subregion,
+    ``disp_i`` sums the squared difference over its modules grown by one (carving one changes
+    its neighbours' ambient occlusion).
 
     ``D = S / C`` (summed depth over carved count) is not a sum over subregions, but its square
     is, to first order, about the present ``D``: ``d(D**2) = 2 D (dS - D dC) / C``. Each round
@@ -248,8 +249,12 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     def mean_depth(st) -> float:
         return float(st[1].sum()) / max(float(st[2].sum()), 1.0)
 
+    rms0 = max(state[3], 1e-12)
+
     def true_objective(st) -> float:
-        return alpha * float(st[0].sum()) / norm_disp + beta * (mean_depth(st) / mean0) ** 2
+        """Eq. 5 itself: the region's squared ambient difference and the squared mean depth,
+        both relative to the initial carving."""
+        return alpha * (st[3] / rms0) ** 2 + beta * (mean_depth(st) / mean0) ** 2
 
     history = []
 

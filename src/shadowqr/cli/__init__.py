@@ -15,8 +15,16 @@ from . import demo, embed, place, sweep, verify
 COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place}
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the project's error format: one line naming the problem and the fix."""
+
+    def error(self, message: str):
+        print(f"shadowqr: error: {message}; see '{self.prog} --help'", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="shadowqr",
         description="Embed a QR code into a 3D-printable mesh that reads under a directional "
                     "light and hides under room light.")

@@ -60,6 +60,15 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                         help="carving method (default %(default)s); 'initial' is the paper's "
                              "§4.1 carving, 'engrave' sinks every black module by --depth, "
                              "'pit' is the self-shadow baseline of Peng et al. 2019")
+    parser.add_argument("--alpha", type=float, default=defaults.alpha, metavar="A",
+                        help="weight of the visual disparity in the objective (eq. 5), 0-1 "
+                             "(default %(default)s)")
+    parser.add_argument("--beta", type=float, default=defaults.beta, metavar="B",
+                        help="weight of the mean carving depth in the objective (eq. 5), 0-1 "
+                             "(default %(default)s)")
+    parser.add_argument("--ecc-budget", type=float, default=defaults.ecc_budget, metavar="F",
+                        help="share of each Reed-Solomon block's correction capacity the module "
+                             "flips may spend, 0-1 (default %(default)s: a camera keeps the rest)")
     parser.add_argument("--depth", type=float, default=defaults.depth_mm, metavar="MM",
                         help="engraving depth of --method engrave (default %(default)s mm)")
     parser.add_argument("--min-feature", type=float, default=defaults.min_feature_mm,
@@ -138,6 +147,9 @@ def options_from(args) -> Options:
                    method=args.method, force=args.force, seed=args.seed,
                    min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm),
                    depth_mm=getattr(args, "depth", Options().depth_mm),
+                   alpha=getattr(args, "alpha", Options().alpha),
+                   beta=getattr(args, "beta", Options().beta),
+                   ecc_budget=getattr(args, "ecc_budget", Options().ecc_budget),
                    min_feature_mm=getattr(args, "min_feature", Options().min_feature_mm)
                    ).validate()
 
