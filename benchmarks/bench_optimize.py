@@ -18,7 +18,8 @@ run) and the figures ``alpha_beta.png`` (paper Fig. 15), ``convergence.png`` (Fi
 5. the depth map after each stage.
 
 Runs are sequential (single process) so the timings are not disturbed; identical embed runs
-are computed once and shared between sections. About 4 minutes on 2 cores.
+are computed once and shared between sections; every optimized mesh of section 1 is also
+checked by the physically based verifier. About 10 minutes on 2 cores.
 """
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from shadowqr.cli.verify import verify_result
 from shadowqr.errors import UserError
 from shadowqr.meshfile import load_mesh
 from shadowqr.pipeline import embed
@@ -99,8 +101,9 @@ class Runner:
         return self.meshes[name]
 
     def run(self, section: str, name: str, *, at=None, repeat: int | None = None,
-            **overrides) -> dict:
-        """{'ok', 'report', 'images' (depth maps), 'error', 'wall_s', 'mesh_depth'} of one run;
+            verify: bool = False, **overrides) -> dict:
+        """{'ok', 'report', 'images' (depth maps), 'error', 'wall_s', 'mesh_depth'} of one run
+        (+ 'verify', the physically based check at the design light and ±2.5°, if asked);
         ``repeat`` distinguishes deliberate repetitions from shared runs."""
         at = tuple(at or MODELS[name][1])
         options = {**MODELS[name][2], **overrides}
@@ -122,6 +125,10 @@ class Runner:
                      "mesh_depth": mesh_mean_depth(self.originals[name], result),
                      "images": {k: v for k, v in result.images.items()
                                 if k.startswith("depth")}}
+            if verify:
+                verdict = verify_result(result)
+                entry["verify"] = {"passed": verdict["passed"], "decoded": {
+                    c["elevation_offset_deg"]: c["ok"] for c in verdict["conditions"]}}
         self.cache[key] = entry
         self._row(section, name, at, options, entry, shared=False)
         return entry
@@ -246,7 +253,8 @@ def section_methods(runner: Runner, flags: list[str]):
         runs = {}
         for method in ("initial", "optimized"):
             runs[method] = runner.run("methods", name, version=version, method=method,
-                                      light_elevation_deg=elev)
+                                      light_elevation_deg=elev,
+                                      verify=method == "optimized")
         errors = {k: r["error"] for k, r in runs.items() if not r["ok"]}
         if errors:
             msgs = sorted(set(errors.values()))
@@ -283,6 +291,13 @@ def section_methods(runner: Runner, flags: list[str]):
                              f"D̄ = {m['mean_depth_mm']:.3f} mm > 0.25 mm")
             md = r["mesh_depth"]
             rot = r["report"].get("rotate_deg")
+            pbr = ""
+            if "verify" in r:
+                ok = r["verify"]["decoded"]
+                pbr = " ".join(("✓" if ok.get(o) else "✗") for o in (-2.5, 0.0, 2.5))
+                if not all(ok.get(o) for o in (-2.5, 0.0, 2.5)):
+                    flags.append(f"{name} v{version} @ {label}: the physically based check "
+                                 f"failed at some of design −2.5°/0/+2.5° ({pbr})")
             rows.append([name, version, f"{label} → {used:.1f}",
                          "" if rot is None else f"{rot:g}", r["report"]["qr"]["mask"], m["method"],
                          f3(m["mean_depth_mm"]), f3(md["mean"]), f3(md["mean_reported"]),
@@ -290,12 +305,12 @@ def section_methods(runner: Runner, flags: list[str]):
                          f3(m["max_inward_mm"]),
                          f3(m["max_outward_mm"]), f"{m['visual_disparity']:.4f}",
                          f"{m['symbol_contrast']:.3f}", "yes" if m["decoded"] else "NO",
-                         m["flipped_modules"], ratio, own, down])
+                         m["flipped_modules"], ratio, own, down, pbr])
     header = ["model", "v", "elev. req → used (°)", "rot (°)", "mask", "method", "D̄ (mm)",
               "D̄ mesh (mm)", "D̄ mesh @report-carved (mm)", "mean |d| over region (mm)",
               "max in (mm)", "max out (mm)", "disparity",
               "contrast", "decoded", "flipped", "D̄ opt/init", "D̄ opt/own §4.1 stage",
-              "disparity down"]
+              "disparity down", "PBR −2.5° / 0 / +2.5°"]
     return table(header, rows), skipped
 
 
@@ -586,7 +601,11 @@ def main(argv=None) -> int:
         "samples the report counts as carved (the CSV also has the mean over |Δh| > 10 µm and "
         "the largest |Δh| where the report says uncarved). "
         "'elev.' = requested → used light elevation above the tangent plane. ⚠ marks "
-        "D̄_opt/D̄_init > 0.5 or a disparity that did not drop.",
+        "D̄_opt/D̄_init > 0.5 or a disparity that did not drop. 'mask' is the QR mask carved "
+        "(segno's for initial; the optimized method chooses its own). **PBR** = the independent "
+        "physically based check (`shadowqr.cli.verify.verify_result`: Mitsuba 3 render, phone-"
+        "camera emulation, zxing-cpp or OpenCV must return the payload) of every optimized mesh "
+        "at the design elevation −2.5°, +0 and +2.5°.",
         "",
         *methods,
         "",

@@ -27,6 +27,9 @@ from .carve import canonical, subregions, uncanonical
 from .types import CarvePlan, Heightfield, ModuleGrid
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+#: Weight of carving past a thin wall's reserve (per module of excess) in the rate objective:
+#: far above anything eq. 5 can gain.
+WALL_PENALTY = 1e3
 
 
 @dataclass(frozen=True)
@@ -216,7 +219,6 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # Raising or lowering a subregion changes the ambient occlusion of its neighbours too, so
     # its disparity is summed over its modules grown by one module in every direction.
     footprint = _dilated_membership(ids, count)
-    penalty = [0.0]
 
     def evaluate(t_sub: np.ndarray):
         """Per-subregion disparity, summed depth and carved count for rates t_sub (count,),
@@ -229,21 +231,21 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         module_diff2 = diff2.reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
         depth = np.abs(heights - field.heights_mm).ravel()[inside]
         disp = footprint @ module_diff2
+        worst = np.zeros(count)
         if inward_limit is not None:
-            # Thin shells: carving past the wall reserve is penalised so the search prefers the
-            # rate that moves the carving outward (pipeline checks the result afterwards).
+            # Thin shells: carving past the wall reserve (in modules) is penalised, whatever
+            # alpha and beta, so the search prefers the rate that moves the carving outward
+            # (the pipeline checks the result afterwards).
             excess = np.maximum(0.0, -(heights - field.heights_mm) - np.maximum(inward_limit, 0.0))
-            worst = np.zeros(count)
             np.maximum.at(worst, sid, excess.ravel()[inside])
-            disp = disp + penalty[0] * worst / field.module_size_mm
         total = np.bincount(sid, weights=depth, minlength=count)
         carved = np.bincount(sid, weights=(depth > 1e-9).astype(np.float64), minlength=count)
-        return disp, total, carved, float(np.sqrt(diff2.mean()))
+        return (disp, total, carved, float(np.sqrt(diff2.mean())),
+                WALL_PENALTY * worst / field.module_size_mm)
 
     state = evaluate(np.zeros(count))
-    disp0, total0, carved0, _ = state
+    disp0, total0, carved0 = state[:3]
     norm_disp = max(float(disp0.sum()), 1e-12)
-    penalty[0] = 1e3 * norm_disp
     mean0 = max(float(total0.sum()) / max(float(carved0.sum()), 1.0), 1e-12)
 
     def mean_depth(st) -> float:
@@ -251,16 +253,19 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
 
     rms0 = max(state[3], 1e-12)
 
-    def true_objective(st) -> float:
+    def eq5(st) -> float:
         """Eq. 5 itself: the region's squared ambient difference and the squared mean depth,
         both relative to the initial carving."""
         return alpha * (st[3] / rms0) ** 2 + beta * (mean_depth(st) / mean0) ** 2
+
+    def true_objective(st) -> float:
+        return eq5(st) + float(st[4].sum())
 
     history = []
 
     def record(st):
         history.append({"iteration": len(history),
-                        "objective": round(true_objective(st), 6),
+                        "objective": round(eq5(st), 6),
                         "mean_depth_mm": round(mean_depth(st), 5),
                         "visual_disparity": round(st[3], 5)})
 
@@ -268,8 +273,8 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         """The separable surrogate about state ``st`` (see above), per subregion."""
         mean = mean_depth(st)
         weight = beta * 2.0 * mean / (max(float(st[2].sum()), 1.0) * mean0 ** 2)
-        return lambda disp, total, carved, _rms: alpha * disp / norm_disp \
-            + weight * (total - mean * carved)
+        return lambda disp, total, carved, _rms, wall: alpha * disp / norm_disp \
+            + weight * (total - mean * carved) + wall
 
     record(state)
     grid_t = np.linspace(0.0, 1.0, grid_points)
