@@ -81,6 +81,12 @@ MODELS = {
     "vase": (_vase, (0.0, 0.0, 38.955), {}, "vase ×150, 1.5 mm modules"),
     "bunny": (lambda: str(BUNNY), (1.6, -25.3, 123.8), {"module_size_mm": 1.2},
               "bunny, 1.2 mm modules"),
+    # Versions 4-6 do not fit at the first spots (the ear hides a larger bunny code; a larger
+    # vase code folds over the rim): the same models at a second spot / with smaller modules.
+    "bunny_b": (lambda: str(BUNNY), (7.8, -33.1, 123.9), {"module_size_mm": 1.2},
+                "bunny, 1.2 mm modules, second spot"),
+    "vase_12": (_vase, (0.0, 0.0, 38.955), {"module_size_mm": 1.2},
+                "vase ×150, 1.2 mm modules"),
 }
 BUNNY_V4_AT = (7.8, -33.1, 123.9)
 

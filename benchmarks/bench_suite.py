@@ -1040,8 +1040,9 @@ def _observations(suite: Suite, stats: dict) -> str:
     out.append(text)
     comp = [r for r in opt if r.get("compensated_modules")]
     out.append(f"- Brightness compensation (§5.4) changed modules in {len(comp)} of {len(opt)} "
-               "optimized runs" + (" — PostT is ~0 s everywhere, the stage is a no-op on these "
-                                   "models." if not comp else "."))
+               "optimized runs" + (" — at the default 7° light margin every white module is "
+                                   "bright enough; with less margin it does work (optimize.md "
+                                   "§6)." if not comp else "."))
     return "\n".join(out) + "\n"
 
 

@@ -130,7 +130,8 @@ def test_brightness_compensation_lifts_white_modules_that_read_dark():
     result = shadowqr.embed(bundled_model(), TEXT, at=(1.6, -25.3, 123.8), version=3,
                             module_size_mm=1.2, elevation_margin_deg=1.0)
     metrics = result.report["metrics"]
-    assert metrics["method"] == "optimized" and metrics["decoded"]
+    # (With 1° of margin the full rates do not read at -2.5°: a scaled-down plan is used.)
+    assert metrics["method"].startswith("optimized") and metrics["decoded"]
     assert metrics["compensated_modules"] > 0
     stages = metrics["stages"]
     assert stages["carve"]["white_below_threshold"] > 0
@@ -163,3 +164,27 @@ def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
     ring[q - 1:n - q + 1, q - 1:n - q + 1] = True
     ring[q:n - q, q:n - q] = False
     assert raised > 0 and np.count_nonzero(module_max[ring] > 0) == raised
+
+def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch):
+    """When the optimized carving would not decode, the shallowest plan that does is used:
+    the rates scaled down, then the flips alone, and only then the initial carving."""
+    from shadowqr import check
+
+    real = check.failure_reason
+    calls = []
+
+    def first_fails(readable):
+        calls.append(1)
+        return "forced failure" if len(calls) == 1 else real(readable)
+
+    monkeypatch.setattr(check, "failure_reason", first_fails)
+    box = trimesh.creation.box((120, 120, 20))
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
+    metrics = result.report["metrics"]
+    assert metrics["method"] == "optimized (rates x0.5)"
+    assert any("forced failure" in w and "scaled by 0.5" in w for w in result.report["warnings"])
+    stages = metrics["stages"]
+    assert stages["carve"]["mean_depth_mm"] < metrics["mean_depth_mm"] \
+        < stages["initial"]["mean_depth_mm"]
+    assert metrics["mean_depth_mm"] == stages["fallback"]["mean_depth_mm"]
+    assert metrics["decoded"]

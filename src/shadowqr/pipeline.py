@@ -28,6 +28,9 @@ SEARCH_SAMPLES = 3
 #: The decode window the simulator predicts (report: light.predicted_window_deg) is found in
 #: steps of this many degrees, at most this far from the design elevation.
 WINDOW_STEP_DEG = 0.5
+#: An optimized carving is kept only if the simulated code also reads with the light this much
+#: lower and higher (the physically based verification's ±2.5°).
+ROBUST_OFFSETS_DEG = (-2.5, 2.5)
 WINDOW_REACH_DEG = 15.0
 
 
@@ -163,6 +166,21 @@ def embed(mesh, text: str, at, options: Options | None = None,
             return check.readability(lit.Qad, grid, options.samples_per_module,
                                      intended_dark=trial.dark[q:-q, q:-q])
 
+    def light_at(e: float) -> np.ndarray:
+        d = place.light_vector(frame.normal, azimuth, e)
+        return np.array([d @ frame.u, d @ frame.v, d @ frame.normal])
+
+    def robustness_problem(trial: CarvePlan, carved) -> str | None:
+        """Why the simulated code would not read with the light ROBUST_OFFSETS_DEG off."""
+        for offset in ROBUST_OFFSETS_DEG:
+            e = float(np.clip(elevation + offset, 0.5, 89.0))
+            with timer.stage("robustness"):
+                lit = shader.images(field.heights_mm, carved.sample_heights_mm, light_at(e))
+            why = check.failure_reason(readable_check(trial, lit))
+            if why is not None:
+                return f"{why} with the light {offset:+g}°"
+        return None
+
     carving, images = evaluate(plan, "initial")
     baseline_info = None
     if options.method in ("engrave", "pit"):
@@ -181,6 +199,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
             d, images, check.contrast_and_threshold(images.Qad)[0])
         depths[options.method] = d
     module_plan = None
+    fallback = None
     history: list = []
     notes: list[str] = []
     compensated = raised_quiet = 0
@@ -198,31 +217,60 @@ def embed(mesh, text: str, at, options: Options | None = None,
         raised_quiet = rates.raised_quiet_zone_modules
         rated = replace(flipped_plan, rates=rates.rates)
         carving_opt, images_opt = evaluate(rated, "carve")
-        final_plan = rated
-        with timer.stage("post"):
-            # Brightness compensation (§5.4, eq. 10), twice: a tilt changes the neighbours' AO.
-            for _ in range(2):
-                _, psi = check.contrast_and_threshold(images_opt.Qad)
-                tilts, count = optimize.compensate_brightness(
-                    field, final_plan, images_opt, psi, light_frame, options.shade, q)
-                if count == 0:
-                    break
-                final_plan = replace(final_plan, tilts=tilts)
-                carving_opt, images_opt = evaluate(final_plan, "post")
-            if final_plan.tilts is not None:
-                compensated = int(np.count_nonzero(final_plan.tilts > 0))
+
+        def post_process(trial, carved, lit, label):
+            """Brightness compensation (§5.4, eq. 10), twice: a tilt changes the neighbours'
+            ambient occlusion."""
+            with timer.stage("post"):
+                for _ in range(2):
+                    _, psi = check.contrast_and_threshold(lit.Qad)
+                    tilts, count = optimize.compensate_brightness(
+                        field, trial, lit, psi, light_frame, options.shade, q)
+                    if count == 0:
+                        break
+                    trial = replace(trial, tilts=tilts)
+                    carved, lit = evaluate(trial, label)
+            return trial, carved, lit
+
+        def problem(trial, carved, lit, readable_now):
+            return check.failure_reason(readable_now) or \
+                _wall_problem(carved, field, inward_limit, frame, options) or \
+                robustness_problem(trial, carved)
+
+        final_plan, carving_opt, images_opt = post_process(rated, carving_opt, images_opt, "post")
         if "post" not in stages:
             stages["post"] = stages["carve"]
             depths["post"] = depths["carve"]
         readable = readable_check(final_plan, images_opt)
-        if check.failure_reason(readable) is None and \
-                _wall_problem(carving_opt, field, inward_limit, frame, options) is None:
+        reason = problem(final_plan, carving_opt, images_opt, readable)
+        if reason is None:
             plan, carving, images = final_plan, carving_opt, images_opt
         else:
-            notes.append("the optimized carving would not decode "
-                         f"({check.failure_reason(readable)}); fell back to the initial carving")
-            module_plan = None
-            readable = readable_check(plan, images)
+            # Graded fallback, shallowest first: the optimized rates scaled down (less outward
+            # carving, whose tall occluders can spoil a finder pattern on steep, curved spots,
+            # or shadow the next module when the light is lower), then the module flips alone
+            # (both post-processed), then the initial carving.
+            for factor in (0.5, 0.0):
+                trial = replace(flipped_plan, rates=factor * rates.rates)
+                trial, carving_try, images_try = post_process(
+                    trial, *evaluate(trial, "fallback"), "fallback")
+                readable_try = readable_check(trial, images_try)
+                if problem(trial, carving_try, images_try, readable_try) is None:
+                    what = f"carving rates scaled by {factor:g}" if factor else \
+                        "the module flips alone (no carving rates)"
+                    notes.append(f"the optimized carving failed its check ({reason}); "
+                                 f"used {what}")
+                    fallback = "optimized (rates x0.5)" if factor else "optimized (flips only)"
+                    plan, carving, images, readable = trial, carving_try, images_try, \
+                        readable_try
+                    break
+            else:
+                notes.append(f"the optimized carving failed its check ({reason}); fell back "
+                             "to the initial carving")
+                module_plan = None
+                readable = readable_check(plan, images)
+        if plan.tilts is not None:
+            compensated = int(np.count_nonzero(plan.tilts > 0))
     elif options.method == "pit":
         # The self-shadow method is designed to read under ambient light: judge it there.
         readable = check.readability(images.Qa, grid, options.samples_per_module)
@@ -241,9 +289,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     if options.method != "pit" and reason is None:
         with timer.stage("window"):
             def decodes_at(e: float) -> bool:
-                d = place.light_vector(frame.normal, azimuth, e)
-                lit = shader.images(field.heights_mm, carving.sample_heights_mm,
-                                    np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
+                lit = shader.images(field.heights_mm, carving.sample_heights_mm, light_at(e))
                 return check.failure_reason(check.readability(
                     lit.Qad, grid, options.samples_per_module,
                     intended_dark=plan.dark[q:-q, q:-q])) is None
@@ -280,8 +326,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
     report["light"]["predicted_window_deg"] = window
     report["warnings"] = warnings
     metrics = report["metrics"]
-    metrics["method"] = options.method if module_plan is not None or options.method != "optimized" \
-        else "initial (fallback)"
+    metrics["method"] = fallback or (
+        options.method if module_plan is not None or options.method != "optimized"
+        else "initial (fallback)")
     metrics["flipped_modules"] = len(module_plan.flipped) if module_plan is not None else 0
     metrics["compensated_modules"] = compensated if module_plan is not None else 0
     metrics["raised_quiet_zone_modules"] = raised_quiet if module_plan is not None else 0
