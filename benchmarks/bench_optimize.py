@@ -575,8 +575,10 @@ def main(argv=None) -> int:
     runner = Runner()
     flags: list[str] = []
 
-    methods, skipped = section_methods(runner, flags)
+    # Timing first, in a fresh process: timed after section 1 (many embeds and physically
+    # based renders in the same process) the same runs once took up to 1.7x longer.
     timing = section_timing(runner)
+    methods, skipped = section_methods(runner, flags)
     alpha_beta = section_alpha_beta(runner, flags)
     convergence = section_convergence(runner, flags)
     stages = section_stages(runner)

@@ -296,7 +296,8 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         t_now, state, f_now = t_next, next_state, f_next
         record(state)
     # Golden-section refinement of every subregion's rate inside the bracket around its grid
-    # rate, for the surrogate about the present state; a second pass about the refined state.
+    # rate, for the surrogate about the present state; a second pass searches the same
+    # brackets with the surrogate about the refined state.
     step = 1.0 / (grid_points - 1)
     centre = t_now.copy()
     for _ in range(refine_passes):
