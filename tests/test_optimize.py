@@ -167,7 +167,8 @@ def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
 
 def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch):
     """When the optimized carving would not decode, the shallowest plan that does is used:
-    the rates scaled down, then the flips alone, and only then the initial carving."""
+    the rates scaled down step by step, then the flips alone, and only then the initial
+    carving."""
     from shadowqr import check
 
     real = check.failure_reason
@@ -181,8 +182,8 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch):
     box = trimesh.creation.box((120, 120, 20))
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
     metrics = result.report["metrics"]
-    assert metrics["method"] == "optimized (rates x0.5)"
-    assert any("forced failure" in w and "scaled by 0.5" in w for w in result.report["warnings"])
+    assert metrics["method"] == "optimized (rates x0.75)"
+    assert any("forced failure" in w and "scaled by 0.75" in w for w in result.report["warnings"])
     stages = metrics["stages"]
     assert stages["carve"]["mean_depth_mm"] < metrics["mean_depth_mm"] \
         < stages["initial"]["mean_depth_mm"]

@@ -31,6 +31,8 @@ WINDOW_STEP_DEG = 0.5
 #: An optimized carving is kept only if the simulated code also reads with the light this much
 #: lower and higher (the physically based verification's ±2.5°).
 ROBUST_OFFSETS_DEG = (-2.5, 2.5)
+#: ... otherwise these scales of its carving rates are tried in turn (0 = the module flips alone).
+FALLBACK_RATE_SCALES = (0.75, 0.5, 0.35, 0.25, 0.15, 0.0)
 WINDOW_REACH_DEG = 15.0
 
 
@@ -246,11 +248,11 @@ def embed(mesh, text: str, at, options: Options | None = None,
         if reason is None:
             plan, carving, images = final_plan, carving_opt, images_opt
         else:
-            # Graded fallback, shallowest first: the optimized rates scaled down (less outward
-            # carving, whose tall occluders can spoil a finder pattern on steep, curved spots,
-            # or shadow the next module when the light is lower), then the module flips alone
-            # (both post-processed), then the initial carving.
-            for factor in (0.5, 0.0):
+            # Graded fallback, shallowest first: the optimized rates scaled down step by step
+            # (less outward carving, whose tall occluders can spoil a finder pattern on steep,
+            # curved spots, or shadow the next module when the light is lower), then the module
+            # flips alone (all post-processed), then the initial carving.
+            for factor in FALLBACK_RATE_SCALES:
                 trial = replace(flipped_plan, rates=factor * rates.rates)
                 trial, carving_try, images_try = post_process(
                     trial, *evaluate(trial, "fallback"), "fallback")
@@ -260,7 +262,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
                         "the module flips alone (no carving rates)"
                     notes.append(f"the optimized carving failed its check ({reason}); "
                                  f"used {what}")
-                    fallback = "optimized (rates x0.5)" if factor else "optimized (flips only)"
+                    fallback = f"optimized (rates x{factor:g})" if factor else \
+                        "optimized (flips only)"
                     plan, carving, images, readable = trial, carving_try, images_try, \
                         readable_try
                     break
