@@ -220,9 +220,8 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # its disparity is summed over its modules grown by one module in every direction.
     footprint = _dilated_membership(ids, count)
 
-    def evaluate(t_sub: np.ndarray):
-        """Per-subregion disparity, summed depth and carved count for rates t_sub (count,),
-        and the RMS visual disparity of the whole region."""
+    def evaluate(t_sub: np.ndarray) -> _Trial:
+        """The carving with rates t_sub (count,), summarised per subregion."""
         t_sub = np.minimum(t_sub, t_cap)
         trial = replace(plan, rates=_rates(n, occluder, occ_ids, t_sub))
         heights = carving_stage.carve_samples(field, surface, trial, tan_elevation)
@@ -230,7 +229,6 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         diff2 = (Qa - U) ** 2
         module_diff2 = diff2.reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
         depth = np.abs(heights - field.heights_mm).ravel()[inside]
-        disp = footprint @ module_diff2
         worst = np.zeros(count)
         if inward_limit is not None:
             # Thin shells: carving past the wall reserve (in modules) is penalised, whatever
@@ -238,63 +236,68 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
             # (the pipeline checks the result afterwards).
             excess = np.maximum(0.0, -(heights - field.heights_mm) - np.maximum(inward_limit, 0.0))
             np.maximum.at(worst, sid, excess.ravel()[inside])
-        total = np.bincount(sid, weights=depth, minlength=count)
-        carved = np.bincount(sid, weights=(depth > 1e-9).astype(np.float64), minlength=count)
-        return (disp, total, carved, float(np.sqrt(diff2.mean())),
-                WALL_PENALTY * worst / field.module_size_mm)
+        return _Trial(disp=footprint @ module_diff2,
+                      depth=np.bincount(sid, weights=depth, minlength=count),
+                      carved=np.bincount(sid, weights=(depth > 1e-9).astype(np.float64),
+                                         minlength=count),
+                      rms=float(np.sqrt(diff2.mean())),
+                      wall=WALL_PENALTY * worst / field.module_size_mm)
 
     state = evaluate(np.zeros(count))
-    disp0, total0, carved0 = state[:3]
-    norm_disp = max(float(disp0.sum()), 1e-12)
-    mean0 = max(float(total0.sum()) / max(float(carved0.sum()), 1.0), 1e-12)
+    norm_disp = max(float(state.disp.sum()), 1e-12)
+    mean0 = max(state.mean_depth(), 1e-12)
+    rms0 = max(state.rms, 1e-12)
 
-    def mean_depth(st) -> float:
-        return float(st[1].sum()) / max(float(st[2].sum()), 1.0)
-
-    rms0 = max(state[3], 1e-12)
-
-    def eq5(st) -> float:
+    def eq5(st: _Trial) -> float:
         """Eq. 5 itself: the region's squared ambient difference and the squared mean depth,
         both relative to the initial carving."""
-        return alpha * (st[3] / rms0) ** 2 + beta * (mean_depth(st) / mean0) ** 2
+        return alpha * (st.rms / rms0) ** 2 + beta * (st.mean_depth() / mean0) ** 2
 
-    def true_objective(st) -> float:
-        return eq5(st) + float(st[4].sum())
+    def true_objective(st: _Trial) -> float:
+        return eq5(st) + float(st.wall.sum())
 
     history = []
 
-    def record(st):
+    def record(st: _Trial):
         history.append({"iteration": len(history),
                         "objective": round(eq5(st), 6),
-                        "mean_depth_mm": round(mean_depth(st), 5),
-                        "visual_disparity": round(st[3], 5)})
+                        "mean_depth_mm": round(st.mean_depth(), 5),
+                        "visual_disparity": round(st.rms, 5)})
 
-    def surrogate_for(st):
-        """The separable surrogate about state ``st`` (see above), per subregion."""
-        mean = mean_depth(st)
-        weight = beta * 2.0 * mean / (max(float(st[2].sum()), 1.0) * mean0 ** 2)
-        return lambda disp, total, carved, _rms, wall: alpha * disp / norm_disp \
-            + weight * (total - mean * carved) + wall
+    def surrogate_for(st: _Trial):
+        """The separable surrogate about ``st`` (see above): a function of a _Trial, giving
+        one value per subregion."""
+        mean = st.mean_depth()
+        weight = beta * 2.0 * mean / (max(float(st.carved.sum()), 1.0) * mean0 ** 2)
+        return lambda tr: alpha * tr.disp / norm_disp + weight * (tr.depth - mean * tr.carved) \
+            + tr.wall
+
+    t_now = np.zeros(count)
+    f_now = true_objective(state)
+
+    def accept(t_new: np.ndarray) -> bool:
+        """Move to rates t_new if the whole objective goes down (the subregions interact a
+        little: shared ambient occlusion, the global mean)."""
+        nonlocal t_now, state, f_now
+        new_state = evaluate(t_new)
+        f_new = true_objective(new_state)
+        if f_new >= f_now - 1e-12:
+            return False
+        t_now, state, f_now = t_new, new_state, f_new
+        record(state)
+        return True
 
     record(state)
     grid_t = np.linspace(0.0, 1.0, grid_points)
     cached = [evaluate(np.full(count, t)) for t in grid_t]
-    t_now = np.zeros(count)
-    f_now = true_objective(state)
     # Rounds on the grid of rates (its evaluations are cached): each moves every subregion to
     # its best grid rate for the present surrogate, until the rates settle or stop helping.
     for _ in range(rounds):
         surrogate = surrogate_for(state)
-        values = np.stack([surrogate(*c) for c in cached])
+        values = np.stack([surrogate(c) for c in cached])
         t_next = np.minimum(grid_t[np.argmin(values, axis=0)], t_cap)
-        if np.array_equal(t_next, t_now):
+        if np.array_equal(t_next, t_now) or not accept(t_next):
             break
-        next_state = evaluate(t_next)
-        f_next = true_objective(next_state)
-        if f_next >= f_now - 1e-12:
-            break
-        t_now, state, f_now = t_next, next_state, f_next
-        record(state)
     # Golden-section refinement of every subregion's rate inside the bracket around its grid
     # rate, for the surrogate about the present state; a second pass searches the same
     # brackets with the surrogate about the refined state.
@@ -306,37 +309,50 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
         hi = np.clip(centre + step, 0, 1)
         x1 = hi - GOLDEN * (hi - lo)
         x2 = lo + GOLDEN * (hi - lo)
-        f1 = surrogate(*evaluate(x1))
-        f2 = surrogate(*evaluate(x2))
+        f1 = surrogate(evaluate(x1))
+        f2 = surrogate(evaluate(x2))
         for _ in range(refine_steps):
             left = f1 < f2
             hi = np.where(left, x2, hi)
             lo = np.where(left, lo, x1)
             new_x1 = np.where(left, hi - GOLDEN * (hi - lo), x2)
             new_x2 = np.where(left, x1, lo + GOLDEN * (hi - lo))
-            f_new = surrogate(*evaluate(np.where(left, new_x1, new_x2)))
+            f_new = surrogate(evaluate(np.where(left, new_x1, new_x2)))
             f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
             x1, x2 = new_x1, new_x2
         # Keep a subregion's rate where the refinement did not improve on it.
-        at_now = surrogate(*state)
-        t_refined = np.minimum(np.where(np.minimum(f1, f2) < at_now,
-                                        np.where(f1 < f2, x1, x2), t_now), t_cap)
-        refined_state = evaluate(t_refined)
-        # Subregions interact a little (shared ambient occlusion, the global mean): keep the
-        # refinement only if the whole objective went down.
-        f_refined = true_objective(refined_state)
-        if f_refined >= f_now - 1e-12:
+        better = np.minimum(f1, f2) < surrogate(state)
+        t_refined = np.minimum(np.where(better, np.where(f1 < f2, x1, x2), t_now), t_cap)
+        if not accept(t_refined):
             break
-        t_now, state, f_now = t_refined, refined_state, f_refined
-        record(state)
     if len(history) == 1:
         record(state)
-    rates = _rates(n, occluder, occ_ids, np.minimum(t_now, t_cap))
+    rates = _rates(n, occluder, occ_ids, t_now)
     q = _quiet_zone(n, plan)
     border = np.ones((n, n), dtype=bool)
     border[q:n - q, q:n - q] = False
     return RateResult(rates=rates, history=history, subregions=count,
                       raised_quiet_zone_modules=int(np.count_nonzero(border & (rates > 0))))
+
+
+@dataclass(frozen=True)
+class _Trial:
+    """One trial carving of the rate optimization, per subregion (and for the region)."""
+
+    disp: np.ndarray
+    """Squared ambient difference over the subregion's modules grown by one."""
+    depth: np.ndarray
+    """Summed |displacement| over the subregion's samples."""
+    carved: np.ndarray
+    """Samples of the subregion that are carved."""
+    rms: float
+    """RMS visual disparity of the whole region."""
+    wall: np.ndarray
+    """Thin-wall penalty."""
+
+    def mean_depth(self) -> float:
+        """D̄ of eq. 6 over the whole region."""
+        return float(self.depth.sum()) / max(float(self.carved.sum()), 1.0)
 
 
 def _rates(n: int, occluder: np.ndarray, occ_ids: np.ndarray, t_sub: np.ndarray) -> np.ndarray:

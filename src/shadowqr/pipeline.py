@@ -28,12 +28,12 @@ SEARCH_SAMPLES = 3
 #: The decode window the simulator predicts (report: light.predicted_window_deg) is found in
 #: steps of this many degrees, at most this far from the design elevation.
 WINDOW_STEP_DEG = 0.5
+WINDOW_REACH_DEG = 15.0
 #: An optimized carving is kept only if the simulated code also reads with the light this much
-#: lower and higher (the physically based verification's ±2.5°).
+#: lower and higher (the physically based verification's ±2.5°) ...
 ROBUST_OFFSETS_DEG = (-2.5, 2.5)
 #: ... otherwise these scales of its carving rates are tried in turn (0 = the module flips alone).
 FALLBACK_RATE_SCALES = (0.75, 0.5, 0.35, 0.25, 0.15, 0.0)
-WINDOW_REACH_DEG = 15.0
 
 
 class _Timer:
@@ -168,17 +168,18 @@ def embed(mesh, text: str, at, options: Options | None = None,
             return check.readability(lit.Qad, grid, options.samples_per_module,
                                      intended_dark=trial.dark[q:-q, q:-q])
 
-    def light_at(e: float) -> np.ndarray:
+    def failure_at(trial: CarvePlan, carved, e: float) -> str | None:
+        """Why the simulated code of ``carved`` would not read with the light at ``e``°."""
         d = place.light_vector(frame.normal, azimuth, e)
-        return np.array([d @ frame.u, d @ frame.v, d @ frame.normal])
+        lit = shader.images(field.heights_mm, carved.sample_heights_mm,
+                            np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
+        return check.failure_reason(readable_check(trial, lit))
 
     def robustness_problem(trial: CarvePlan, carved) -> str | None:
         """Why the simulated code would not read with the light ROBUST_OFFSETS_DEG off."""
         for offset in ROBUST_OFFSETS_DEG:
-            e = float(np.clip(elevation + offset, 0.5, 89.0))
             with timer.stage("robustness"):
-                lit = shader.images(field.heights_mm, carved.sample_heights_mm, light_at(e))
-            why = check.failure_reason(readable_check(trial, lit))
+                why = failure_at(trial, carved, float(np.clip(elevation + offset, 0.5, 89.0)))
             if why is not None:
                 return f"{why} with the light {offset:+g}°"
         return None
@@ -204,7 +205,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     fallback = None
     history: list = []
     notes: list[str] = []
-    compensated = raised_quiet = 0
+    raised_quiet = 0
     if options.method == "optimized":
         with timer.stage("modules"):
             module_plan = optimize.optimize_modules(grid, light_axis, options.ecc_budget)
@@ -234,7 +235,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
                     carved, lit = evaluate(trial, label)
             return trial, carved, lit
 
-        def problem(trial, carved, lit, readable_now):
+        def problem(trial, carved, readable_now):
             return check.failure_reason(readable_now) or \
                 _wall_problem(carved, field, inward_limit, frame, options) or \
                 robustness_problem(trial, carved)
@@ -244,7 +245,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
             stages["post"] = stages["carve"]
             depths["post"] = depths["carve"]
         readable = readable_check(final_plan, images_opt)
-        reason = problem(final_plan, carving_opt, images_opt, readable)
+        reason = problem(final_plan, carving_opt, readable)
         if reason is None:
             plan, carving, images = final_plan, carving_opt, images_opt
         else:
@@ -257,7 +258,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
                 trial, carving_try, images_try = post_process(
                     trial, *evaluate(trial, "fallback"), "fallback")
                 readable_try = readable_check(trial, images_try)
-                if problem(trial, carving_try, images_try, readable_try) is None:
+                if problem(trial, carving_try, readable_try) is None:
                     what = f"carving rates scaled by {factor:g}" if factor else \
                         "the module flips alone (no carving rates)"
                     notes.append(f"the optimized carving failed its check ({reason}); "
@@ -272,8 +273,6 @@ def embed(mesh, text: str, at, options: Options | None = None,
                              "to the initial carving")
                 module_plan = None
                 readable = readable_check(plan, images)
-        if plan.tilts is not None:
-            compensated = int(np.count_nonzero(plan.tilts > 0))
     elif options.method == "pit":
         # The self-shadow method is designed to read under ambient light: judge it there.
         readable = check.readability(images.Qa, grid, options.samples_per_module)
@@ -291,12 +290,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     window = None
     if options.method != "pit" and reason is None:
         with timer.stage("window"):
-            def decodes_at(e: float) -> bool:
-                lit = shader.images(field.heights_mm, carving.sample_heights_mm, light_at(e))
-                return check.failure_reason(check.readability(
-                    lit.Qad, grid, options.samples_per_module,
-                    intended_dark=plan.dark[q:-q, q:-q])) is None
-            window = _decode_window(decodes_at, elevation)
+            window = _decode_window(lambda e: failure_at(plan, carving, e) is None, elevation)
     warnings: list[str] = []
     with timer.stage("build"):
         carved = build.build(model, frame, field, carving.vertex_heights_mm, patch.boundary_loop())
@@ -333,7 +327,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
         options.method if module_plan is not None or options.method != "optimized"
         else "initial (fallback)")
     metrics["flipped_modules"] = len(module_plan.flipped) if module_plan is not None else 0
-    metrics["compensated_modules"] = compensated if module_plan is not None else 0
+    # Modules brightness compensation tilted in the plan carved (none for a fallback to §4.1).
+    tilted = np.zeros(plan.dark.shape, dtype=bool) if plan.tilts is None else plan.tilts > 0
+    metrics["compensated_modules"] = int(np.count_nonzero(tilted))
     metrics["raised_quiet_zone_modules"] = raised_quiet if module_plan is not None else 0
     metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
     metrics["stages"] = stages
@@ -359,9 +355,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
         "block_capacity": grid.block_capacity.tolist(),
     }
     images_out = {"U": images.U, "Qa": images.Qa, "Qad": images.Qad, "depth": displacement,
-                  "compensated": np.zeros(plan.dark.shape, dtype=bool) if plan.tilts is None
-                  else plan.tilts > 0,
-                  "profile": _profile(field, carving, plan, elevation)}
+                  "compensated": tilted, "profile": _profile(field, carving, plan, tilted,
+                                                             elevation)}
     for label, d in depths.items():
         images_out[f"depth_{label}"] = d
     return EmbedResult(mesh=carved, report=report, images=images_out)
@@ -412,15 +407,16 @@ def _depth_metrics(displacement: np.ndarray, images, contrast: float) -> dict:
             "symbol_contrast": round(float(contrast), 5)}
 
 
-def _profile(field: Heightfield, carving, plan: CarvePlan, elevation: float) -> dict:
+def _profile(field: Heightfield, carving, plan: CarvePlan, compensated: np.ndarray,
+             elevation: float) -> dict:
     """A cut through the region along the light (the paper's 1D views): the module column
-    with the most brightness-compensated modules, else the one carved most."""
+    with the most brightness-compensated modules (``compensated``, (N, N) bool), else the one
+    carved most."""
     k = plan.light_axis
     s = field.samples_per_module
     n = field.total_modules
     dark = carve.canonical(plan.dark, k)
-    tilted = carve.canonical(plan.tilts > 0, k) if plan.tilts is not None \
-        else np.zeros(dark.shape, dtype=bool)
+    tilted = carve.canonical(compensated, k)
     original = carve.canonical(field.vertex_heights_mm, k)
     carved = carve.canonical(carving.vertex_heights_mm, k)
     per = s + 1                                   # lattice vertices a module (walls)

@@ -24,9 +24,7 @@ def depth_png(displacement_mm: np.ndarray, size_mm: float, title: str = "",
               compensated: np.ndarray | None = None) -> bytes:
     """PNG bytes of a colour-coded displacement map over a region ``size_mm`` wide:
     blue inward, red outward, white untouched; ``compensated`` (N, N) modules are outlined."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     d = np.asarray(displacement_mm, dtype=np.float64)
     limit = max(float(np.abs(d).max()), 1e-3)
