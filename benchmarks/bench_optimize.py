@@ -551,7 +551,7 @@ def section_compensation(runner: Runner):
     """Brightness compensation (§5.4) where it has work: the bunny spot with little light
     margin (the default 7° leaves every white module bright enough)."""
     rows = []
-    for margin in (1.0, 2.0, 4.0, 7.0):
+    for margin in (1.0, 2.0, 3.0, 4.0, 7.0):
         r = runner.run("compensation", "bunny", version=3, elevation_margin_deg=margin)
         if not r["ok"]:
             rows.append([f"{margin:g}", "", short_error(r["error"]), "", "", "", ""])

@@ -128,10 +128,10 @@ def test_brightness_compensation_lifts_white_modules_that_read_dark():
     code read darker than the threshold; compensation tilts them and fewer remain, which the
     report's stage metrics and the previews show."""
     result = shadowqr.embed(bundled_model(), TEXT, at=(1.6, -25.3, 123.8), version=3,
-                            module_size_mm=1.2, elevation_margin_deg=1.0)
+                            module_size_mm=1.2, elevation_margin_deg=4.0)
     metrics = result.report["metrics"]
-    # (With 1° of margin the full rates do not read at -2.5°: a scaled-down plan is used.)
-    assert metrics["method"].startswith("optimized") and metrics["decoded"]
+    # (With 3° of margin or less the light 2.5° lower leaves too little: a fallback is used.)
+    assert metrics["method"] == "optimized" and metrics["decoded"]
     assert metrics["compensated_modules"] > 0
     stages = metrics["stages"]
     assert stages["carve"]["white_below_threshold"] > 0
@@ -165,27 +165,55 @@ def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
     ring[q:n - q, q:n - q] = False
     assert raised > 0 and np.count_nonzero(module_max[ring] > 0) == raised
 
-def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch):
+@pytest.mark.parametrize("failures,method,note", [
+    (1, "optimized (no lit steps)", "without lit steps"),
+    (2, "optimized (rates x0.75)", "scaled by 0.75")])
+def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failures, method,
+                                                              note):
     """When the optimized carving would not decode, the shallowest plan that does is used:
-    the rates scaled down step by step, then the flips alone, and only then the initial
-    carving."""
+    the rates optimized again without lit steps in front of black modules, then the rates
+    scaled down step by step, then the flips alone, and only then the initial carving."""
     from shadowqr import check
 
     real = check.failure_reason
     calls = []
 
-    def first_fails(readable):
+    def first_fail(readable):
         calls.append(1)
-        return "forced failure" if len(calls) == 1 else real(readable)
+        return "forced failure" if len(calls) <= failures else real(readable)
 
-    monkeypatch.setattr(check, "failure_reason", first_fails)
+    monkeypatch.setattr(check, "failure_reason", first_fail)
     box = trimesh.creation.box((120, 120, 20))
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
     metrics = result.report["metrics"]
-    assert metrics["method"] == "optimized (rates x0.75)"
-    assert any("forced failure" in w and "scaled by 0.75" in w for w in result.report["warnings"])
+    assert metrics["method"] == method
+    assert any("forced failure" in w and note in w for w in result.report["warnings"])
     stages = metrics["stages"]
     assert stages["carve"]["mean_depth_mm"] < metrics["mean_depth_mm"] \
         < stages["initial"]["mean_depth_mm"]
     assert metrics["mean_depth_mm"] == stages["fallback"]["mean_depth_mm"]
     assert metrics["decoded"]
+
+
+def test_front_step_caps_only_bound_occluders_with_a_black_module_in_front():
+    """An occluder with a black module on its light side may be raised only as far as its
+    top ramp absorbs: t <= MAX_RAMP_SLOPE (1 - 1/(2 s)) / L for a run of L behind it; other
+    subregions are not bounded. The same in every light orientation."""
+    from shadowqr.carve import MAX_RAMP_SLOPE, uncanonical
+    from shadowqr.types import CarvePlan
+
+    n, s = 9, 5
+    dark_c = np.zeros((n, n), bool)          # canonical: the light comes from row 0
+    dark_c[1, 4] = True                      # a black module in front of ...
+    dark_c[3:6, 4] = True                    # ... the occluder at row 2, with a run of 3
+    dark_c[4, 6] = True                      # an occluder at (3, 6) with white in front
+    for axis in range(4):
+        plan = CarvePlan(dark=uncanonical(dark_c, axis), rates=np.zeros((n, n)),
+                         light_axis=axis, shadow_margin_mm=0.01)
+        ids, occluder = optimize.subregion_ids(plan.dark, axis)
+        count = int(ids.max()) + 1
+        caps = optimize.front_step_caps(plan, ids, occluder, count, s)
+        ids_c = canonical(ids, axis)
+        assert caps[ids_c[2, 4]] == pytest.approx(MAX_RAMP_SLOPE * (1 - 0.5 / s) / 3)
+        assert caps[ids_c[0, 4]] == 1.0      # occluder of the single black at row 1
+        assert caps[ids_c[3, 6]] == 1.0

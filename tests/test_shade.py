@@ -492,7 +492,8 @@ def test_normals_ignore_steps_between_modules():
 
 
 def test_illumination_and_tone_map():
-    cfg = ShadeConfig()
+    """Eq. 3 and 4 exactly (the walls' bounce switched off; it has its own tests)."""
+    cfg = ShadeConfig(wall_bounce=False)
     sh = Shader(DX, S, cfg)
     l = light(30.0, 0.0)
     amb_ref = cfg.ambient_lux * cfg.albedo * math.pi
@@ -524,6 +525,44 @@ def test_illumination_and_tone_map():
     assert np.all(im.U == 1.0)
     for g in (im.U, im.Qa, im.Qad):
         assert np.all((g >= 0) & (g <= 1))
+
+
+def test_wall_bounce_lights_the_floor_in_front_of_a_lit_wall_only():
+    """A raised module facing the light (light from +u) bounces light onto the floor on its
+    light side, most next to the wall, fading with distance; nothing behind it, nothing on a
+    flat surface, nothing from a wall that faces away, and the bounce enters Q_ad."""
+    l = light(20.0, 0.0)
+    sh = Shader(DX, S)
+    assert np.all(sh.wall_bounce(np.zeros((30, 30)), l) == 0.0)
+    m = np.zeros((6, 6))
+    m[:, 2] = 1.0                      # a ridge one module wide, along v
+    h = blocks(m)
+    bounce = sh.wall_bounce(h, l)
+    row = bounce[12]
+    front = row[3 * S:4 * S]           # the module on the light's side (+u) of the ridge
+    assert np.all(front > 0) and np.all(np.diff(front) < 0)
+    assert np.all(row[:3 * S] == 0.0)  # the ridge top and the floor behind it (away from light)
+    assert np.all(row[4 * S + 3:] < front[-1])
+    # The view factor of the first sample: wall from the floor (0) to the ridge (1 mm),
+    # times n_w.l = cos(20°).
+    x = 0.5 * DX
+    expected = 0.5 * (1.0 - x / math.hypot(x, 1.0)) * math.cos(math.radians(20.0))
+    assert front[0] == pytest.approx(expected, rel=1e-12)
+    # Mirror symmetry: the mirrored ridge under the light from -u, and the transposed one
+    # under the light from +v, give the same bounce mirrored / transposed.
+    mirrored = sh.wall_bounce(h[:, ::-1], light(20.0, 180.0))[12]
+    np.testing.assert_allclose(mirrored[::-1], row, atol=1e-15)
+    np.testing.assert_allclose(sh.wall_bounce(h.T, light(20.0, 90.0)).T, bounce, atol=1e-15)
+    # A shadowed wall does not bounce: a taller block in front of the ridge (toward the light)
+    # shades it completely at this light.
+    m2 = m.copy()
+    m2[:, 4] = 3.0
+    assert np.all(sh.wall_bounce(blocks(m2), l)[12, 3 * S:4 * S] == 0.0)
+    # Q_ad: the floor in front of the ridge is brighter with the bounce than without.
+    with_b = sh.images(np.zeros_like(h), h, l).Qad
+    without = Shader(DX, S, ShadeConfig(wall_bounce=False)).images(np.zeros_like(h), h, l).Qad
+    assert np.all(with_b[12, 3 * S:4 * S] > without[12, 3 * S:4 * S])
+    assert np.array_equal(with_b[12, :2 * S], without[12, :2 * S])
 
 
 def test_simulate_equals_shader_images_and_is_deterministic():

@@ -216,8 +216,9 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
     h[need_occ] = h[need_occ] + rise
     if plan.tilts is not None:
         # Brightness compensation (§5.4): white modules turned toward the light about their
-        # centre line, so the decoder's sample point keeps its height.
+        # front edge (the light's side), which keeps its height: lowering it would drop the
+        # module's front into the shadow of the module before it.
         tilts = canonical(plan.tilts, k)[row_mod, col_mod]
-        centre = (r_idx + 0.5) * m - half
-        h = h + np.where(is_dark, 0.0, tilts * (y_grid - centre))
+        front = r_idx * m - half
+        h = h + np.where(is_dark, 0.0, tilts * (y_grid - front))
     return uncanonical(h, k)

@@ -4,7 +4,8 @@ The three constraints of §5.1 are evaluated on a simulated image over the sampl
 zone included): symbol contrast ``phi = a - b`` of the means ``a``, ``b`` of the 10 % lightest
 and darkest samples (ISO/IEC 18004:2015 7.5-style symbol contrast, paper's constraint 1),
 binarisation at ``psi = (a + b) / 2`` of each module's centre (constraint 2), and Reed-Solomon
-decoding of the binarised modules (constraint 3). On top, zxing-cpp must read the image itself.
+decoding of the binarised modules (constraint 3). On top, a real decoder must read the image
+itself: zxing-cpp, or OpenCV where zxing-cpp fails (the verification's pair of decoders).
 """
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
         The colours the carving aimed at (after module flips); defaults to ``grid.dark``.
         Module errors are counted against it, Reed-Solomon runs against ``grid``.
     upscale : int
-        Nearest-neighbour upscaling before zxing-cpp reads the image.
+        Nearest-neighbour upscaling before the decoders read the image.
     """
     phi, psi = contrast_and_threshold(image)
     q = grid.quiet_zone
@@ -61,7 +62,11 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     module_errors = int(np.count_nonzero(sampled_dark != target))
     rs_ok, block_errors = qr.rs_check(grid, sampled_dark)
     pixels = np.kron(np.clip(image, 0, 1), np.ones((upscale, upscale)))
+    # The decoders of the physically based verification (any one must read it, as a phone
+    # needs one): zxing-cpp, then OpenCV where zxing-cpp does not return the payload.
     text = decode.decode_zxing(pixels)
+    if text != grid.payload:
+        text = decode.decode_opencv(pixels) or text
     return Readability(symbol_contrast=phi, threshold=psi, sampled_dark=sampled_dark,
                        module_errors=module_errors, block_errors=np.asarray(block_errors),
                        rs_decoded=bool(rs_ok), decoded_text=text,
@@ -77,5 +82,5 @@ def failure_reason(check: Readability) -> str | None:
         return (f"{check.module_errors} modules read wrong and Reed-Solomon cannot correct "
                 f"them (codeword errors per block: {check.block_errors.tolist()})")
     if not check.decoded:
-        return "zxing-cpp cannot read the simulated image"
+        return "neither zxing-cpp nor OpenCV can read the simulated image"
     return None

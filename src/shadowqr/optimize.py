@@ -181,7 +181,8 @@ def subregion_ids(dark: np.ndarray, light_axis: int) -> tuple[np.ndarray, np.nda
 def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
                    alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
                    tan_low: float | None = None, inward_limit: np.ndarray | None = None,
-                   rounds: int = 6, refine_passes: int = 2) -> RateResult:
+                   rounds: int = 6, refine_passes: int = 2,
+                   no_front_steps: bool = False) -> RateResult:
     """Carving rates minimising eq. 5 over the rates (eq. 9), every subregion at once.
 
     The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2``: ``Disp`` the
@@ -197,6 +198,10 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     all subregions together), updates ``D`` from the result, and stops when the rates settle
     or the true objective stops falling (for the depth alone this is Dinkelbach's method for
     a ratio); a vectorised golden-section search then refines every rate at once.
+
+    With ``no_front_steps`` an occluder that has a black module on its light side is raised
+    no more than its top ramp absorbs (:func:`front_step_caps`): no lit step stands above the
+    surface next to that black module to bounce light onto it (the pipeline's first fallback).
     """
     s = field.samples_per_module
     n = field.total_modules
@@ -212,6 +217,8 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
     # edge raised by t*L*m*tan and the ray at tan_low, that is t < tan_low / tan (less 0.05).
     cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
     t_cap = np.full(count, cap)
+    if no_front_steps:
+        t_cap = np.minimum(t_cap, front_step_caps(plan, ids, occluder, count, s))
     U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
     occ_ids = ids[occluder]                       # subregion id of each occluder
 
@@ -335,6 +342,38 @@ def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: fl
                       raised_quiet_zone_modules=int(np.count_nonzero(border & (rates > 0))))
 
 
+def front_step_caps(plan: CarvePlan, ids: np.ndarray, occluder: np.ndarray, count: int,
+                    samples_per_module: int) -> np.ndarray:
+    """(count,) upper bounds of the subregions' rates that leave no step at the front edge of
+    an occluder with a black module on its light side.
+
+    The occluder's back edge is raised by about ``t L m tan`` (``L`` the black run behind it)
+    and its top ramps down toward the light with slope ``MAX_RAMP_SLOPE tan`` over the module
+    less its level half sample; a larger raise ends in a step at the front edge, a wall facing
+    the light that bounces light onto the black module in front (paper §5.4, inner
+    reflections). So ``t <= MAX_RAMP_SLOPE (1 - 1 / (2 s)) / L`` there, 1 elsewhere.
+
+    Parameters
+    ----------
+    plan : CarvePlan (``dark``, ``light_axis``)
+    ids, occluder : from :func:`subregion_ids`
+    count : number of subregions
+    samples_per_module : s
+    """
+    k = plan.light_axis
+    dark = canonical(plan.dark, k)
+    sid = canonical(ids, k)
+    run_len = subregions(dark).occluder_run_length
+    # In canonical orientation the light comes from row 0: the light side is row - 1.
+    black_in_front = np.zeros_like(dark)
+    black_in_front[1:] = dark[:-1]
+    hit = canonical(occluder, k) & black_in_front & (run_len > 0)
+    ramp = carving_stage.MAX_RAMP_SLOPE * (1.0 - 0.5 / samples_per_module)
+    caps = np.ones(count)
+    np.minimum.at(caps, sid[hit], np.minimum(1.0, ramp / run_len[hit]))
+    return caps
+
+
 @dataclass(frozen=True)
 class _Trial:
     """One trial carving of the rate optimization, per subregion (and for the region)."""
@@ -403,8 +442,7 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
     (rising away from it), the lit grey value is ``G = ((Ia rho pi Oa + Id rho n.l) / I_ref)**gamma``
     with ``n.l = (g cos(theta) + sin(theta)) / sqrt(1 + g**2)``; the smallest extra slope that
     lifts ``G`` to the threshold is found by bisection, for all dark white modules at once. The
-    tilt is capped at 0.6 tan(theta) so the raised back edge never shadows the next module's
-    centre.
+    module turns about its front edge (see :func:`_tilt_caps` for the cap).
     """
     s = field.samples_per_module
     n = field.total_modules
@@ -427,14 +465,14 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
         / (cfg.directional_lux * cfg.albedo)
     present = np.clip(present, -1.0, 1.0)
     # Slope equivalent of the present n.l, then bisection on the added slope.
-    cap = 0.6 * tan_e
+    cap = _tilt_caps(field, plan, tan_e)
 
     def nl(g):
         return (g * np.cos(theta) + np.sin(theta)) / np.sqrt(1.0 + g * g)
 
     g0 = _slope_for(present, theta)
     lo = np.zeros((n, n))
-    hi = np.full((n, n), cap)
+    hi = cap.copy()
     for _ in range(30):
         mid = 0.5 * (lo + hi)
         ok = nl(g0 + mid) >= required_nl
@@ -445,6 +483,30 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
     # every (N, N) array of a plan they are stored in the code's own orientation.
     tilts = tilts + add
     return tilts, int(target.sum())
+
+
+def _tilt_caps(field: Heightfield, plan: CarvePlan, tan_e: float) -> np.ndarray:
+    """(N, N) largest compensation tilt of each module (frame orientation).
+
+    A module turned about its front edge raises its back edge by ``g m``, which shadows
+    ``g m / (tan(theta) + g_b)`` of the module behind it, ``g_b`` that module's slope along the
+    light (rising away from it; a surface falling away lengthens the shadow). Before a white
+    module the shadow must stay short of its centre third's first sample (a quarter module):
+    ``g <= 0.25 (tan(theta) + g_b)``; before a black module only ``0.6 tan(theta)`` (as before).
+    """
+    k = plan.light_axis
+    s = field.samples_per_module
+    n = field.total_modules
+    dark = canonical(plan.dark, k)
+    rise = np.gradient(canonical(field.heights_mm, k), field.sample_spacing_mm, axis=0)
+    slope = rise.reshape(n, s, n, s).mean(axis=(1, 3))
+    # Canonical orientation: the light comes from row 0, so the module behind is row + 1.
+    black_behind = np.zeros_like(dark)
+    black_behind[:-1] = dark[1:]
+    slope_behind = np.zeros_like(slope)
+    slope_behind[:-1] = slope[1:]
+    white_cap = np.clip(0.25 * (tan_e + slope_behind), 0.0, 0.6 * tan_e)
+    return uncanonical(np.where(black_behind, 0.6 * tan_e, white_cap), k)
 
 
 def module_centres(image: np.ndarray, n: int, s: int) -> np.ndarray:

@@ -249,22 +249,38 @@ def embed(mesh, text: str, at, options: Options | None = None,
         if reason is None:
             plan, carving, images = final_plan, carving_opt, images_opt
         else:
-            # Graded fallback, shallowest first: the optimized rates scaled down step by step
-            # (less outward carving, whose tall occluders can spoil a finder pattern on steep,
-            # curved spots, or shadow the next module when the light is lower), then the module
-            # flips alone (all post-processed), then the initial carving.
-            for factor in FALLBACK_RATE_SCALES:
-                trial = replace(flipped_plan, rates=factor * rates.rates)
+            # Graded fallback, shallowest first: the rates optimized again without lit steps
+            # in front of black modules (their bounce greys those modules), then the optimized
+            # rates scaled down step by step (less outward carving, whose tall occluders can
+            # spoil a finder pattern on steep, curved spots, or shadow the next module when the
+            # light is lower), then the module flips alone (all post-processed), then the
+            # initial carving.
+            with timer.stage("carve"):
+                stepless = optimize.optimize_rates(
+                    field, patch, flipped_plan, tan_e, shader, options.alpha, options.beta,
+                    tan_low=tan_low, inward_limit=limit, no_front_steps=True)
+            candidates = [(stepless, None)] + [(rates, f) for f in FALLBACK_RATE_SCALES]
+            for source, factor in candidates:
+                scale = 1.0 if factor is None else factor
+                trial = replace(flipped_plan, rates=scale * source.rates)
                 trial, carving_try, images_try = post_process(
                     trial, *evaluate(trial, "fallback"), "fallback")
                 readable_try = readable_check(trial, images_try)
                 if problem(trial, carving_try, readable_try) is None:
-                    what = f"carving rates scaled by {factor:g}" if factor else \
-                        "the module flips alone (no carving rates)"
+                    if factor is None:
+                        what = "rates optimized without lit steps in front of black modules"
+                        fallback = "optimized (no lit steps)"
+                        history = stepless.history
+                        raised_quiet = stepless.raised_quiet_zone_modules
+                    elif factor:
+                        what = f"carving rates scaled by {factor:g}"
+                        fallback = f"optimized (rates x{factor:g})"
+                    else:
+                        what = "the module flips alone (no carving rates)"
+                        fallback = "optimized (flips only)"
+                        raised_quiet = 0
                     notes.append(f"the optimized carving failed its check ({reason}); "
                                  f"used {what}")
-                    fallback = f"optimized (rates x{factor:g})" if factor else \
-                        "optimized (flips only)"
                     plan, carving, images, readable = trial, carving_try, images_try, \
                         readable_try
                     break

@@ -32,6 +32,12 @@ a few tenths of a mm up to ~2 mm) between modules. Accordingly:
   sample in the other directions). Beyond the grid the surface continues flat at the edge
   height.
 
+* **Inner reflections**: eq. 3 has no inter-reflection term, but a module wall facing the
+  light bounces light onto the lower floor in front of it (a black module on the light's side
+  of a raised occluder reads grey in the physically based check). :meth:`Shader.wall_bounce`
+  adds one diffuse bounce off the lit part of each wall, with a 2-D view factor, to the
+  directional term (``ShadeConfig.wall_bounce``).
+
 Exposure (eq. 4)
 ----------------
 The paper applies ``G = I ** gamma`` to a luminance "normalised to [0, 1]" without saying how.
@@ -582,6 +588,82 @@ class Shader:
         h = self._check(heights_mm)
         return self._xcont(h), self._xcont(h.T).T
 
+    def wall_bounce(self, heights_mm, light_frame) -> np.ndarray:
+        """One diffuse bounce off the lit module walls, per unit ``I_d`` and wall albedo.
+
+        A module wall faces the light where the module on its far side stands higher than the
+        one on the light's side. The part of it above the shadow line there (the cast shadow of
+        everything toward the light) is lit with irradiance ``I_d (n_w . l)``; as a Lambertian
+        strip it lights the lower samples in front of it, out to ``ShadeConfig.bounce_reach_modules``,
+        with the 2-D view factor of a floor strip at distance ``x`` to a wall strip spanning
+        heights ``a..b`` above it, ``F = (x / sqrt(x^2 + a^2) - x / sqrt(x^2 + b^2)) / 2``
+        (a sample behind a higher one sees no wall). This is the inner reflection of paper §5.4
+        (Fig. 14a) that brightens a black module lying in front of a raised occluder: eq. 2
+        alone misses it, the physically based render does not.
+
+        Parameters
+        ----------
+        heights_mm : (H, W) array_like of float
+        light_frame : (3,) array_like of float
+            Toward the light, frame coordinates, ``z > 0``.
+
+        Returns
+        -------
+        (H, W) float64 ``sum_walls (n_w . l) F`` (0 on a surface without walls facing the light).
+        """
+        h = self._check(heights_mm)
+        l = self._light(light_frame)
+        s = self.samples_per_module
+        dx = self.spacing_mm
+        reach = int(round(self.config.bounce_reach_modules * s))
+        out = np.zeros_like(h)
+        if reach < 1:
+            return out
+        across_cols, across_rows = self.border_continuity(h)
+        for axis, comp in ((0, float(l[0])), (1, float(l[1]))):
+            if abs(comp) < 1e-9:
+                continue
+            # Work on rows with the light arriving from the high-index side.
+            g = h if axis == 0 else h.T
+            smooth = np.repeat(across_cols if axis == 0 else across_rows.T, s, axis=0)
+            if comp < 0:
+                g, smooth = g[:, ::-1], smooth[:, ::-1]
+            slope = float(l[2]) / abs(comp)
+            width = g.shape[1]
+            # Shadow line height at border b: max over samples j >= b of h_j - (j + 0.5 - b) dx slope.
+            reduced = g - (np.arange(width) + 0.5) * dx * slope
+            ahead = np.maximum.accumulate(reduced[:, ::-1], axis=1)[:, ::-1]
+            borders = np.arange(s, width, s)
+            top = g[:, borders - 1]
+            bottom = np.maximum(g[:, borders], ahead[:, borders] + borders * dx * slope)
+            lit = (top > bottom + self.wall_threshold_mm) & ~smooth[:, borders // s - 1]
+            acc = np.zeros_like(g)
+            blocked = np.zeros_like(lit)
+            for k in range(reach):
+                cols = borders + k
+                inside = cols < width
+                cols = np.minimum(cols, width - 1)
+                floor = g[:, cols]
+                blocked |= floor >= top
+                x = (k + 0.5) * dx
+                a = np.maximum(bottom - floor, 0.0)
+                b = np.maximum(top - floor, 0.0)
+                view = 0.5 * (x / np.sqrt(x * x + a * a) - x / np.sqrt(x * x + b * b))
+                # Columns are distinct for one k (clipped ones carry zero).
+                acc[:, cols] += np.where(lit & ~blocked & inside[None, :], view, 0.0) * abs(comp)
+            if comp < 0:
+                acc = acc[:, ::-1]
+            out += acc if axis == 0 else acc.T
+        return out
+
+    def lit_term(self, heights_mm, light_frame, normals=None) -> np.ndarray:
+        """``O_d`` (eq. 2) plus, if ``ShadeConfig.wall_bounce``, the walls' bounce times the
+        albedo: what multiplies ``I_d rho`` in the illumination."""
+        od = self.directional(heights_mm, light_frame, normals)
+        if not self.config.wall_bounce:
+            return od
+        return od + self.config.albedo * self.wall_bounce(heights_mm, light_frame)
+
     def _xcont(self, h: np.ndarray) -> np.ndarray:
         """(H/s, W/s - 1) bool: continuity of the borders between column-modules of ``h``."""
         s = self.samples_per_module
@@ -906,7 +988,8 @@ class Shader:
         return illum
 
     def illumination(self, heights_mm, light_frame=None) -> np.ndarray:
-        """Illumination ``I = I_a rho pi O_a + I_d rho O_d`` (eq. 3), lux.
+        """Illumination ``I = I_a rho pi O_a + I_d rho O_d`` (eq. 3), lux; ``O_d`` here is
+        :meth:`lit_term` (eq. 2 plus the walls' bounce unless ``ShadeConfig.wall_bounce`` is off).
 
         Parameters
         ----------
@@ -922,7 +1005,7 @@ class Shader:
         h = self._check(heights_mm)
         n = self.normals(h)
         ao = self.ambient_occlusion(h, n)
-        od = None if light_frame is None else self.directional(h, light_frame, n)
+        od = None if light_frame is None else self.lit_term(h, light_frame, n)
         return self._combine(ao, od)
 
     def tone_map(self, illum, light_frame=None) -> np.ndarray:
@@ -985,7 +1068,8 @@ class Shader:
         ao = self.ambient_occlusion(carved, n)
         od = self.directional(carved, light_frame, n)
         Qa = self.tone_map(self._combine(ao, None), None)
-        Qad = self.tone_map(self._combine(ao, od), light_frame)
+        Qad = self.tone_map(self._combine(ao, self.lit_term(carved, light_frame, n)),
+                            light_frame)
         return Images(U=U.copy(), Qa=Qa, Qad=Qad, ambient_occlusion=ao, directional=od)
 
 

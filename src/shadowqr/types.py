@@ -177,6 +177,11 @@ class ShadeConfig:
     """Azimuths sampled for ambient occlusion."""
     ao_radius_modules: float = 3.0
     """How far ambient-occlusion horizons are searched, in modules."""
+    wall_bounce: bool = True
+    """Add one diffuse bounce off lit module walls to the directional term (the inner
+    reflections of §5.4 that brighten a black module in front of a raised occluder)."""
+    bounce_reach_modules: float = 1.5
+    """How far in front of a lit wall its bounce is gathered, in modules."""
 
 
 @dataclass(frozen=True)
