@@ -543,11 +543,14 @@ def test_wall_bounce_lights_the_floor_in_front_of_a_lit_wall_only():
     assert np.all(front > 0) and np.all(np.diff(front) < 0)
     assert np.all(row[:3 * S] == 0.0)  # the ridge top and the floor behind it (away from light)
     assert np.all(row[4 * S + 3:] < front[-1])
-    # The view factor of the first sample: wall from the floor (0) to the ridge (1 mm),
-    # times n_w.l = cos(20°).
-    x = 0.5 * DX
-    expected = 0.5 * (1.0 - x / math.hypot(x, 1.0)) * math.cos(math.radians(20.0))
-    assert front[0] == pytest.approx(expected, rel=1e-12)
+    # The view factor of the first sample: one module's width of wall from the floor (0) to
+    # the ridge (1 mm), times n_w.l = cos(20°); the factor tends to the 2-D strip's.
+    x, c = 0.5 * DX, 0.5 * S * DX
+    r = math.hypot(x, 1.0)
+    expected = (math.atan(c / x) - x / r * math.atan(c / r)) / math.pi
+    assert front[0] == pytest.approx(expected * math.cos(math.radians(20.0)), rel=1e-12)
+    from shadowqr.shade import _wall_view
+    assert _wall_view(0.2, 1.0, 1e9) == pytest.approx(0.5 * (1 - 0.2 / math.hypot(0.2, 1.0)))
     # Mirror symmetry: the mirrored ridge under the light from -u, and the transposed one
     # under the light from +v, give the same bounce mirrored / transposed.
     mirrored = sh.wall_bounce(h[:, ::-1], light(20.0, 180.0))[12]

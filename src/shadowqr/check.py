@@ -4,18 +4,22 @@ The three constraints of §5.1 are evaluated on a simulated image over the sampl
 zone included): symbol contrast ``phi = a - b`` of the means ``a``, ``b`` of the 10 % lightest
 and darkest samples (ISO/IEC 18004:2015 7.5-style symbol contrast, paper's constraint 1),
 binarisation at ``psi = (a + b) / 2`` of each module's centre (constraint 2), and Reed-Solomon
-decoding of the binarised modules (constraint 3). On top, a real decoder must read the image
-itself: zxing-cpp, or OpenCV where zxing-cpp fails (the verification's pair of decoders).
+decoding of the binarised modules (constraint 3). On top, a real decoder must read a phone
+photo of the image (:func:`photograph`, the verification's camera): zxing-cpp, or OpenCV where
+zxing-cpp fails (the verification's pair of decoders).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from . import decode, qr
+from .camera import PhoneCamera
 from .types import ModuleGrid, Readability
 
 #: Minimal symbol contrast for robust decoding (§5.1, constraint 1).
 MIN_SYMBOL_CONTRAST = 0.2
+#: Resolution of the phone photo the decoders read (the verification renders 8 px a module).
+PHOTO_PX_PER_MODULE = 8.0
 
 
 def contrast_and_threshold(image: np.ndarray) -> tuple[float, float]:
@@ -38,8 +42,25 @@ def module_values(image: np.ndarray, samples_per_module: int) -> np.ndarray:
     return blocks[:, lo:hi, :, lo:hi].mean(axis=(1, 3))
 
 
+def photograph(image: np.ndarray, samples_per_module: int, gamma: float = 1.0 / 2.2,
+               px_per_module: float = PHOTO_PX_PER_MODULE, seed: int = 0) -> np.ndarray:
+    """(h, w) float64 in [0, 1]: the simulated grey image as a phone photographs it.
+
+    The grey values are turned back into linear radiance (inverting eq. 4's ``gamma``),
+    resampled bilinearly to ``px_per_module`` pixels a module and captured by the
+    verification's default :class:`~shadowqr.camera.PhoneCamera` (defocus blur, auto-exposure,
+    sensor noise from ``seed``, tone curve, 8 bits), so the decoders see soft module edges and
+    noise instead of the simulator's flat sample blocks.
+    """
+    from scipy.ndimage import zoom
+
+    linear = np.clip(np.asarray(image, dtype=np.float64), 0.0, 1.0) ** (1.0 / gamma)
+    resampled = zoom(linear, px_per_module / samples_per_module, order=1)
+    return PhoneCamera().capture(resampled, seed).astype(np.float64) / 255.0
+
+
 def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
-                intended_dark: np.ndarray | None = None, upscale: int = 4) -> Readability:
+                intended_dark: np.ndarray | None = None) -> Readability:
     """All readability checks of one simulated image.
 
     Parameters
@@ -51,8 +72,9 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     intended_dark : (n, n) bool, optional
         The colours the carving aimed at (after module flips); defaults to ``grid.dark``.
         Module errors are counted against it, Reed-Solomon runs against ``grid``.
-    upscale : int
-        Nearest-neighbour upscaling before the decoders read the image.
+
+    The decoders read :func:`photograph` of the image: zxing-cpp, then OpenCV where zxing-cpp
+    does not return the payload (the physically based verification's pair; a phone needs one).
     """
     phi, psi = contrast_and_threshold(image)
     q = grid.quiet_zone
@@ -61,9 +83,7 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     target = grid.dark if intended_dark is None else intended_dark
     module_errors = int(np.count_nonzero(sampled_dark != target))
     rs_ok, block_errors = qr.rs_check(grid, sampled_dark)
-    pixels = np.kron(np.clip(image, 0, 1), np.ones((upscale, upscale)))
-    # The decoders of the physically based verification (any one must read it, as a phone
-    # needs one): zxing-cpp, then OpenCV where zxing-cpp does not return the payload.
+    pixels = photograph(image, samples_per_module)
     text = decode.decode_zxing(pixels)
     if text != grid.payload:
         text = decode.decode_opencv(pixels) or text
@@ -82,5 +102,5 @@ def failure_reason(check: Readability) -> str | None:
         return (f"{check.module_errors} modules read wrong and Reed-Solomon cannot correct "
                 f"them (codeword errors per block: {check.block_errors.tolist()})")
     if not check.decoded:
-        return "neither zxing-cpp nor OpenCV can read the simulated image"
+        return "neither zxing-cpp nor OpenCV can read a photo of the simulated image"
     return None

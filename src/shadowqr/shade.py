@@ -595,9 +595,9 @@ class Shader:
         one on the light's side. The part of it above the shadow line there (the cast shadow of
         everything toward the light) is lit with irradiance ``I_d (n_w . l)``; as a Lambertian
         strip it lights the lower samples in front of it, out to ``ShadeConfig.bounce_reach_modules``,
-        with the 2-D view factor of a floor strip at distance ``x`` to a wall strip spanning
-        heights ``a..b`` above it, ``F = (x / sqrt(x^2 + a^2) - x / sqrt(x^2 + b^2)) / 2``
-        (a sample behind a higher one sees no wall). This is the inner reflection of paper §5.4
+        with the view factor of a floor point at distance ``x`` to one module's width of wall
+        spanning heights ``a..b`` above it (:func:`_wall_view`; a sample behind a higher one
+        sees no wall). This is the inner reflection of paper §5.4
         (Fig. 14a) that brightens a black module lying in front of a raised occluder: eq. 2
         alone misses it, the physically based render does not.
 
@@ -616,6 +616,7 @@ class Shader:
         s = self.samples_per_module
         dx = self.spacing_mm
         reach = int(round(self.config.bounce_reach_modules * s))
+        half_width = 0.5 * s * dx          # one module's wall, seen from its middle
         out = np.zeros_like(h)
         if reach < 1:
             return out
@@ -648,7 +649,7 @@ class Shader:
                 x = (k + 0.5) * dx
                 a = np.maximum(bottom - floor, 0.0)
                 b = np.maximum(top - floor, 0.0)
-                view = 0.5 * (x / np.sqrt(x * x + a * a) - x / np.sqrt(x * x + b * b))
+                view = _wall_view(x, b, half_width) - _wall_view(x, a, half_width)
                 # Columns are distinct for one k (clipped ones carry zero).
                 acc[:, cols] += np.where(lit & ~blocked & inside[None, :], view, 0.0) * abs(comp)
             if comp < 0:
@@ -1071,6 +1072,15 @@ class Shader:
         Qad = self.tone_map(self._combine(ao, self.lit_term(carved, light_frame, n)),
                             light_frame)
         return Images(U=U.copy(), Qa=Qa, Qad=Qad, ambient_occlusion=ao, directional=od)
+
+
+def _wall_view(x: float, h, half_width: float):
+    """View factor from a floor point to a vertical rectangle in front of it: distance ``x``,
+    height ``0..h`` above the point, ``half_width`` to each side (the classic differential-
+    area-to-rectangle factor, twice the one-sided one); ``(1 - x / sqrt(x^2 + h^2)) / 2`` for
+    an infinitely wide wall."""
+    r = np.sqrt(x * x + h * h)
+    return (np.arctan(half_width / x) - x / r * np.arctan(half_width / r)) / np.pi
 
 
 def simulate(original_heights, carved_heights, spacing_mm: float, samples_per_module: int,
