@@ -14,7 +14,7 @@
   on a grid of rates, then refined by a vectorised golden-section search. The occlusion of every
   black module is kept by construction (``carve``), so readability is not part of this step.
 * ``compensate_brightness`` (§5.4, eq. 10): white modules that curvature darkens below the
-  binarisation threshold are turned toward the light about their centre line.
+  binarisation threshold are turned toward the light about their front edge.
 """
 from __future__ import annotations
 
