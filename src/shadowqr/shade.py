@@ -35,8 +35,9 @@ a few tenths of a mm up to ~2 mm) between modules. Accordingly:
 * **Inner reflections**: eq. 3 has no inter-reflection term, but a module wall facing the
   light bounces light onto the lower floor in front of it (a black module on the light's side
   of a raised occluder reads grey in the physically based check). :meth:`Shader.wall_bounce`
-  adds one diffuse bounce off the lit part of each wall, with a 2-D view factor, to the
-  directional term (``ShadeConfig.wall_bounce``).
+  adds one diffuse bounce off the lit part of each wall, with the view factor of a wall one
+  module wide, to the directional term (``ShadeConfig.wall_bounce``); ``Images.directional``
+  stays eq. 2 alone.
 
 Exposure (eq. 4)
 ----------------
@@ -641,17 +642,19 @@ class Shader:
             acc = np.zeros_like(g)
             blocked = np.zeros_like(lit)
             for k in range(reach):
-                cols = borders + k
-                inside = cols < width
-                cols = np.minimum(cols, width - 1)
+                # Walls whose k-th sample in front still lies on the grid (distinct columns).
+                inside = borders + k < width
+                if not inside.any():
+                    break
+                cols = borders[inside] + k
                 floor = g[:, cols]
-                blocked |= floor >= top
+                blocked[:, inside] |= floor >= top[:, inside]
                 x = (k + 0.5) * dx
-                a = np.maximum(bottom - floor, 0.0)
-                b = np.maximum(top - floor, 0.0)
+                a = np.maximum(bottom[:, inside] - floor, 0.0)
+                b = np.maximum(top[:, inside] - floor, 0.0)
                 view = _wall_view(x, b, half_width) - _wall_view(x, a, half_width)
-                # Columns are distinct for one k (clipped ones carry zero).
-                acc[:, cols] += np.where(lit & ~blocked & inside[None, :], view, 0.0) * abs(comp)
+                seen = lit[:, inside] & ~blocked[:, inside]
+                acc[:, cols] += np.where(seen, view, 0.0) * abs(comp)
             if comp < 0:
                 acc = acc[:, ::-1]
             out += acc if axis == 0 else acc.T
