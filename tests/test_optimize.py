@@ -167,12 +167,15 @@ def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
 
 @pytest.mark.parametrize("failures,method,note", [
     (1, "optimized (no lit steps)", "without lit steps"),
-    (2, "optimized (rates x0.75)", "scaled by 0.75")])
+    (2, "optimized (rates x0.75)", "scaled by 0.75"),
+    (8, "optimized (no flips)", "without module flips")])
 def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failures, method,
                                                               note):
     """When the optimized carving would not decode, the shallowest plan that does is used:
     the rates optimized again without lit steps in front of black modules, then the rates
-    scaled down step by step, then the flips alone, and only then the initial carving."""
+    scaled down step by step, then the flips alone, then rates for the unflipped code (seven
+    flipped plans failed: the flips' share of the error correction is given back), and only
+    then the initial carving."""
     from shadowqr import check
 
     real = check.failure_reason
@@ -193,6 +196,12 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
         < stages["initial"]["mean_depth_mm"]
     assert metrics["mean_depth_mm"] == stages["fallback"]["mean_depth_mm"]
     assert metrics["decoded"]
+    flips = result.report["optimization"]["flipped"]
+    if "no flips" in method:
+        assert metrics["flipped_modules"] == 0 and flips == []
+        assert result.report["optimization"]["budget_used_per_block"] == [0]
+    else:
+        assert metrics["flipped_modules"] == len(flips) > 0
 
 
 def test_front_step_caps_only_bound_occluders_with_a_black_module_in_front():

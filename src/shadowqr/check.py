@@ -20,6 +20,8 @@ from .types import ModuleGrid, Readability
 MIN_SYMBOL_CONTRAST = 0.2
 #: Resolution of the phone photo the decoders read (the verification renders 8 px a module).
 PHOTO_PX_PER_MODULE = 8.0
+#: Side (modules) of the neighbourhood a finder-pattern module is binarised against.
+FINDER_WINDOW_MODULES = 5
 
 
 def contrast_and_threshold(image: np.ndarray) -> tuple[float, float]:
@@ -59,6 +61,26 @@ def photograph(image: np.ndarray, samples_per_module: int, gamma: float = 1.0 / 
     return PhoneCamera().capture(resampled, seed).astype(np.float64) / 255.0
 
 
+def finder_pattern_errors(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
+                          window: int = FINDER_WINDOW_MODULES) -> int:
+    """Finder-pattern modules on the wrong side of their local threshold.
+
+    A decoder finds the symbol by the finder patterns' 1:1:3:1:1 runs before any error
+    correction, and binarises the photo against a local mean (zxing-cpp's hybrid binarizer
+    averages 5 x 5 blocks; a block is about a module at 8 px a module). So each finder module
+    is compared with the mean of the ``window`` x ``window`` modules around it (quiet zone
+    included) rather than with the global threshold: a corner that curvature dims evenly still
+    reads, a ring module darker than its surroundings does not.
+    """
+    from scipy.ndimage import uniform_filter
+
+    q = grid.quiet_zone
+    values = module_values(image, samples_per_module)
+    local = uniform_filter(values, size=window, mode="nearest")
+    dark = (values < local)[q:-q, q:-q]
+    return int(np.count_nonzero((dark != grid.dark) & qr.finder_mask(grid.version)))
+
+
 def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
                 intended_dark: np.ndarray | None = None) -> Readability:
     """All readability checks of one simulated image.
@@ -75,6 +97,8 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
 
     The decoders read :func:`photograph` of the image: zxing-cpp, then OpenCV where zxing-cpp
     does not return the payload (the physically based verification's pair; a phone needs one).
+    Every finder-pattern module must also sit on the right side of its local threshold
+    (:func:`finder_pattern_errors`): no error correction covers them.
     """
     phi, psi = contrast_and_threshold(image)
     q = grid.quiet_zone
@@ -82,13 +106,15 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     sampled_dark = values < psi
     target = grid.dark if intended_dark is None else intended_dark
     module_errors = int(np.count_nonzero(sampled_dark != target))
+    finder_errors = finder_pattern_errors(image, grid, samples_per_module)
     rs_ok, block_errors = qr.rs_check(grid, sampled_dark)
     pixels = photograph(image, samples_per_module)
     text = decode.decode_zxing(pixels)
     if text != grid.payload:
         text = decode.decode_opencv(pixels) or text
     return Readability(symbol_contrast=phi, threshold=psi, sampled_dark=sampled_dark,
-                       module_errors=module_errors, block_errors=np.asarray(block_errors),
+                       module_errors=module_errors, finder_errors=finder_errors,
+                       block_errors=np.asarray(block_errors),
                        rs_decoded=bool(rs_ok), decoded_text=text,
                        decoded=(text == grid.payload))
 
@@ -98,9 +124,29 @@ def failure_reason(check: Readability) -> str | None:
     if check.symbol_contrast < MIN_SYMBOL_CONTRAST:
         return (f"symbol contrast {check.symbol_contrast:.2f} is below "
                 f"{MIN_SYMBOL_CONTRAST}")
+    if check.finder_errors:
+        return (f"{check.finder_errors} finder-pattern module(s) darker or lighter than their "
+                "surroundings (a decoder locates the code by them; no error correction covers "
+                "them)")
     if not check.rs_decoded:
         return (f"{check.module_errors} modules read wrong and Reed-Solomon cannot correct "
                 f"them (codeword errors per block: {check.block_errors.tolist()})")
     if not check.decoded:
         return "neither zxing-cpp nor OpenCV can read a photo of the simulated image"
     return None
+
+
+def reserve_problem(check: Readability, capacity: np.ndarray, reserve: float) -> str | None:
+    """A one-line reason when a Reed-Solomon block has used more than ``1 - reserve`` of its
+    correction ``capacity`` (codeword errors per block), None otherwise.
+
+    The simulator is a little brighter than a photograph and a camera adds errors of its own
+    (blur, noise, perspective): a code that reads only with every correctable error used up
+    does not read on a phone.
+    """
+    capacity = np.asarray(capacity)
+    allowed = np.floor((1.0 - reserve) * capacity + 1e-9)
+    if np.all(check.block_errors <= allowed):
+        return None
+    return (f"codeword errors per block {check.block_errors.tolist()} leave less than "
+            f"{reserve:.0%} of the correction capacity {capacity.tolist()} unused")

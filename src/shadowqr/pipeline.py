@@ -32,6 +32,9 @@ WINDOW_REACH_DEG = 15.0
 #: An optimized carving is kept only if the simulated code also reads with the light this much
 #: lower and higher (the physically based verification's ±2.5°) ...
 ROBUST_OFFSETS_DEG = (-2.5, 2.5)
+#: ... with this share of every Reed-Solomon block's correction capacity still unused there
+#: (the simulator is a little brighter than a photo; a camera adds its own errors) ...
+ROBUST_ECC_RESERVE = 0.25
 #: ... otherwise these scales of its carving rates are tried in turn (0 = the module flips alone).
 FALLBACK_RATE_SCALES = (0.75, 0.5, 0.35, 0.25, 0.15, 0.0)
 
@@ -168,18 +171,23 @@ def embed(mesh, text: str, at, options: Options | None = None,
             return check.readability(lit.Qad, grid, options.samples_per_module,
                                      intended_dark=trial.dark[q:-q, q:-q])
 
-    def failure_at(trial: CarvePlan, carved, e: float) -> str | None:
-        """Why the simulated code of ``carved`` would not read with the light at ``e``°."""
+    def failure_at(trial: CarvePlan, carved, e: float, reserve: float = 0.0) -> str | None:
+        """Why the simulated code of ``carved`` would not read with the light at ``e``°
+        (or would use more than ``1 - reserve`` of a block's correction capacity)."""
         d = place.light_vector(frame.normal, azimuth, e)
         lit = shader.images(field.heights_mm, carved.sample_heights_mm,
                             np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
-        return check.failure_reason(readable_check(trial, lit))
+        readable_e = readable_check(trial, lit)
+        return check.failure_reason(readable_e) or \
+            check.reserve_problem(readable_e, grid.block_capacity, reserve)
 
     def robustness_problem(trial: CarvePlan, carved) -> str | None:
-        """Why the simulated code would not read with the light ROBUST_OFFSETS_DEG off."""
+        """Why the simulated code would not read (with ROBUST_ECC_RESERVE to spare) with the
+        light ROBUST_OFFSETS_DEG off."""
         for offset in ROBUST_OFFSETS_DEG:
             with timer.stage("robustness"):
-                why = failure_at(trial, carved, float(np.clip(elevation + offset, 0.5, 89.0)))
+                why = failure_at(trial, carved, float(np.clip(elevation + offset, 0.5, 89.0)),
+                                 ROBUST_ECC_RESERVE)
             if why is not None:
                 return f"{why} with the light {offset:+g}°"
         return None
@@ -253,32 +261,50 @@ def embed(mesh, text: str, at, options: Options | None = None,
             # in front of black modules (their bounce greys those modules), then the optimized
             # rates scaled down step by step (less outward carving, whose tall occluders can
             # spoil a finder pattern on steep, curved spots, or shadow the next module when the
-            # light is lower), then the module flips alone (all post-processed), then the
-            # initial carving.
-            with timer.stage("carve"):
-                stepless = optimize.optimize_rates(
-                    field, patch, flipped_plan, tan_e, shader, options.alpha, options.beta,
-                    tan_low=tan_low, inward_limit=limit, no_front_steps=True)
-            candidates = [(stepless, None)] + [(rates, f) for f in FALLBACK_RATE_SCALES]
-            for source, factor in candidates:
-                scale = 1.0 if factor is None else factor
-                trial = replace(flipped_plan, rates=scale * source.rates)
+            # light is lower), then the module flips alone, then rates optimized for the
+            # unflipped code (the flips' share of the error correction back for the light's
+            # errors; all post-processed), then the initial carving.
+            def candidates():
+                """(colours, rates, scale, method label, what the note says) in order."""
+                with timer.stage("carve"):
+                    stepless = optimize.optimize_rates(
+                        field, patch, flipped_plan, tan_e, shader, options.alpha, options.beta,
+                        tan_low=tan_low, inward_limit=limit, no_front_steps=True)
+                yield flipped_plan, stepless, 1.0, "no lit steps", \
+                    "rates optimized without lit steps in front of black modules"
+                for f in FALLBACK_RATE_SCALES:
+                    if f:
+                        yield flipped_plan, rates, f, f"rates x{f:g}", \
+                            f"carving rates scaled by {f:g}"
+                    else:
+                        yield flipped_plan, rates, 0.0, "flips only", \
+                            "the module flips alone (no carving rates)"
+                for no_steps in (False, True):
+                    with timer.stage("carve"):
+                        unflipped = optimize.optimize_rates(
+                            field, patch, plan, tan_e, shader, options.alpha, options.beta,
+                            tan_low=tan_low, inward_limit=limit, no_front_steps=no_steps)
+                    yield plan, unflipped, 1.0, \
+                        "no flips, no lit steps" if no_steps else "no flips", \
+                        "rates optimized for the code without module flips" + (
+                            " and without lit steps in front of black modules" if no_steps
+                            else "")
+
+            for base, source, scale, label, what in candidates():
+                trial = replace(base, rates=scale * source.rates)
                 trial, carving_try, images_try = post_process(
                     trial, *evaluate(trial, "fallback"), "fallback")
                 readable_try = readable_check(trial, images_try)
                 if problem(trial, carving_try, readable_try) is None:
-                    if factor is None:
-                        what = "rates optimized without lit steps in front of black modules"
-                        fallback = "optimized (no lit steps)"
-                        history = stepless.history
-                        raised_quiet = stepless.raised_quiet_zone_modules
-                    elif factor:
-                        what = f"carving rates scaled by {factor:g}"
-                        fallback = f"optimized (rates x{factor:g})"
-                    else:
-                        what = "the module flips alone (no carving rates)"
-                        fallback = "optimized (flips only)"
-                        raised_quiet = 0
+                    fallback = f"optimized ({label})"
+                    if base is plan:
+                        module_plan = optimize.ModulePlan(
+                            dark=plan.dark, flipped=[],
+                            budget_used=np.zeros_like(module_plan.budget_used),
+                            budget_allowed=module_plan.budget_allowed)
+                    if source is not rates:
+                        history = source.history
+                    raised_quiet = source.raised_quiet_zone_modules if scale else 0
                     notes.append(f"the optimized carving failed its check ({reason}); "
                                  f"used {what}")
                     plan, carving, images, readable = trial, carving_try, images_try, \

@@ -169,6 +169,19 @@ def function_mask(version: int) -> np.ndarray:
     return f
 
 
+def finder_mask(version: int) -> np.ndarray:
+    """(n, n) bool: the three 7 x 7 finder patterns (6.3.3), without their separators.
+
+    A decoder locates the symbol by their 1:1:3:1:1 runs; they carry no error correction.
+    """
+    n = symbol_size(version)
+    f = np.zeros((n, n), dtype=bool)
+    f[:7, :7] = True
+    f[:7, n - 7:] = True
+    f[n - 7:, :7] = True
+    return f
+
+
 def placement_order(function: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Module positions in codeword-placement order (7.7.3, Figures 13-15).
 

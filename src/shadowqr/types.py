@@ -253,6 +253,9 @@ class Readability:
     """(n, n) bool: module centres binarised at psi (symbol only)."""
     module_errors: int
     """Modules whose binarised colour differs from the intended one."""
+    finder_errors: int
+    """Finder-pattern modules on the wrong side of their local threshold (no error correction
+    protects those; see :func:`shadowqr.check.finder_pattern_errors`)."""
     block_errors: np.ndarray
     """(b,) int32: codewords in error per Reed-Solomon block."""
     rs_decoded: bool
