@@ -585,7 +585,8 @@ def main(argv=None) -> int:
     compensation = section_compensation(runner)
     wall = time.perf_counter() - t0
     computed = sum(1 for r in runner.rows if not r["shared_run"])
-    optimized = [r for r in runner.rows if r["ok"] and r.get("method") == "optimized"]
+    optimized = [r for r in runner.rows
+                 if r["ok"] and str(r.get("method", "")).startswith("optimized")]
     if optimized and not any(r["compensated_modules"] for r in optimized):
         flags.append(f"brightness compensation (§5.4) changed no module in any of the "
                      f"{len(optimized)} optimized runs: the 'post' stage equals 'carve'")

@@ -42,6 +42,11 @@ def test_a_dim_finder_ring_module_fails_even_when_error_correction_would_read_th
     assert readable.rs_decoded
     reason = check.failure_reason(readable)
     assert reason is not None and "finder-pattern" in reason
+    # A ring corner is off the scan lines through the finder's centre, where a decoder
+    # measures the 1:1:3:1:1 runs: not counted.
+    corner = _image(grid)
+    _module(corner, q + 1, q + 5, 0.5)
+    assert check.readability(corner, grid, S).finder_errors == 0
     # The same darkening on a data module is left to the error correction.
     data = _image(grid)
     rows, cols = np.nonzero(~grid.function & ~grid.dark)

@@ -196,7 +196,7 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
     assert stages["carve"]["mean_depth_mm"] < metrics["mean_depth_mm"] \
         < stages["initial"]["mean_depth_mm"]
     assert metrics["mean_depth_mm"] == stages["fallback"]["mean_depth_mm"]
-    assert metrics["decoded"]
+    assert metrics["decoded"] and metrics["finder_errors"] == 0
     flips = result.report["optimization"]["flipped"]
     if "no flips" in method:
         assert metrics["flipped_modules"] == 0 and flips == []

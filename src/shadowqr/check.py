@@ -66,11 +66,13 @@ def finder_pattern_errors(image: np.ndarray, grid: ModuleGrid, samples_per_modul
     """Finder-pattern modules on the wrong side of their local threshold.
 
     A decoder finds the symbol by the finder patterns' 1:1:3:1:1 runs before any error
-    correction, and binarises the photo against a local mean (zxing-cpp's hybrid binarizer
-    averages 5 x 5 blocks; a block is about a module at 8 px a module). So each finder module
-    is compared with the mean of the ``window`` x ``window`` modules around it (quiet zone
-    included) rather than with the global threshold: a corner that curvature dims evenly still
-    reads, a ring module darker than its surroundings does not.
+    correction, measured along the horizontal and vertical lines through the finder's centre,
+    and binarises the photo against a local mean (zxing-cpp's hybrid binarizer averages 5 x 5
+    blocks; a block is about a module at 8 px a module). So each module on those lines (the
+    finder's middle three rows and columns, :func:`shadowqr.qr.finder_mask`) is compared with
+    the mean of the ``window`` x ``window`` modules around it (quiet zone included) rather than
+    with the global threshold: a corner that curvature dims evenly still reads, a ring module
+    darker than its surroundings does not.
     """
     from scipy.ndimage import uniform_filter
 
@@ -78,7 +80,8 @@ def finder_pattern_errors(image: np.ndarray, grid: ModuleGrid, samples_per_modul
     values = module_values(image, samples_per_module)
     local = uniform_filter(values, size=window, mode="nearest")
     dark = (values < local)[q:-q, q:-q]
-    return int(np.count_nonzero((dark != grid.dark) & qr.finder_mask(grid.version)))
+    return int(np.count_nonzero((dark != grid.dark)
+                                & qr.finder_mask(grid.version, scan_lines_only=True)))
 
 
 def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,

@@ -711,6 +711,7 @@ def _report(source_name, digest, grid: ModuleGrid, options: Options, frame: Fram
             "symbol_contrast": round(readable.symbol_contrast, 5),
             "threshold": round(readable.threshold, 5),
             "module_errors": readable.module_errors,
+            "finder_errors": readable.finder_errors,
             "block_errors": readable.block_errors.tolist(),
             "rs_decoded": readable.rs_decoded,
             "flipped_modules": 0,

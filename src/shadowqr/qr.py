@@ -169,16 +169,24 @@ def function_mask(version: int) -> np.ndarray:
     return f
 
 
-def finder_mask(version: int) -> np.ndarray:
+def finder_mask(version: int, scan_lines_only: bool = False) -> np.ndarray:
     """(n, n) bool: the three 7 x 7 finder patterns (6.3.3), without their separators.
 
     A decoder locates the symbol by their 1:1:3:1:1 runs; they carry no error correction.
+    With ``scan_lines_only`` only the modules where decoders measure those runs: the finder's
+    middle three rows and columns, the horizontal and vertical scan lines through its 3 x 3
+    centre (not the 2 x 2 blocks at its corners).
     """
     n = symbol_size(version)
+    one = np.ones((7, 7), dtype=bool)
+    if scan_lines_only:
+        one[:] = False
+        one[2:5, :] = True
+        one[:, 2:5] = True
     f = np.zeros((n, n), dtype=bool)
-    f[:7, :7] = True
-    f[:7, n - 7:] = True
-    f[n - 7:, :7] = True
+    f[:7, :7] = one
+    f[:7, n - 7:] = one
+    f[n - 7:, :7] = one
     return f
 
 
