@@ -61,27 +61,25 @@ def photograph(image: np.ndarray, samples_per_module: int, gamma: float = 1.0 / 
     return PhoneCamera().capture(resampled, seed).astype(np.float64) / 255.0
 
 
-def finder_pattern_errors(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
+def finder_pattern_errors(values: np.ndarray, grid: ModuleGrid,
                           window: int = FINDER_WINDOW_MODULES) -> int:
-    """Finder-pattern modules on the wrong side of their local threshold.
+    """Finder-pattern modules on the wrong side of their local threshold, from the (N, N)
+    :func:`module_values` of the region (quiet zone included).
 
     A decoder finds the symbol by the finder patterns' 1:1:3:1:1 runs before any error
     correction, measured along the horizontal and vertical lines through the finder's centre,
     and binarises the photo against a local mean (zxing-cpp's hybrid binarizer averages 5 x 5
-    blocks; a block is about a module at 8 px a module). So each module on those lines (the
-    finder's middle three rows and columns, :func:`shadowqr.qr.finder_mask`) is compared with
-    the mean of the ``window`` x ``window`` modules around it (quiet zone included) rather than
-    with the global threshold: a corner that curvature dims evenly still reads, a ring module
-    darker than its surroundings does not.
+    blocks; a block is about a module at 8 px a module). So each module on those lines
+    (:func:`shadowqr.qr.finder_scan_lines`) is compared with the mean of the ``window`` x
+    ``window`` modules around it rather than with the global threshold: a corner that
+    curvature dims evenly still reads, a ring module darker than its surroundings does not.
     """
     from scipy.ndimage import uniform_filter
 
     q = grid.quiet_zone
-    values = module_values(image, samples_per_module)
     local = uniform_filter(values, size=window, mode="nearest")
     dark = (values < local)[q:-q, q:-q]
-    return int(np.count_nonzero((dark != grid.dark)
-                                & qr.finder_mask(grid.version, scan_lines_only=True)))
+    return int(np.count_nonzero((dark != grid.dark) & qr.finder_scan_lines(grid.version)))
 
 
 def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
@@ -105,11 +103,11 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     """
     phi, psi = contrast_and_threshold(image)
     q = grid.quiet_zone
-    values = module_values(image, samples_per_module)[q:-q, q:-q]
-    sampled_dark = values < psi
+    padded = module_values(image, samples_per_module)
+    sampled_dark = padded[q:-q, q:-q] < psi
     target = grid.dark if intended_dark is None else intended_dark
     module_errors = int(np.count_nonzero(sampled_dark != target))
-    finder_errors = finder_pattern_errors(image, grid, samples_per_module)
+    finder_errors = finder_pattern_errors(padded, grid)
     rs_ok, block_errors = qr.rs_check(grid, sampled_dark)
     pixels = photograph(image, samples_per_module)
     text = decode.decode_zxing(pixels)

@@ -169,20 +169,16 @@ def function_mask(version: int) -> np.ndarray:
     return f
 
 
-def finder_mask(version: int, scan_lines_only: bool = False) -> np.ndarray:
-    """(n, n) bool: the three 7 x 7 finder patterns (6.3.3), without their separators.
-
-    A decoder locates the symbol by their 1:1:3:1:1 runs; they carry no error correction.
-    With ``scan_lines_only`` only the modules where decoders measure those runs: the finder's
-    middle three rows and columns, the horizontal and vertical scan lines through its 3 x 3
-    centre (not the 2 x 2 blocks at its corners).
+def finder_scan_lines(version: int) -> np.ndarray:
+    """(n, n) bool: the modules of the three finder patterns (6.3.3) where decoders measure
+    their 1:1:3:1:1 runs: each finder's middle three rows and columns, the horizontal and
+    vertical scan lines through its 3 x 3 centre (not the 2 x 2 blocks at its corners).
+    Finder patterns carry no error correction.
     """
     n = symbol_size(version)
-    one = np.ones((7, 7), dtype=bool)
-    if scan_lines_only:
-        one[:] = False
-        one[2:5, :] = True
-        one[:, 2:5] = True
+    one = np.zeros((7, 7), dtype=bool)
+    one[2:5, :] = True
+    one[:, 2:5] = True
     f = np.zeros((n, n), dtype=bool)
     f[:7, :7] = one
     f[:7, n - 7:] = one

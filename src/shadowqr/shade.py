@@ -660,10 +660,12 @@ class Shader:
             out += acc if axis == 0 else acc.T
         return out
 
-    def lit_term(self, heights_mm, light_frame, normals=None) -> np.ndarray:
+    def lit_term(self, heights_mm, light_frame, normals=None, directional=None) -> np.ndarray:
         """``O_d`` (eq. 2) plus, if ``ShadeConfig.wall_bounce``, the walls' bounce times the
-        albedo: what multiplies ``I_d rho`` in the illumination."""
-        od = self.directional(heights_mm, light_frame, normals)
+        albedo: what multiplies ``I_d rho`` in the illumination. ``directional`` is ``O_d``
+        when the caller has it already."""
+        od = self.directional(heights_mm, light_frame, normals) if directional is None \
+            else directional
         if not self.config.wall_bounce:
             return od
         return od + self.config.albedo * self.wall_bounce(heights_mm, light_frame)
@@ -1072,8 +1074,8 @@ class Shader:
         ao = self.ambient_occlusion(carved, n)
         od = self.directional(carved, light_frame, n)
         Qa = self.tone_map(self._combine(ao, None), None)
-        Qad = self.tone_map(self._combine(ao, self.lit_term(carved, light_frame, n)),
-                            light_frame)
+        lit = self.lit_term(carved, light_frame, directional=od)
+        Qad = self.tone_map(self._combine(ao, lit), light_frame)
         return Images(U=U.copy(), Qa=Qa, Qad=Qad, ambient_occlusion=ao, directional=od)
 
 
