@@ -108,6 +108,23 @@ def test_mask_and_turn_are_chosen_for_the_carving():
             segno_grid.mask
 
 
+def test_other_turns_are_listed_after_the_choice():
+    """The layouts embed falls back to: the choice first, then one symbol for each other quarter
+    turn, cheapest first; none when the user fixes the turn or for the other methods."""
+    layouts = pipeline.choose_layouts(TEXT, Options(version=4))
+    assert layouts[0][0].mask == pipeline.choose_symbol(TEXT, Options(version=4))[0].mask
+    turns = [int(rotate // 90) for _, rotate in layouts]
+    assert sorted(turns) == [0, 1, 2, 3]
+
+    def cost(g, k):
+        return optimize.run_cost(optimize.optimize_modules(g, k, 0.5).dark, k)
+
+    costs = [cost(g, k) for (g, _), k in zip(layouts, turns)]
+    assert costs[1:] == sorted(costs[1:]) and costs[0] <= min(costs)
+    assert len(pipeline.choose_layouts(TEXT, Options(version=4, rotate_deg=90.0))) == 1
+    assert len(pipeline.choose_layouts(TEXT, Options(version=4, method="initial"))) == 1
+
+
 def test_beta_trades_disparity_for_depth():
     """The α/β weights of eq. 5 do what they say: all weight on the depth gives a shallower
     carving than all weight on the visual disparity, and vice versa."""
@@ -188,7 +205,8 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
 
     monkeypatch.setattr(check, "failure_reason", first_fail)
     box = trimesh.creation.box((120, 120, 20))
-    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
+    # The turn fixed: with an automatic one the other turns' full plans are tried first.
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, rotate_deg=90.0)
     metrics = result.report["metrics"]
     assert metrics["method"] == method
     assert any("forced failure" in w and note in w for w in result.report["warnings"])
@@ -203,6 +221,39 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
         assert result.report["optimization"]["budget_used_per_block"] == [0]
     else:
         assert metrics["flipped_modules"] == len(flips) > 0
+
+
+def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypatch):
+    """With the turn automatic, an optimized plan that fails its check is first replaced by the
+    full optimized plan of the next turn (its finder patterns sit on other ground), with a
+    warning naming both; the fallback ladder comes only after every turn failed."""
+    from shadowqr import check
+
+    real = check.failure_reason
+    calls = []
+
+    def fail(readable, count):
+        calls.append(1)
+        return "forced failure" if len(calls) <= count else real(readable)
+
+    box = trimesh.creation.box((120, 120, 20))
+    layouts = pipeline.choose_layouts(TEXT, Options(version=3))
+    monkeypatch.setattr(check, "failure_reason", lambda r: fail(r, 1))
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
+    metrics = result.report["metrics"]
+    assert metrics["method"] == "optimized" and metrics["decoded"]
+    second_grid, second_turn = layouts[1]
+    assert result.report["rotate_deg"] == second_turn
+    assert result.report["qr"]["mask"] == second_grid.mask
+    assert any("forced failure" in w and f"turned the code {second_turn:g}°" in w
+               for w in result.report["warnings"])
+    # Every turn's full plan failing: the first layout's ladder (its first rung) is used.
+    calls.clear()
+    monkeypatch.setattr(check, "failure_reason", lambda r: fail(r, len(layouts) + 1))
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
+    assert result.report["metrics"]["method"] == "optimized (no lit steps)"
+    assert result.report["rotate_deg"] == layouts[0][1]
+    assert not any("turned the code" in w for w in result.report["warnings"])
 
 
 def test_front_step_caps_only_bound_occluders_with_a_black_module_in_front():

@@ -138,6 +138,21 @@ def test_explicit_light_below_minimum_is_refused():
         embed(mesh, PAYLOAD, at, version=2, light_elevation_deg=10.0, **kw)
 
 
+def test_explicit_light_just_above_minimum_warns():
+    """A light less than the robustness check's 2.5° above what the spot needs is carved, but
+    the report says a slightly lower lamp shadows white modules and names the elevation that
+    leaves the margin."""
+    box = trimesh.creation.box((120, 120, 20))
+    warned = {}
+    for elevation in (2.0, 3.0):
+        report = embed(box, PAYLOAD, (0, 0, 10), version=2, light_elevation_deg=elevation,
+                       method="initial").report
+        assert report["light"]["min_elevation_deg"] == pytest.approx(0.0, abs=1e-6)
+        warned[elevation] = [w for w in report["warnings"] if "lamp 2.5° lower" in w]
+    assert len(warned[2.0]) == 1 and "--light-elevation 2.5 or more" in warned[2.0][0]
+    assert warned[3.0] == []
+
+
 def test_point_off_surface():
     mesh, at, kw = _sphere()
     with pytest.raises(PlacementError, match="from the surface"):

@@ -132,18 +132,52 @@ def choose_layout(grids: list, turns: list[int], ecc_budget: float | None,
     ``optimize_modules``, which is what will be carved. Ties keep the earlier candidate (list
     the preferred grid first: segno's ISO 18004 choice).
     """
+    return layout_order(grids, turns, ecc_budget, shortlist)[0]
+
+
+def layout_order(grids: list, turns: list[int], ecc_budget: float | None,
+                 shortlist: int = 8) -> list[tuple[int, int]]:
+    """``choose_layout``'s choice first, then the cheapest layout of every other turn, cheapest
+    first: the layouts to try when the first one's carving fails its check on the spot.
+
+    Turning the code moves its three finder patterns to other corners of the spot and its black
+    runs onto other ground; another mask moves neither. A turn outside the shortlist is costed
+    by its two cheapest candidates.
+    """
     candidates = [(i, k) for i, _ in enumerate(grids) for k in turns]
     raw = [run_cost(grids[i].padded_dark(), k) for i, k in candidates]
     order = sorted(range(len(candidates)), key=lambda j: (raw[j], j))
-    if ecc_budget is None:
-        return candidates[order[0]]
-    best = None
-    for j in sorted(order[:shortlist]):
-        i, k = candidates[j]
-        cost = run_cost(optimize_modules(grids[i], k, ecc_budget).dark, k)
-        if best is None or cost < best[0] - 1e-9:
-            best = (cost, candidates[j])
-    return best[1]
+    cost = {}
+
+    def costed(js):
+        """``js`` in candidate order, each costed (after the module optimization if budgeted)."""
+        js = sorted(js)
+        for j in js:
+            if j not in cost:
+                i, k = candidates[j]
+                cost[j] = raw[j] if ecc_budget is None else \
+                    run_cost(optimize_modules(grids[i], k, ecc_budget).dark, k)
+        return js
+
+    def cheapest(js):
+        pick = None
+        for j in js:
+            if pick is None or cost[j] < cost[pick] - 1e-9:
+                pick = j
+        return pick
+
+    short = costed(order if ecc_budget is None else order[:shortlist])
+    first = cheapest(short)
+    others = []
+    for turn in dict.fromkeys(k for _, k in candidates):
+        if turn == candidates[first][1]:
+            continue
+        pool = [j for j in short if candidates[j][1] == turn] or \
+            costed([j for j in order if candidates[j][1] == turn][:2])
+        if pool:
+            others.append(cheapest(pool))
+    rest = sorted(others, key=lambda j: (cost[j], j))
+    return [candidates[first]] + [candidates[j] for j in rest]
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import trimesh
 
 from . import __version__, baselines, build, carve, printability, check, light, optimize, place, qr, sample, shade, shell
 from .config import Options
-from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError
+from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError, UserError
 from .meshfile import load_mesh
 from .types import CarvePlan, EmbedResult, Frame, Heightfield, ModuleGrid
 
@@ -106,10 +106,41 @@ def embed(mesh, text: str, at, options: Options | None = None,
         raise OptionError("--text must be a non-empty string")
     timer = _Timer(progress)
     with timer.stage("qr"):
-        grid, rotate = choose_symbol(text, options)
+        layouts = choose_layouts(text, options)
     with timer.stage("load"):
-        source_name, digest = _describe_source(mesh)
+        source = _describe_source(mesh)
         model = load_mesh(mesh, scale=options.scale)
+    if len(layouts) > 1:
+        # Other turns first, each only with its full optimized plan; the first layout's
+        # shallower fallbacks (below) after that.
+        try:
+            return _embed_layout(model, source, at, options, timer, *layouts[0], ladder=False)
+        except _PlanFailed as failed:
+            reason = str(failed)
+        for grid, rotate in layouts[1:]:
+            try:
+                result = _embed_layout(model, source, at, options, timer, grid, rotate,
+                                       ladder=False)
+            except (_PlanFailed, UserError):
+                continue
+            first, turn = layouts[0]
+            result.report["warnings"].insert(
+                0, f"the optimized carving of mask {first.mask} turned {turn:g}° failed its "
+                   f"check ({reason}); turned the code {rotate:g}° (mask {grid.mask}) instead")
+            return result
+    return _embed_layout(model, source, at, options, timer, *layouts[0], ladder=True)
+
+
+class _PlanFailed(Exception):
+    """The full optimized plan of a layout failed its check (the message says why)."""
+
+
+def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], at,
+                  options: Options, timer: _Timer, grid: ModuleGrid, rotate: float,
+                  ladder: bool) -> EmbedResult:
+    """``embed`` for one symbol and turn. Without ``ladder`` an optimized plan that fails its
+    check raises ``_PlanFailed`` instead of falling back to shallower plans."""
+    source_name, digest = source
     with timer.stage("place"):
         m = options.module_size_mm
         total = grid.total_modules
@@ -256,6 +287,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
         reason = problem(final_plan, carving_opt, readable)
         if reason is None:
             plan, carving, images = final_plan, carving_opt, images_opt
+        elif not ladder:
+            raise _PlanFailed(reason)
         else:
             # Graded fallback, shallowest first: the rates optimized again without lit steps
             # in front of black modules (their bounce greys those modules), then the optimized
@@ -356,7 +389,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
                                 f"({_check_summary(mesh_check)}); nothing was written; please "
                                 "report this model and --at")
     displacement = carving.displacement(field)
-    warnings = notes + _warnings(model, options, ambient, elevation) + warnings
+    warnings = notes + _warnings(model, options, ambient, elevation, min_elevation) + warnings
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
                      model, carved, patch.filled_faces, rotate)
@@ -490,9 +523,16 @@ def _min_wall_angle(vertex_heights: np.ndarray, field) -> float:
     return round(float(np.degrees(np.arctan(walls.min() / field.wall_mm))), 3)
 
 
-def _warnings(model, options: Options, ambient, elevation: float) -> list[str]:
+def _warnings(model, options: Options, ambient, elevation: float,
+              min_elevation: float) -> list[str]:
     """Things the user should know although the code was made."""
     out = []
+    low = -min(ROBUST_OFFSETS_DEG)
+    if np.isfinite(min_elevation) and elevation - min_elevation < low:
+        out.append(f"the light is only {elevation - min_elevation:.1f}° above the "
+                   f"{min_elevation:.1f}° this spot needs: a lamp {low:g}° lower puts white "
+                   f"modules in shadow; use --light-elevation {min_elevation + low:.1f} or more "
+                   "(or auto) for a code that tolerates an imprecise lamp")
     if not model.is_watertight:
         out.append("the input mesh is not watertight (open or non-manifold); the region itself "
                    "is sound, but the output is only as closed as the input")
@@ -514,6 +554,13 @@ def choose_symbol(text: str, options: Options) -> tuple[ModuleGrid, float]:
     the mask and turn whose black runs along the light, after the module optimization, are
     cheapest to carve win (segno's mask on a tie). ``rotate_deg`` given keeps the turn.
     """
+    return choose_layouts(text, options)[0]
+
+
+def choose_layouts(text: str, options: Options) -> list[tuple[ModuleGrid, float]]:
+    """``choose_symbol``'s choice, then (optimized method, automatic turn) the cheapest symbol of
+    each other quarter turn: what ``embed`` tries when the first one's optimized carving fails
+    its check (the turn moves the finder patterns to other corners of the spot)."""
     base = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
     grids = [base]
     if options.method == "optimized" and options.mask is None:
@@ -524,9 +571,11 @@ def choose_symbol(text: str, options: Options) -> tuple[ModuleGrid, float]:
     else:
         turns = [int(round(options.rotate_deg / 90.0)) % 4]
     budget = options.ecc_budget if options.method == "optimized" else None
-    index, turn = optimize.choose_layout(grids, turns, budget)
-    rotate = 90.0 * turn if options.rotate_deg is None else float(options.rotate_deg)
-    return grids[index], rotate
+    layouts = optimize.layout_order(grids, turns, budget)
+    if options.method != "optimized":
+        layouts = layouts[:1]
+    return [(grids[index], 90.0 * turn if options.rotate_deg is None
+             else float(options.rotate_deg)) for index, turn in layouts]
 
 
 def _margin(options: Options) -> float:
