@@ -226,19 +226,24 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
 def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypatch):
     """With the turn automatic, an optimized plan that fails its check is first replaced by the
     full optimized plan of the next turn (its finder patterns sit on other ground), with a
-    warning naming both; the fallback ladder comes only after every turn failed."""
+    warning naming both; when every turn's full plan fails, every layout's fallback ladder
+    runs and the shallowest plan that reads wins."""
     from shadowqr import check
 
     real = check.failure_reason
     calls = []
 
-    def fail(readable, count):
-        calls.append(1)
-        return "forced failure" if len(calls) <= count else real(readable)
+    def failing(count):
+        calls.clear()
+
+        def fail(readable):
+            calls.append(1)
+            return "forced failure" if len(calls) <= count else real(readable)
+        monkeypatch.setattr(check, "failure_reason", fail)
 
     box = trimesh.creation.box((120, 120, 20))
     layouts = pipeline.choose_layouts(TEXT, Options(version=3))
-    monkeypatch.setattr(check, "failure_reason", lambda r: fail(r, 1))
+    failing(1)
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
     metrics = result.report["metrics"]
     assert metrics["method"] == "optimized" and metrics["decoded"]
@@ -247,13 +252,22 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
     assert result.report["qr"]["mask"] == second_grid.mask
     assert any("forced failure" in w and f"turned the code {second_turn:g}°" in w
                for w in result.report["warnings"])
-    # Every turn's full plan failing: the first layout's ladder (its first rung) is used.
-    calls.clear()
-    monkeypatch.setattr(check, "failure_reason", lambda r: fail(r, len(layouts) + 1))
+    # Every turn's full plan fails: each layout's first rung reads; the shallowest is used.
+    failing(len(layouts))
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
     assert result.report["metrics"]["method"] == "optimized (no lit steps)"
-    assert result.report["rotate_deg"] == layouts[0][1]
-    assert not any("turned the code" in w for w in result.report["warnings"])
+    depths = {}
+    for grid, rotate in layouts:
+        failing(1)
+        alone = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, mask=grid.mask,
+                               rotate_deg=rotate).report["metrics"]
+        assert alone["method"] == "optimized (no lit steps)"
+        depths[(grid.mask, rotate)] = alone["mean_depth_mm"]
+    best = min(depths, key=depths.get)
+    assert (result.report["qr"]["mask"], result.report["rotate_deg"]) == best
+    assert result.report["metrics"]["mean_depth_mm"] == depths[best]
+    if best != (layouts[0][0].mask, layouts[0][1]):
+        assert any("every other turn's" in w for w in result.report["warnings"])
 
 
 def test_front_step_caps_only_bound_occluders_with_a_black_module_in_front():

@@ -9,7 +9,7 @@ import hashlib
 import os
 import time
 from dataclasses import replace
-from typing import Callable
+from typing import Callable, Generator
 
 import numpy as np
 import trimesh
@@ -110,36 +110,72 @@ def embed(mesh, text: str, at, options: Options | None = None,
     with timer.stage("load"):
         source = _describe_source(mesh)
         model = load_mesh(mesh, scale=options.scale)
-    if len(layouts) > 1:
-        # Other turns first, each only with its full optimized plan; the first layout's
-        # shallower fallbacks (below) after that.
+    attempts = [_embed_layout(model, source, at, options, timer, grid, rotate)
+                for grid, rotate in layouts]
+    result, reason = _until_fallback(attempts[0])
+    if result is not None:
+        return result
+    # The first layout's full optimized plan failed its check: the other quarter turns' full
+    # plans (cheapest first) ...
+    first, turn = layouts[0]
+    failed = f"the optimized carving of mask {first.mask} turned {turn:g}° failed its check " \
+             f"({reason})"
+    paused = [0]
+    for k in range(1, len(layouts)):
         try:
-            return _embed_layout(model, source, at, options, timer, *layouts[0], ladder=False)
-        except _PlanFailed as failed:
-            reason = str(failed)
-        for grid, rotate in layouts[1:]:
-            try:
-                result = _embed_layout(model, source, at, options, timer, grid, rotate,
-                                       ladder=False)
-            except (_PlanFailed, UserError):
-                continue
-            first, turn = layouts[0]
+            result, _ = _until_fallback(attempts[k])
+        except UserError:
+            continue
+        grid, rotate = layouts[k]
+        if result is not None:
             result.report["warnings"].insert(
-                0, f"the optimized carving of mask {first.mask} turned {turn:g}° failed its "
-                   f"check ({reason}); turned the code {rotate:g}° (mask {grid.mask}) instead")
+                0, f"{failed}; turned the code {rotate:g}° (mask {grid.mask}) instead")
             return result
-    return _embed_layout(model, source, at, options, timer, *layouts[0], ladder=True)
+        paused.append(k)
+    # ... then every layout's fallback ladder; the shallowest plan that reads wins (the first
+    # layout on a tie, the §4.1 carving only if no ladder found a plan).
+    done, error = [], None
+    for k in paused:
+        try:
+            done.append((k, _resume(attempts[k])))
+        except UserError as exc:
+            error = error or exc
+    if not done:
+        raise error
+    usable = [d for d in done if d[1].report["metrics"]["method"] != "initial (fallback)"] or done
+    k, result = min(usable, key=lambda d: d[1].report["metrics"]["mean_depth_mm"])
+    if k != 0:
+        grid, rotate = layouts[k]
+        result.report["warnings"].insert(
+            0, f"{failed}, and so did every other turn's; the shallowest fallback that reads "
+               f"is that of the code turned {rotate:g}° (mask {grid.mask})")
+    return result
 
 
-class _PlanFailed(Exception):
-    """The full optimized plan of a layout failed its check (the message says why)."""
+def _until_fallback(attempt) -> tuple[EmbedResult | None, str | None]:
+    """Run an ``_embed_layout`` attempt: ``(result, None)`` if it finished, ``(None, why)`` if its
+    full optimized plan failed and it paused before the fallback ladder."""
+    try:
+        return None, next(attempt)
+    except StopIteration as finished:
+        return finished.value, None
+
+
+def _resume(attempt) -> EmbedResult:
+    """Finish a paused ``_embed_layout`` attempt (its fallback ladder)."""
+    try:
+        next(attempt)
+    except StopIteration as finished:
+        return finished.value
+    raise AssertionError("an embed attempt paused twice")
 
 
 def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], at,
-                  options: Options, timer: _Timer, grid: ModuleGrid, rotate: float,
-                  ladder: bool) -> EmbedResult:
-    """``embed`` for one symbol and turn. Without ``ladder`` an optimized plan that fails its
-    check raises ``_PlanFailed`` instead of falling back to shallower plans."""
+                  options: Options, timer: _Timer, grid: ModuleGrid,
+                  rotate: float) -> Generator[str, None, EmbedResult]:
+    """``embed`` for one symbol and turn, as a generator returning the ``EmbedResult``: it
+    pauses, yielding why, when the full optimized plan fails its check, and carves the
+    fallback ladder's plan only when resumed (``embed`` tries the other turns in between)."""
     source_name, digest = source
     with timer.stage("place"):
         m = options.module_size_mm
@@ -287,9 +323,8 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], at,
         reason = problem(final_plan, carving_opt, readable)
         if reason is None:
             plan, carving, images = final_plan, carving_opt, images_opt
-        elif not ladder:
-            raise _PlanFailed(reason)
         else:
+            yield reason
             # Graded fallback, shallowest first: the rates optimized again without lit steps
             # in front of black modules (their bounce greys those modules), then the optimized
             # rates scaled down step by step (less outward carving, whose tall occluders can
