@@ -79,7 +79,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
     options : Options, optional
         All settings; keyword ``overrides`` replace single fields (``module_size_mm=1.2``).
     progress : callable, optional
-        Called with each stage's name as it starts.
+        Called with each stage's name as it starts (again for every layout tried: with the
+        optimized method and the turn automatic, a symbol whose optimized carving fails its
+        check gives way to the other quarter turns', see ``choose_layouts``).
 
     Returns
     -------
