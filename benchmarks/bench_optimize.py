@@ -423,9 +423,13 @@ def figure_alpha_beta(cases, maps):
                 continue
             d, m, rep = maps[(label, a, b)]
             im = _depth_panel(ax, d, rep, vmax)
+            # The plan's layout and method: a plan that failed its check may come from another
+            # turn or a fallback (the panels then differ by more than the weights).
             ax.set_title(f"{label}: α = {a:g}, β = {b:g}\nD̄ = {m['mean_depth_mm']:.3f} mm, "
                          f"disparity = {m['visual_disparity']:.4f}\nmax in "
-                         f"{m['max_inward_mm']:.2f} / out {m['max_outward_mm']:.2f} mm",
+                         f"{m['max_inward_mm']:.2f} / out {m['max_outward_mm']:.2f} mm; "
+                         f"mask {rep['qr']['mask']}, turn {rep['rotate_deg']:g}°"
+                         + ("" if m["method"] == "optimized" else f"\n{m['method']}"),
                          fontsize=11)
         if im is not None:
             cb = fig.colorbar(im, ax=axes[row, :], shrink=0.9, extend="both")
