@@ -121,28 +121,20 @@ def run_cost(dark: np.ndarray, light_axis: int) -> float:
     return float((runs.astype(np.float64) ** 2).sum())
 
 
-def choose_layout(grids: list, turns: list[int], ecc_budget: float | None,
-                  shortlist: int = 8) -> tuple[int, int]:
-    """The (grid index, quarter turn) whose black runs along the light are cheapest to carve.
+def layout_order(grids: list, turns: list[int], ecc_budget: float | None,
+                 shortlist: int = 8) -> list[tuple[int, int]]:
+    """(grid index, quarter turn) candidates: the one whose black runs along the light are
+    cheapest to carve first, then the cheapest of every other turn, cheapest first (the layouts
+    to try when the first one's carving fails its check on the spot).
 
     Every mask pattern of a QR symbol is as standard as the next (a reader tries the one the
     format information names), and the mask moves every data module: it is the module
     optimization's largest lever. Each candidate is costed by ``run_cost``; with
     ``ecc_budget`` (the optimized method) the ``shortlist`` cheapest are costed again after
     ``optimize_modules``, which is what will be carved. Ties keep the earlier candidate (list
-    the preferred grid first: segno's ISO 18004 choice).
-    """
-    return layout_order(grids, turns, ecc_budget, shortlist)[0]
-
-
-def layout_order(grids: list, turns: list[int], ecc_budget: float | None,
-                 shortlist: int = 8) -> list[tuple[int, int]]:
-    """``choose_layout``'s choice first, then the cheapest layout of every other turn, cheapest
-    first: the layouts to try when the first one's carving fails its check on the spot.
-
-    Turning the code moves its three finder patterns to other corners of the spot and its black
-    runs onto other ground; another mask moves neither. A turn outside the shortlist is costed
-    by its two cheapest candidates.
+    the preferred grid first: segno's ISO 18004 choice). Turning the code moves its three
+    finder patterns to other corners of the spot and its black runs onto other ground; another
+    mask moves neither. A turn outside the shortlist is costed by its two cheapest candidates.
     """
     candidates = [(i, k) for i, _ in enumerate(grids) for k in turns]
     raw = [run_cost(grids[i].padded_dark(), k) for i, k in candidates]
@@ -174,8 +166,7 @@ def layout_order(grids: list, turns: list[int], ecc_budget: float | None,
             continue
         pool = [j for j in short if candidates[j][1] == turn] or \
             costed([j for j in order if candidates[j][1] == turn][:2])
-        if pool:
-            others.append(cheapest(pool))
+        others.append(cheapest(pool))
     rest = sorted(others, key=lambda j: (cost[j], j))
     return [candidates[first]] + [candidates[j] for j in rest]
 

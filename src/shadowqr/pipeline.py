@@ -112,8 +112,12 @@ def embed(mesh, text: str, at, options: Options | None = None,
     with timer.stage("load"):
         source = _describe_source(mesh)
         model = load_mesh(mesh, scale=options.scale)
-    attempts = [_embed_layout(model, source, at, options, timer, grid, rotate)
-                for grid, rotate in layouts]
+    with timer.stage("place"):
+        # What every layout shares: the spot on the surface and the mesh's adjacency.
+        origin, seed_face = place.snap_to_surface(model, at, max_distance_mm=options.module_size_mm)
+        topology = sample.MeshTopology(model)
+    attempts = [_embed_layout(model, source, (origin, seed_face), topology, options, timer,
+                              grid, rotate) for grid, rotate in layouts]
     result, reason = _until_fallback(attempts[0])
     if result is not None:
         return result
@@ -172,22 +176,21 @@ def _resume(attempt) -> EmbedResult:
     raise AssertionError("an embed attempt paused twice")
 
 
-def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], at,
-                  options: Options, timer: _Timer, grid: ModuleGrid,
-                  rotate: float) -> Generator[str, None, EmbedResult]:
+def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
+                  topology: sample.MeshTopology, options: Options, timer: _Timer,
+                  grid: ModuleGrid, rotate: float) -> Generator[str, None, EmbedResult]:
     """``embed`` for one symbol and turn, as a generator returning the ``EmbedResult``: it
     pauses, yielding why, when the full optimized plan fails its check, and carves the
     fallback ladder's plan only when resumed (``embed`` tries the other turns in between)."""
     source_name, digest = source
+    origin, seed_face = spot
     with timer.stage("place"):
         m = options.module_size_mm
         total = grid.total_modules
         half = 0.5 * total * m
-        origin, seed_face = place.snap_to_surface(model, at, max_distance_mm=m)
-        topology = sample.MeshTopology(model)
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
         azimuth, min_elevation, searched = _choose_azimuth(model, origin, normal, seed_face, grid,
-                                                           options, topology)
+                                                           rotate, options, topology)
         frame, light_axis = place.make_frame(origin, normal, azimuth, rotate)
         # Refine N over the actual square region (§4.1: mean normal of the region).
         patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
@@ -654,9 +657,10 @@ def _describe_source(mesh) -> tuple[str, str | None]:
     return path.name, digest
 
 
-def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options: Options,
-                    topology):
-    """(azimuth, minimal elevation there, searched candidates) for the light."""
+def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, rotate: float,
+                    options: Options, topology):
+    """(azimuth, minimal elevation there, searched candidates) for the light, with the code
+    turned ``rotate`` degrees on the surface (which modules are white where)."""
     m = options.module_size_mm
     total = grid.total_modules
     half = 0.5 * total * m
@@ -681,7 +685,7 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, options:
 
     def evaluate(azimuth):
         nonlocal first_error
-        frame, axis = place.make_frame(origin, normal, azimuth, options.rotate_deg or 0.0)
+        frame, axis = place.make_frame(origin, normal, azimuth, rotate)
         try:
             if shared is not None:
                 # Grid points of this frame expressed in the shared patch's frame.

@@ -779,7 +779,7 @@ class _Search:
         normal = place.region_normal(model, origin, seed_face, radius_mm=half)
         if search_azimuth:
             azimuth, _, _ = pipeline._choose_azimuth(model, origin, normal, seed_face, grid,
-                                                     options, topology)
+                                                     self.rotate, options, topology)
         else:
             azimuth = float(item["azimuth_deg"])
         frame, axis = place.make_frame(origin, normal, azimuth, self.rotate)

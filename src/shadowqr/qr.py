@@ -137,9 +137,7 @@ def function_mask(version: int) -> np.ndarray:
     f = np.zeros((n, n), dtype=bool)
     # 6.3.3 finder patterns (7 x 7) with their 6.3.4 separators (one light module wide): the
     # 8 x 8 corners top-left, top-right and bottom-left.
-    f[:8, :8] = True
-    f[:8, n - 8:] = True
-    f[n - 8:, :8] = True
+    _at_finder_corners(f, np.ones((8, 8), dtype=bool))
     # 6.3.5 timing patterns: row 6 and column 6 between the separators.
     f[6, :] = True
     f[:, 6] = True
@@ -180,10 +178,17 @@ def finder_scan_lines(version: int) -> np.ndarray:
     one[2:5, :] = True
     one[:, 2:5] = True
     f = np.zeros((n, n), dtype=bool)
-    f[:7, :7] = one
-    f[:7, n - 7:] = one
-    f[n - 7:, :7] = one
+    _at_finder_corners(f, one)
     return f
+
+
+def _at_finder_corners(f: np.ndarray, block: np.ndarray) -> None:
+    """Set ``block`` (k, k; symmetric, as every finder-pattern mask is) in the top-left,
+    top-right and bottom-left corners of ``f``, where the finder patterns sit (6.3.3)."""
+    k = block.shape[0]
+    f[:k, :k] |= block
+    f[:k, -k:] |= block
+    f[-k:, :k] |= block
 
 
 def placement_order(function: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
