@@ -103,17 +103,24 @@ def is_ok(result: dict, input_watertight: bool, allowed_crossings: int = 0) -> b
 
 
 def manifold_status(vertices: np.ndarray, faces: np.ndarray) -> str:
-    """The manifold3d status name of the mesh (``"NoError"`` for a valid 2-manifold)."""
+    """The manifold3d status of the mesh as the ``Error`` member's name (``"NoError"`` for a
+    valid 2-manifold, ``"NotManifold"`` for an open or non-manifold one)."""
     try:
         import manifold3d
     except ImportError:  # an optional (test) dependency
         return "unavailable"
     if len(faces) == 0:
         return "EmptyMesh"
-    solid = manifold3d.Manifold(manifold3d.Mesh(
-        vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-        tri_verts=np.ascontiguousarray(faces, dtype=np.uint32)))
-    return str(solid.status()).split(".")[-1]
+    mesh = manifold3d.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
+                           tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
+    # manifold3d 4 raises for a mesh that is not a manifold; 3.x returns a solid with a status.
+    raised = tuple(getattr(manifold3d, name) for name in ("ManifoldError",)
+                   if hasattr(manifold3d, name))
+    try:
+        status = manifold3d.Manifold(mesh).status()
+    except raised as exc:
+        status = exc.code
+    return "NoError" if status == manifold3d.Error.NoError else status.name
 
 
 def _canonical_ids(vertices: np.ndarray) -> np.ndarray:
