@@ -60,7 +60,7 @@ def test_output_formats(box_file, tmp_path, ext):
                  "--version", "1"]) == 0
     loaded = trimesh.load(target, force="mesh")
     assert loaded.is_watertight
-    assert (tmp_path / "out.report.json").exists()
+    assert (tmp_path / f"out.{ext}.report.json").exists()
 
 
 def test_user_error_is_one_line_and_writes_nothing(box_file, tmp_path, capsys):
@@ -91,7 +91,7 @@ def test_embed_at_auto(tmp_path):
     out = tmp_path / "c.stl"
     assert main(["embed", str(source), "-o", str(out), "--text", "hello", "--at", "auto",
                  "--version", "1"]) == 0
-    report = json.loads((tmp_path / "c.report.json").read_text())
+    report = json.loads((tmp_path / "c.stl.report.json").read_text())
     assert report["placement"]["auto"] is True
     assert report["metrics"]["decoded"] is True
     assert np.allclose(report["frame"]["origin"], report["placement"]["at"], atol=1.5)

@@ -74,7 +74,7 @@ def test_verify_default_output_folder(carved, tmp_path, capsys):
     code = main(["verify", str(mesh), "--report", str(folder / "box_qr.report.json"),
                  "--elevation-offsets", "-1,0", *FAST])
     assert code == 0, capsys.readouterr()
-    verdict = json.loads((tmp_path / "part.verify" / "verdict.json").read_text())
+    verdict = json.loads((tmp_path / "part.stl.verify" / "verdict.json").read_text())
     assert verdict["elevation_offsets_deg"] == [-1.0, 0.0]
 
 

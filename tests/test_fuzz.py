@@ -154,7 +154,7 @@ def test_embed_fuzz(seed):
               "exit 2: " + " ".join(err.replace(str(tmp) + "/", "").split()[2:6]))
         if code == 0:
             assert output.exists(), (where, err)
-            report = json.loads((out / "o.report.json").read_text())
+            report = json.loads((out / "o.stl.report.json").read_text())
             assert report["metrics"]["decoded"] is True
             loaded = trimesh.load(output, force="mesh")
             assert len(loaded.faces) > 0

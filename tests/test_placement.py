@@ -233,7 +233,7 @@ def test_cli_module_size_auto_light_margin_and_window(tmp_path, capsys):
                  "--version", "2", "--module-size", "auto", "--light-margin", "15",
                  "--method", "initial"])
     assert code == 0, capsys.readouterr().err
-    report = json.loads(out.with_suffix(".report.json").read_text())
+    report = json.loads(out.with_name(out.name + ".report.json").read_text())
     assert report["qr"]["module_size_mm"] == pytest.approx(2.2)
     assert report["qr"]["module_size_auto"]["module_size_mm"] == pytest.approx(2.2)
     light = report["light"]
@@ -300,7 +300,7 @@ def test_avoid_boxes_keep_the_region_clear():
 
 def test_too_big_a_code_is_refused():
     small = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
-    with pytest.raises(PlacementError, match="smaller --module-size"):
+    with pytest.raises(PlacementError, match="no spot on this model has room for the code"):
         find_spots(small, TEXT, version=4, module_size_mm=2.0, count=1, candidates=40)
 
 
@@ -392,7 +392,7 @@ def test_cli_at_auto_with_scale(tmp_path, capsys):
     assert main(["embed", str(mesh), "-o", str(out), "--text", TEXT, "--at", "auto",
                  "--scale", "10", "--version", "2", "--method", "initial"]) == 0, \
         capsys.readouterr().err
-    report = json.loads(out.with_suffix(".report.json").read_text())
+    report = json.loads(out.with_name(out.name + ".report.json").read_text())
     assert report["placement"]["auto"] is True
     assert report["frame"]["origin"][2] == pytest.approx(10.0)
     assert report["metrics"]["decoded"] is True

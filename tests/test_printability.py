@@ -363,9 +363,9 @@ def cli_runs(tmp_path_factory):
             for ext in FORMATS:
                 code = main(["embed", str(source), "-o", f"out{ext}", *EMBED_ARGS])
                 assert code == 0
-                # Every format's report is out.report.json: keep each one aside.
+                # Each format keeps its own report, named after the whole output name.
                 report = folder / f"out{ext}.report.json"
-                (folder / "out.report.json").rename(report)
+                assert report.exists()
                 runs.setdefault(ext, []).append((folder / f"out{ext}", report))
     finally:
         os.chdir(cwd)

@@ -27,4 +27,13 @@ class OptionError(UserError):
 
 
 class UnreadableError(UserError):
-    """The carved code would not decode; nothing was written (use --force to write anyway)."""
+    """The carved code would not decode; nothing was written (--write-unreadable writes it)."""
+
+
+class OutputError(UserError):
+    """An output cannot be written (it exists, it is the input, the disk is full, no
+    permission); nothing was written and existing files are unchanged."""
+
+
+class MissingDependencyError(UserError):
+    """An optional part of shadowqr needs a package that is not installed."""

@@ -1,16 +1,14 @@
 """Reading and writing mesh files.
 
 Reads STL, OBJ, PLY, OFF and 3MF through trimesh; writes STL, 3MF, OBJ and PLY by the output's
-extension. Every write goes to a temporary file in the target folder and is renamed into place,
-so a failed or interrupted run never leaves a half-written file (or destroys an existing one).
-3MF is written by our own small writer because trimesh's archive embeds the current time, and
-shadowqr promises byte-identical output for identical input.
+extension, through :mod:`shadowqr.outputs` (a temporary file and a rename). 3MF is written by our
+own small writer because trimesh's archive embeds the current time, and shadowqr promises
+byte-identical output for identical input.
 """
 from __future__ import annotations
 
 import io
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -18,6 +16,7 @@ import numpy as np
 import trimesh
 
 from .errors import InputError, OptionError
+from .outputs import atomic_write_bytes, check_folder, folder_of
 
 READ_EXTENSIONS = (".stl", ".obj", ".ply", ".off", ".3mf", ".glb", ".gltf")
 WRITE_EXTENSIONS = (".stl", ".3mf", ".obj", ".ply")
@@ -48,7 +47,7 @@ def load_mesh(source, scale: float = 1.0) -> trimesh.Trimesh:
         mesh = trimesh.Trimesh(vertices=np.array(source.vertices, dtype=np.float64),
                                faces=np.array(source.faces, dtype=np.int64), process=False)
         name = "mesh"
-    else:
+    elif isinstance(source, (str, os.PathLike)):
         path = Path(source)
         name = path.name
         if not path.exists():
@@ -63,6 +62,7 @@ def load_mesh(source, scale: float = 1.0) -> trimesh.Trimesh:
                 data = handle.read()
         except OSError as exc:
             raise InputError(f"cannot read {path}: {exc.strerror}; check its permissions") from None
+        _check_format(path, data)
         try:
             loaded = trimesh.load(io.BytesIO(data), file_type=path.suffix.lower()[1:],
                                   force="mesh", process=False)
@@ -72,6 +72,9 @@ def load_mesh(source, scale: float = 1.0) -> trimesh.Trimesh:
         if not isinstance(loaded, trimesh.Trimesh):
             raise InputError(f"{path} holds no triangle mesh; export the model as a triangle mesh")
         mesh = loaded
+    else:
+        raise InputError(f"the mesh must be a file path or a trimesh.Trimesh, got "
+                         f"{type(source).__name__}")
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     if len(faces) == 0 or len(vertices) < 3:
@@ -95,6 +98,41 @@ def load_mesh(source, scale: float = 1.0) -> trimesh.Trimesh:
     return out
 
 
+def _binary_stl(data: bytes) -> bool:
+    """80-byte header, a little-endian triangle count, 50 bytes a triangle."""
+    return len(data) >= 84 and len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")
+
+
+def _first_word(data: bytes) -> bytes:
+    words = data[:512].split()
+    return words[0] if words else b""
+
+
+#: What a file of each extension starts with (or is), and how to say it is not one.
+_SIGNATURES = {
+    ".stl": (lambda d: _binary_stl(d) or d.lstrip()[:5].lower() == b"solid",
+             "an STL file (a binary STL is 84 + 50 bytes a triangle long, an ASCII STL starts "
+             "with 'solid')"),
+    ".obj": (lambda d: any(line.lstrip().startswith(b"v ") for line in d.splitlines()),
+             "an OBJ file (it has no 'v x y z' vertex lines)"),
+    ".ply": (lambda d: d[:3] == b"ply", "a PLY file (it does not start with 'ply')"),
+    ".off": (lambda d: _first_word(d).endswith(b"OFF"),
+             "an OFF file (it does not start with 'OFF')"),
+    ".3mf": (lambda d: d[:4] == b"PK\x03\x04", "a 3MF file (3MF is a zip archive)"),
+    ".glb": (lambda d: d[:4] == b"glTF", "a GLB file"),
+    ".gltf": (lambda d: d.lstrip()[:1] == b"{", "a glTF file (glTF is JSON)"),
+}
+
+
+def _check_format(path: Path, data: bytes) -> None:
+    """Refuse a file whose content is not what its extension says (a text file named .stl
+    would otherwise read as an empty mesh)."""
+    looks_right, what = _SIGNATURES[path.suffix.lower()]
+    if not looks_right(data):
+        raise InputError(f"{path} is not a readable mesh: it is not {what}; export the model "
+                         "again as STL, OBJ, PLY, OFF or 3MF")
+
+
 def check_output_path(path) -> Path:
     """Validate an output path before any work is done.
 
@@ -107,69 +145,10 @@ def check_output_path(path) -> Path:
     if path.suffix.lower() not in WRITE_EXTENSIONS:
         raise OptionError(f"cannot write '{path.suffix or path.name}': the output must end in "
                           f"{', '.join(WRITE_EXTENSIONS)}")
-    check_folder(path.parent if str(path.parent) else Path("."))
     if path.exists() and path.is_dir():
         raise OptionError(f"output {path} is a folder; give a file name")
+    check_folder(folder_of(path))
     return path
-
-
-def check_folder(folder) -> Path:
-    """The folder must exist and be writable."""
-    folder = Path(folder) if str(folder) else Path(".")
-    if not folder.exists():
-        raise OptionError(f"output folder does not exist: {folder}; create it first")
-    if not folder.is_dir():
-        raise OptionError(f"output folder is not a folder: {folder}")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise OptionError(f"output folder is not writable: {folder}; choose another place")
-    return folder
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_all(files: dict) -> None:
-    """Write several files all or nothing: every one goes to a temporary file first; only when
-    all are written are they renamed into place (a failure removes the temporaries and leaves
-    existing files untouched)."""
-    staged = []
-    try:
-        for path, data in files.items():
-            path = Path(path)
-            folder = path.parent if str(path.parent) else Path(".")
-            try:
-                fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-            except OSError as exc:
-                raise OptionError(f"cannot write {path}: {exc.strerror or exc}; choose a writable "
-                                  "folder") from None
-            staged.append((tmp, path))
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(data)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.chmod(tmp, 0o644)
-    except BaseException:
-        for tmp, _ in staged:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        raise
-    for tmp, path in staged:
-        os.replace(tmp, path)
 
 
 def mesh_bytes(mesh: trimesh.Trimesh, extension: str) -> bytes:

@@ -8,6 +8,8 @@ from PIL import Image
 
 #: Long side of the grey previews in pixels (nearest-neighbour upscaled from the sample grid).
 PREVIEW_PIXELS = 820
+#: The previews every embed writes (and depth_<stage>.png for each stage it ran).
+PREVIEW_NAMES = ("U.png", "Qa.png", "Qad.png", "depth.png", "profile.png", "convergence.png")
 
 
 def grey_png(image: np.ndarray) -> bytes:

@@ -29,7 +29,7 @@ from shadowqr.camera import PhoneCamera
 from shadowqr.decode import decode_opencv, read_zxing
 from shadowqr.render import Renderer, RenderSettings
 
-__all__ = ["Verification", "run_verification", "verify", "save_images"]
+__all__ = ["Verification", "run_verification", "verify", "image_files", "save_images"]
 
 
 @dataclass
@@ -254,19 +254,29 @@ def _to_png_array(name: str, image: np.ndarray) -> np.ndarray:
     return np.round(np.power(scaled, 1.0 / 2.2) * 255.0).astype(np.uint8)
 
 
-def save_images(images: dict, directory, prefix: str = "") -> list[Path]:
-    """Write each image as ``<directory>/<prefix><name>.png``; returns the paths.
+def image_files(images: dict, prefix: str = "") -> dict[str, bytes]:
+    """``{"<prefix><name>.png": PNG bytes}`` for each image.
 
     uint8 photos are written as they are; float radiance renders are previewed with their
     99.5th percentile as white and a 1/2.2 gamma; ``ambient_difference`` as mid-grey +- change.
     """
+    import io
+
     from PIL import Image
 
-    folder = Path(directory)
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
+    out = {}
     for name, image in images.items():
-        path = folder / f"{prefix}{name}.png"
-        Image.fromarray(_to_png_array(name, image)).save(path)
-        paths.append(path)
-    return paths
+        buffer = io.BytesIO()
+        Image.fromarray(_to_png_array(name, image)).save(buffer, format="PNG")
+        out[f"{prefix}{name}.png"] = buffer.getvalue()
+    return out
+
+
+def save_images(images: dict, directory, prefix: str = "") -> list[Path]:
+    """Write :func:`image_files` into ``directory`` (all or nothing); returns the paths."""
+    from .outputs import write_files
+
+    folder = Path(directory)
+    files = {folder / name: data for name, data in image_files(images, prefix).items()}
+    write_files(files, overwrite=True, creates=[folder])
+    return list(files)

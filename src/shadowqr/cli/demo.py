@@ -8,7 +8,8 @@ from pathlib import Path
 
 from ..config import Options
 from ..pipeline import embed
-from .embed import summary, write_outputs
+from ..outputs import check_outputs
+from .embed import planned_outputs, summary, write_outputs
 from .progress import stage_progress
 
 HELP = "carve the bundled Stanford bunny (200 mm) and write mesh, report and previews"
@@ -28,15 +29,19 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default out/demo)")
     parser.add_argument("--format", default="stl", choices=["stl", "3mf", "obj", "ply"],
                         help="mesh format (default stl)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the files of an earlier demo in DIR")
 
 
 def run(args) -> int:
     out = Path(args.out)
+    mesh_path = out / f"bunny_qr.{args.format}"
     out.mkdir(parents=True, exist_ok=True)
+    check_outputs(planned_outputs(mesh_path, out / "report.json", out),
+                  overwrite=args.overwrite)
     options = Options(**DEMO_OPTIONS)
     with stage_progress("demo") as progress:
         result = embed(bundled_model(), DEMO_TEXT, DEMO_AT, options, progress=progress)
-    mesh_path = out / f"bunny_qr.{args.format}"
-    write_outputs(result, mesh_path, out / "report.json", out)
+    write_outputs(result, mesh_path, out / "report.json", out, overwrite=args.overwrite)
     print(f"wrote {out}/: {summary(result.report)}", file=sys.stderr)
     return 0

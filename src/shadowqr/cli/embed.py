@@ -6,11 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-from ..config import Options
-from ..errors import OptionError
-from ..meshfile import atomic_write_all, check_folder, check_output_path, mesh_bytes
+from ..config import AUTO, Options, is_auto
+from ..errors import MissingDependencyError, OptionError
+from ..meshfile import check_output_path, mesh_bytes
+from ..outputs import check_outputs, write_files
 from ..pipeline import embed
-from ..preview import preview_files
+from ..preview import PREVIEW_NAMES, preview_files
 from .progress import stage_progress
 
 HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
@@ -78,16 +79,28 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                         help="material the inward carving must leave behind it, for thin "
                              "shells (default %(default)s mm)")
     parser.add_argument("--report", default=None, metavar="FILE",
-                        help="report JSON (default: OUTPUT with .report.json)")
+                        help="report JSON (default: OUTPUT's name + .report.json, e.g. "
+                             "part.stl.report.json)")
     parser.add_argument("--preview", default=None, metavar="DIR",
                         help="write U.png, Qa.png, Qad.png and depth.png into DIR")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--force", action="store_true",
-                        help="write the result even when it would not decode")
+    parser.add_argument("--write-unreadable", action="store_true",
+                        help="write the result even when the checks say it will not read")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace existing output files (mesh, report, previews)")
+    parser.add_argument("--force", action=_Renamed, nargs=0, help=argparse.SUPPRESS)
     parser.add_argument("--verify", action="store_true",
                         help="render the result with the independent physically based check "
                              "(design light and +-2.5 degrees, ambient only) and add its verdict "
                              "to the report; exit 1 when it fails")
+
+
+class _Renamed(argparse.Action):
+    """``--force`` meant two things; it is now two flags, and saying which is the user's."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error("--force is gone: use --write-unreadable to write a code the checks say "
+                     "will not read, or --overwrite to replace existing files")
 
 
 def parse_point(text: str) -> tuple[float, float, float]:
@@ -113,55 +126,67 @@ def parse_module_size(text) -> float | None:
         raise OptionError(f"--module-size must be millimetres or 'auto', got {text!r}") from None
 
 
-def options_from(args) -> Options:
-    """The Options of the command line; with ``--module-size auto`` the module size is the
-    smallest that ``auto`` tries (``run`` resolves it, with ``placement.resolve_auto``)."""
-    from ..placement import AUTO_MIN_MODULE_MM
+def _number_or_auto(text, flag: str, what: str = "degrees"):
+    """A command-line value that is a number or 'auto' (None)."""
+    if not isinstance(text, str):
+        return text
+    if is_auto(text):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise OptionError(f"{flag} must be {what} or 'auto', got {text!r}") from None
 
+
+def options_from(args) -> Options:
+    """The Options of the command line (``--module-size auto`` stays AUTO: ``embed`` grows the
+    code at its spot)."""
     size = parse_module_size(args.module_size)
-    elevation = args.light_elevation
-    if isinstance(elevation, str):
-        if elevation.strip().lower() == "auto":
-            elevation = None
-        else:
-            try:
-                elevation = float(elevation)
-            except ValueError:
-                raise OptionError(f"--light-elevation must be degrees or 'auto', got "
-                                  f"{args.light_elevation!r}") from None
-    rotate = args.rotate
-    if isinstance(rotate, str):
-        if rotate.strip().lower() == "auto":
-            rotate = None
-        else:
-            try:
-                rotate = float(rotate)
-            except ValueError:
-                raise OptionError(f"--rotate must be degrees (a multiple of 90) or 'auto', got "
-                                  f"{args.rotate!r}") from None
-    return Options(module_size_mm=AUTO_MIN_MODULE_MM if size is None else size, ecc=args.ecc,
-                   version=args.qr_version, mask=args.mask, light_elevation_deg=elevation,
+    defaults = Options()
+    return Options(module_size_mm=AUTO if size is None else size, ecc=args.ecc,
+                   version=args.qr_version, mask=args.mask,
+                   light_elevation_deg=_number_or_auto(args.light_elevation,
+                                                       "--light-elevation"),
                    elevation_margin_deg=getattr(args, "light_margin",
-                                                Options().elevation_margin_deg),
-                   light_azimuth_deg=args.light_azimuth, rotate_deg=rotate, scale=args.scale,
-                   method=args.method, force=args.force, seed=args.seed,
-                   min_wall_mm=getattr(args, "min_wall", Options().min_wall_mm),
-                   depth_mm=getattr(args, "depth", Options().depth_mm),
-                   alpha=getattr(args, "alpha", Options().alpha),
-                   beta=getattr(args, "beta", Options().beta),
-                   ecc_budget=getattr(args, "ecc_budget", Options().ecc_budget),
-                   min_feature_mm=getattr(args, "min_feature", Options().min_feature_mm)
+                                                defaults.elevation_margin_deg),
+                   light_azimuth_deg=args.light_azimuth,
+                   rotate_deg=_number_or_auto(args.rotate, "--rotate",
+                                              "degrees (a multiple of 90)"),
+                   scale=args.scale, method=args.method,
+                   write_unreadable=getattr(args, "write_unreadable", False), seed=args.seed,
+                   min_wall_mm=getattr(args, "min_wall", defaults.min_wall_mm),
+                   depth_mm=getattr(args, "depth", defaults.depth_mm),
+                   alpha=getattr(args, "alpha", defaults.alpha),
+                   beta=getattr(args, "beta", defaults.beta),
+                   ecc_budget=getattr(args, "ecc_budget", defaults.ecc_budget),
+                   min_feature_mm=getattr(args, "min_feature", defaults.min_feature_mm)
                    ).validate()
 
 
-def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None) -> None:
+def default_report_path(output: Path) -> Path:
+    """``part.stl`` -> ``part.stl.report.json``: from the whole name, so part.stl and
+    part.3mf keep their own reports."""
+    return output.with_name(output.name + ".report.json")
+
+
+def planned_outputs(output: Path, report_path: Path, preview_dir: Path | None) -> list[Path]:
+    """Every file ``write_outputs`` may write (previews by name; stage depths vary)."""
+    planned = [output, report_path]
+    if preview_dir is not None:
+        planned += [preview_dir / name for name in PREVIEW_NAMES]
+        if preview_dir.is_dir():
+            planned += sorted(preview_dir.glob("depth_*.png"))
+    return planned
+
+
+def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None, *,
+                  overwrite: bool = False, inputs=()) -> None:
     """Mesh, report and previews, all or nothing (temporary files, then renames)."""
     report = result.report
     report["outputs"] = {"mesh": str(output), "report": str(report_path)}
     files = {}
     if preview_dir is not None:
         opts = report["options"]
-        preview_dir.mkdir(parents=True, exist_ok=True)
         previews = preview_files(result.images, opts["module_size_mm"],
                                  opts["samples_per_module"],
                                  report.get("optimization", {}).get("history"))
@@ -170,7 +195,8 @@ def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | N
         report["outputs"]["previews"] = list(previews)
     files[output] = mesh_bytes(result.mesh, output.suffix)
     files[report_path] = (json.dumps(report, indent=2) + "\n").encode()
-    atomic_write_all(files)
+    write_files(files, overwrite=overwrite, inputs=inputs,
+                creates=[] if preview_dir is None else [preview_dir])
 
 
 def summary(report: dict) -> str:
@@ -187,49 +213,56 @@ def summary(report: dict) -> str:
 def run(args) -> int:
     options = options_from(args)
     output = check_output_path(args.output)
-    report_path = Path(args.report) if args.report else output.with_suffix(".report.json")
-    check_folder(report_path.parent)
+    report_path = Path(args.report) if args.report else default_report_path(output)
     preview_dir = Path(args.preview) if args.preview else None
     if preview_dir is not None and preview_dir.exists() and not preview_dir.is_dir():
         raise OptionError(f"--preview {preview_dir} exists and is not a folder")
-    if preview_dir is not None:
-        check_folder(preview_dir.parent)
-    auto_spot = auto_size = None
-    size_auto = parse_module_size(args.module_size) is None
-    at = None if args.at.strip().lower() == "auto" else parse_point(args.at)
-    if at is None or size_auto:
-        from ..placement import resolve_auto
-        with stage_progress("searching the surface") as progress:
-            progress("spot and size" if at is None and size_auto else
-                     "candidates" if at is None else "module size")
-            at, options, auto_spot, auto_size = resolve_auto(
-                args.input, args.text, options, at, module_size_auto=size_auto)
+    inputs = [Path(args.input)]
+    check_outputs(planned_outputs(output, report_path, preview_dir), inputs=inputs,
+                  overwrite=args.overwrite, creates=[] if preview_dir is None else [preview_dir])
+    verifier_missing = _verifier_missing() if getattr(args, "verify", False) else None
+    at = AUTO if is_auto(args.at) else parse_point(args.at)
     with stage_progress("embedding") as progress:
         result = embed(args.input, args.text, at, options, progress=progress)
-    if auto_spot is not None:
-        result.report["placement"] = {"auto": True, **{k: v for k, v in auto_spot.items()
-                                                        if isinstance(v, (int, float, str, list))}}
-    if auto_size is not None:
-        result.report["qr"]["module_size_auto"] = auto_size
     result.report["input"]["path"] = str(args.input)
     passed = True
-    if getattr(args, "verify", False):
-        from .verify import verify_result
-        from ..meshfile import load_mesh
-        with stage_progress("verifying") as progress:
-            progress("rendering")
-            verdict = verify_result(result, seed=args.seed,
-                                    original_mesh=load_mesh(args.input, scale=args.scale))
-        result.report["verification"] = verdict
-        passed = bool(verdict["passed"])
-        if not passed:
-            result.report.setdefault("warnings", []).append(
-                f"independent verification failed: {verdict['reason']}")
+    if getattr(args, "verify", False) and verifier_missing is None:
+        passed = _verify_into(result, args)
+    elif verifier_missing is not None:
+        result.report.setdefault("warnings", []).append(
+            f"not verified: {verifier_missing}")
     for warning in result.report.get("warnings", []):
-        print(f"shadowqr: warning: {warning}", file=sys.stderr)
-    write_outputs(result, output, report_path, preview_dir)
+        if verifier_missing is None or not warning.startswith("not verified"):
+            print(f"shadowqr: warning: {warning}", file=sys.stderr)
+    write_outputs(result, output, report_path, preview_dir, overwrite=args.overwrite,
+                  inputs=inputs)
     print(f"wrote {output}: {summary(result.report)}", file=sys.stderr)
+    if verifier_missing is not None:
+        raise MissingDependencyError(f"{verifier_missing}; {output} and {report_path} were "
+                                     "written without it")
     if "verification" in result.report:
         print(f"verify: {'PASSED' if passed else 'FAILED'}: "
               f"{result.report['verification']['reason']}", file=sys.stderr)
     return 0 if passed else 1
+
+
+def _verifier_missing() -> str | None:
+    """Why the physically based check cannot run here, or None."""
+    from ..render import mitsuba_missing
+    return mitsuba_missing()
+
+
+def _verify_into(result, args) -> bool:
+    """Run the physically based check on ``result`` and put its verdict into the report."""
+    from ..meshfile import load_mesh
+    from .verify import verify_result
+
+    with stage_progress("verifying") as progress:
+        progress("rendering")
+        verdict = verify_result(result, seed=args.seed,
+                                original_mesh=load_mesh(args.input, scale=args.scale))
+    result.report["verification"] = verdict
+    if not verdict["passed"]:
+        result.report.setdefault("warnings", []).append(
+            f"independent verification failed: {verdict['reason']}")
+    return bool(verdict["passed"])

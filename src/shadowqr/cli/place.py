@@ -8,9 +8,9 @@ import sys
 import time
 from pathlib import Path
 
-from ..config import METHODS, Options
+from ..config import AUTO_MIN_MODULE_MM, METHODS, Options
 from ..errors import OptionError
-from ..meshfile import atomic_write_bytes, check_folder
+from ..outputs import atomic_write_bytes, check_folder, check_outputs
 from .embed import parse_module_size
 
 HELP = ("find the spots on a mesh where a code needs the lowest light and the shallowest "
@@ -82,6 +82,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="also write a picture of the model with the spots marked")
     parser.add_argument("--json", default=None, metavar="FILE",
                         help="also write the spots as JSON")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace existing --preview / --json files")
 
 
 def table(spots: list[dict]) -> str:
@@ -103,8 +105,7 @@ def table(spots: list[dict]) -> str:
 
 
 def run(args) -> int:
-    from ..placement import (AUTO_MIN_MODULE_MM, find_spots, largest_module_size,
-                             preview_spots)
+    from ..placement import find_spots, largest_module_size, preview_spots
 
     if args.count < 1:
         raise OptionError(f"--count must be at least 1, got {args.count}")
@@ -120,6 +121,8 @@ def run(args) -> int:
     json_path = Path(args.json) if args.json else None
     if json_path is not None:
         check_folder(json_path.parent)
+    check_outputs([p for p in (preview, json_path) if p is not None], inputs=[args.input],
+                  overwrite=args.overwrite)
     started = time.perf_counter()
     spots = find_spots(args.input, args.text, options=options, prefer_side=args.prefer_side,
                        avoid=args.avoid or None, count=args.count, seed=args.seed,

@@ -13,7 +13,8 @@ import os
 from pathlib import Path
 
 from ..errors import InputError, OptionError
-from ..meshfile import atomic_write_bytes, load_mesh
+from ..meshfile import load_mesh
+from ..outputs import check_outputs, write_files
 from .verify import load_report, output_folder, step_bar
 
 HELP = ("measure decoding success rates over many noisy trials while light elevation, light "
@@ -28,7 +29,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="noisy captures per point (default 50, as in the paper)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="folder for sweep.json and sweep.png "
-                             "(default: MESH's folder, <mesh stem>.sweep/)")
+                             "(default: next to MESH, <mesh name>.sweep/)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an earlier sweep.json and sweep.png in that folder")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the renders and the camera noise (default 0)")
     parser.add_argument("--quick", action="store_true",
@@ -63,8 +66,10 @@ def _design_index(result: dict) -> int:
 
 def run(args) -> int:
     from ..plots import sweep_png
+    from ..render import require_mitsuba
     from ..sweep import reference_code, sweep
 
+    require_mitsuba()
     if args.trials < 1:
         raise OptionError(f"--trials must be at least 1, got {args.trials}")
     if args.seed < 0:
@@ -80,15 +85,17 @@ def run(args) -> int:
                          f"qr.version, qr.ecc and qr.mask ({exc})") from None
     mesh = load_mesh(mesh_path)
     folder = output_folder(args.out, mesh_path, ".sweep")
+    inputs = [mesh_path, Path(args.report)]
+    targets = [folder / "sweep.json", folder / "sweep.png"]
+    check_outputs(targets, inputs=inputs, overwrite=args.overwrite, creates=[folder])
     with step_bar("sweeping") as progress:
         result = sweep(mesh, report, trials=args.trials, seed=args.seed, quick=args.quick,
                        progress=progress, workers=args.workers)
     result["mesh"] = str(mesh_path)
     result["report"] = str(args.report)
     png = sweep_png(result)
-    folder.mkdir(exist_ok=True)
     result["plots"] = ["sweep.png"]
-    atomic_write_bytes(folder / "sweep.png", png)
-    atomic_write_bytes(folder / "sweep.json", (json.dumps(result, indent=2) + "\n").encode())
+    write_files({targets[1]: png, targets[0]: (json.dumps(result, indent=2) + "\n").encode()},
+                overwrite=args.overwrite, inputs=inputs, creates=[folder])
     print(f"sweep: {summary(result)} [{folder / 'sweep.json'}, {folder / 'sweep.png'}]")
     return 0

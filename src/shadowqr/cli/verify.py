@@ -21,7 +21,8 @@ from typing import Callable, Sequence
 
 from ..camera import PhoneCamera
 from ..errors import InputError, OptionError
-from ..meshfile import atomic_write_bytes, check_folder, load_mesh
+from ..meshfile import load_mesh
+from ..outputs import check_folder, check_outputs, folder_of, write_files
 from .progress import interactive
 
 HELP = ("check that a carved mesh scans: path-trace it under the report's light, photograph it "
@@ -43,7 +44,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="the report.json shadowqr embed wrote for this mesh")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="folder for verdict.json and the rendered images "
-                             "(default: MESH's folder, <mesh stem>.verify/)")
+                             "(default: next to MESH, <mesh name>.verify/)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an earlier verdict.json and images in that folder")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the renderer and the camera noise (default 0)")
     parser.add_argument("--spp", type=int, default=DEFAULT_SPP, metavar="N",
@@ -128,11 +131,12 @@ def load_report(path, *, sweep: bool = False) -> dict:
 
 
 def output_folder(out, mesh_path: Path, suffix: str) -> Path:
-    """``out``, or ``<mesh folder>/<mesh stem><suffix>``; checked (not created) here."""
-    folder = Path(out) if out else mesh_path.parent / f"{mesh_path.stem}{suffix}"
+    """``out``, or ``<mesh folder>/<mesh name><suffix>`` (the whole name: part.stl and
+    part.3mf keep their own); checked (not created) here."""
+    folder = Path(out) if out else mesh_path.parent / f"{mesh_path.name}{suffix}"
     if folder.exists() and not folder.is_dir():
         raise OptionError(f"output {folder} exists and is not a folder; choose another --out")
-    check_folder(folder.parent if str(folder.parent) else Path("."))
+    check_folder(folder_of(folder))
     return folder
 
 
@@ -200,14 +204,17 @@ def _run(mesh, report: dict, *, seed: int, spp: int, elevation_offsets_deg: Sequ
                             elevation_offsets_deg=offsets, original_mesh=original_mesh)
 
 
-def _write(verification, folder: Path, extra: dict) -> Path:
-    from ..verify import save_images
+def _write(verification, folder: Path, extra: dict, *, overwrite: bool = True,
+           inputs=()) -> Path:
+    """verdict.json and the rendered images, all or nothing."""
+    from ..verify import image_files
 
-    folder.mkdir(exist_ok=True)
-    names = [p.name for p in save_images(verification.images, folder)]
-    verdict = {**verification.verdict, **extra, "images": names}
+    images = image_files(verification.images)
+    verdict = {**verification.verdict, **extra, "images": list(images)}
     path = folder / "verdict.json"
-    atomic_write_bytes(path, (json.dumps(verdict, indent=2) + "\n").encode())
+    files = {folder / name: data for name, data in images.items()}
+    files[path] = (json.dumps(verdict, indent=2) + "\n").encode()
+    write_files(files, overwrite=overwrite, inputs=inputs, creates=[folder])
     return path
 
 
@@ -258,6 +265,9 @@ def summary(verdict: dict) -> str:
 
 
 def run(args) -> int:
+    from ..render import require_mitsuba
+
+    require_mitsuba()
     if args.spp < 1:
         raise OptionError(f"--spp must be at least 1, got {args.spp}")
     if args.seed < 0:
@@ -268,6 +278,9 @@ def run(args) -> int:
     mesh = load_mesh(mesh_path)
     original = load_mesh(args.original) if args.original else None
     folder = output_folder(args.out, mesh_path, ".verify")
+    inputs = [mesh_path, Path(args.report)] + ([Path(args.original)] if args.original else [])
+    check_outputs([folder / "verdict.json"], inputs=inputs, overwrite=args.overwrite,
+                  creates=[folder])
     with step_bar("verifying") as progress:
         verification = _run(mesh, report, seed=args.seed, spp=args.spp,
                             elevation_offsets_deg=offsets, original_mesh=original,
@@ -275,6 +288,6 @@ def run(args) -> int:
     extra = {"mesh": str(mesh_path), "report": str(args.report),
              "original": None if args.original is None else str(args.original),
              "seed": int(args.seed), "elevation_offsets_deg": list(offsets)}
-    path = _write(verification, folder, extra)
+    path = _write(verification, folder, extra, overwrite=args.overwrite, inputs=inputs)
     print(f"verify: {summary(verification.verdict)} [{path}]")
     return 0 if verification.verdict["passed"] else 1

@@ -1,0 +1,4 @@
+"""``python -m shadowqr``: the command line, as the ``shadowqr`` script."""
+from .cli import main
+
+raise SystemExit(main())
