@@ -20,9 +20,9 @@ one per scaling case) and the figures ``suite_ambient_lit.png`` (paper Figs. 1/2
 4. scaling of ``embed`` (time and peak memory, one subprocess per case) with the QR version on
    a 200 x 200 x 20 mm box and with the face count of a sphere of radius 100 mm.
 
-The baselines run with ``force=True``, so one that does not decode still gets its numbers (and
-is marked "no"); ``force`` also lets them cut into a thin wall, which the table marks. The
-paper's methods run without ``force``: their failures are listed with the library's message.
+The baselines run with ``write_unreadable=True``, so one that does not decode still gets its numbers (and
+is marked "no"); ``write_unreadable`` also lets them cut into a thin wall, which the table marks. The
+paper's methods run without ``write_unreadable``: their failures are listed with the library's message.
 The method matrix runs on two worker processes (``--workers``, one embed per core at a time;
 ``--workers 1`` for one process); the verifier then runs alone (Mitsuba uses every core), and
 the scaling cases one subprocess at a time, so their times and memory are undisturbed. About
@@ -65,9 +65,9 @@ BOX_ELEVATIONS = (6.0, 12.0, 20.0)
 METHODS = (
     ("optimized", {"method": "optimized"}),
     ("initial", {"method": "initial"}),
-    ("pit", {"method": "pit", "force": True}),
-    ("engrave 1.0", {"method": "engrave", "depth_mm": 1.0, "force": True}),
-    ("engrave 2.0", {"method": "engrave", "depth_mm": 2.0, "force": True}),
+    ("pit", {"method": "pit", "write_unreadable": True}),
+    ("engrave 1.0", {"method": "engrave", "depth_mm": 1.0, "write_unreadable": True}),
+    ("engrave 2.0", {"method": "engrave", "depth_mm": 2.0, "write_unreadable": True}),
 )
 METHOD_NAMES = [m for m, _ in METHODS]
 #: Methods given to the independent verifier (version 4 of every model, auto elevation).
@@ -155,7 +155,7 @@ class Suite:
         for method, extra in METHODS:
             rec = {"model": name, "version": version, "at": at,
                    "elevation_requested": elevation, "method": method,
-                   "force": bool(extra.get("force", False))}
+                   "write_unreadable": bool(extra.get("write_unreadable", False))}
             if elevation is not None and auto_used.get((name, version, method)) == elevation:
                 rec.update(ok=False, shared_with_auto=True,
                            error=f"identical to the auto run (auto used {elevation:g}°)")
@@ -428,7 +428,7 @@ def method_tables(suite: Suite) -> tuple[list[str], list[str]]:
             if rec["method_reported"] != rec["method"].split()[0]:
                 notes.append(f"ran as {rec['method_reported']}")
             if rec["wall_note"]:
-                notes.append(rec["wall_note"] + " (force)")
+                notes.append(rec["wall_note"] + " (write_unreadable)")
             if not rec["watertight_out"]:
                 notes.append("output not watertight")
             shared = [r for r in suite.records if r["model"] == name
@@ -822,7 +822,7 @@ def main(argv=None) -> int:
         "**pit** = self-shadow pits of Peng et al. 2019 (each black module a flat-floored pit, "
         "deepened in 0.05 mm steps until dark under *ambient* light; its `decoded` is judged on "
         "the ambient image Qa, as the pipeline does); **engrave d** = every black module sunk "
-        "d mm. Baselines run with `force=True` (they report even when they do not decode); "
+        "d mm. Baselines run with `write_unreadable=True` (they report even when they do not decode); "
         "optimized/initial do not.",
         "",
         f"Timings come from {suite.workers} concurrent worker process(es) (one embed per core). "
@@ -1007,7 +1007,7 @@ def _observations(suite: Suite, stats: dict) -> str:
     if walls:
         kinds = sorted({f"{r['method']}: {r['wall_note']}" for r in walls})
         out.append("- Thin wall: forced baselines cut into the 0.8 mm wall reserve, the "
-                   "pipeline skipping its wall check under `force` without a warning in the "
+                   "pipeline skipping its wall check under `write_unreadable` without a warning in the "
                    "report (" + "; ".join(kinds) + f"; {len(walls)} runs, all on the "
                    + ", ".join(sorted({r["model"] for r in walls})) + "), and the output "
                    + ("is still reported watertight" if all(r["watertight_out"] for r in walls)

@@ -84,17 +84,39 @@ CASES = [
      "infinite"),
     ("point-off-surface", lambda t: _box_args(t, at="0,0,50"), "from the surface"),
     ("point-nan", lambda t: _box_args(t, at="nan,0,10"), "--at"),
+    # A code larger than the surface under it: its size, the room there, and what would fit.
     ("region-over-boundary", lambda t: [str(_write_box(t / "small.stl", (10, 10, 10))), "-o",
                                         str(t / "out/o.stl"), *TEXT, "--at", "0,0,5",
-                                        "--version", "2"], "gap"),
-    ("region-over-corner", lambda t: _box_args(t, "--version", "2", at="39,39,10"), "gap"),
-    ("region-over-edge-fold", lambda t: _box_args(t, "--version", "2", at="35,0,10"), "fold"),
-    ("too-curved", lambda t: _file_args(
+                                        "--version", "2"], "within a square of"),
+    ("region-over-corner", lambda t: _box_args(t, "--version", "2", at="39,39,10"),
+     "does not fit"),
+    ("region-over-edge", lambda t: _box_args(t, "--version", "2", at="35,0,10"), "does not fit"),
+    ("code-far-larger-than-part", lambda t: _box_args(t, "--module-size", "50"),
+     "--module-size 2"),
+    ("face-too-small", lambda t: [str(_write_box(t / "cube.stl", (20, 20, 20))), "-o",
+                                  str(t / "out/o.stl"), *TEXT, "--at", "0,0,10"],
+     "no code holding this text fits"),
+    ("sphere-too-small", lambda t: _file_args(
         t, "ball.stl", trimesh.creation.icosphere(subdivisions=5, radius=15).export(
-            file_type="stl"), "0,0,15", "--version", "3"), "curved"),
+            file_type="stl"), "0,0,15", "--version", "3"), "turns away"),
+    ("region-folds-over", lambda t: _file_args(
+        t, "ball.stl", trimesh.creation.icosphere(subdivisions=5, radius=30).export(
+            file_type="stl"), "0,0,30", "--version", "3"), "does not fit"),
     ("payload-too-long", lambda t: [*_box_args(t)[:3],
                                     "--text", LONG, "--at", "0,0,10", "--version", "2",
-                                    "--ecc", "H"], "does not fit"),
+                                    "--ecc", "H"], "--version 15"),
+    ("payload-too-long-for-any-version", lambda t: [*_box_args(t)[:3], "--text", "x" * 3000,
+                                                    "--at", "0,0,10"], "2953 / 2331"),
+    ("payload-fits-only-at-lower-ecc", lambda t: [*_box_args(t)[:3], "--text", "x" * 2500,
+                                                  "--at", "0,0,10"], "--ecc L"),
+    ("text-file-named-stl", lambda t: _file_args(t, "notes.stl", "shopping list\nmilk\n"),
+     "not an STL file"),
+    ("text-file-named-obj", lambda t: _file_args(t, "notes.obj", "shopping list\nmilk\n"),
+     "not an OBJ file"),
+    ("text-file-named-ply", lambda t: _file_args(t, "notes.ply", "shopping list\n"),
+     "not a PLY file"),
+    ("text-file-named-3mf", lambda t: _file_args(t, "notes.3mf", "shopping list\n"),
+     "not a 3MF file"),
     ("empty-text", lambda t: [*_box_args(t)[:3], "--text", "", "--at", "0,0,10"], "--text"),
     ("module-size-0", lambda t: _box_args(t, "--module-size", "0"), "--module-size"),
     ("module-size-negative", lambda t: _box_args(t, "--module-size", "-1.5"), "--module-size"),
@@ -107,7 +129,7 @@ CASES = [
     ("light-elevation-neg5", lambda t: _box_args(t, "--light-elevation", "-5"),
      "--light-elevation"),
     ("light-elevation-95", lambda t: _box_args(t, "--light-elevation", "95"),
-     "--light-elevation"),
+     "between 0 and 90 degrees"),
     ("light-elevation-text", lambda t: _box_args(t, "--light-elevation", "high"),
      "--light-elevation"),
     ("light-azimuth-nan", lambda t: _box_args(t, "--light-azimuth", "nan"), "--light-azimuth"),
@@ -135,6 +157,12 @@ CASES = [
     ("bad-at-two-numbers", lambda t: _box_args(t, at="1,2"), "--at"),
     ("bad-at-text", lambda t: _box_args(t, at="a,b,c"), "--at"),
     ("bad-rotate-45", lambda t: _box_args(t, "--rotate", "45"), "--rotate"),
+    ("force-is-renamed", lambda t: _box_args(t, "--force"), "--write-unreadable"),
+    ("output-is-the-input", lambda t: [str(_write_box(t / "box.stl")), "-o", str(t / "box.stl"),
+                                       *TEXT, "--at", "0,0,10"], "never writes onto its input"),
+    ("output-exists", lambda t: _box_args(t, output="out/existing.stl"), "--overwrite"),
+    ("report-exists", lambda t: _box_args(t, "--report", str(t / "out/existing.stl")),
+     "--overwrite"),
 ]
 
 
@@ -182,7 +210,7 @@ def test_unreadable_file(tmp_path, capsys):
 @pytest.mark.parametrize("existing_error", ["payload", "placement", "option"])
 def test_existing_output_is_left_intact(existing_error, tmp_path, capsys):
     output = tmp_path / "o.stl"
-    report = tmp_path / "o.report.json"
+    report = tmp_path / "o.stl.report.json"
     original = box_mesh((10, 10, 10)).export(file_type="stl")
     output.write_bytes(original)
     report.write_text('{"old": true}\n')
@@ -195,7 +223,7 @@ def test_existing_output_is_left_intact(existing_error, tmp_path, capsys):
     assert capsys.readouterr().err.startswith("shadowqr: error: ")
     assert output.read_bytes() == original
     assert report.read_text() == '{"old": true}\n'
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["box.stl", "o.report.json", "o.stl"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["box.stl", "o.stl", "o.stl.report.json"]
 
 
 def test_off_surface_message_names_the_nearest_point(tmp_path, capsys):
@@ -234,7 +262,7 @@ def _carve_sound(make, at, tmp_path, capsys):
     output = tmp_path / "o.stl"
     code = main(["embed", str(source), "-o", str(output), *TEXT, "--at", at, "--version", "2"])
     err = capsys.readouterr().err
-    report = json.loads((tmp_path / "o.report.json").read_text()) if code == 0 else {}
+    report = json.loads((tmp_path / "o.stl.report.json").read_text()) if code == 0 else {}
     return code, err, output, report
 
 

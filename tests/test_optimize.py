@@ -184,7 +184,7 @@ def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
     assert raised > 0 and np.count_nonzero(module_max[ring] > 0) == raised
 
 @pytest.mark.parametrize("failures,method,note", [
-    (1, "optimized (no lit steps)", "without lit steps"),
+    (1, "optimized (no lit steps)", "no lit steps"),
     (2, "optimized (rates x0.75)", "scaled by 0.75"),
     (8, "optimized (no flips)", "without module flips")])
 def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failures, method,

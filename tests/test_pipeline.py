@@ -160,7 +160,7 @@ def test_point_off_surface():
 
 
 def test_too_curved_region():
-    with pytest.raises(PlacementError, match="curved|folds|edge|gap"):
+    with pytest.raises(PlacementError, match="curved|folds|edge|gap|turns away"):
         embed(trimesh.creation.icosphere(subdivisions=5, radius=15.0), PAYLOAD, (0, 0, 15.0),
               version=4)
 

@@ -302,9 +302,9 @@ def test_boost_error_reports_the_level_used():
 
 
 def test_payload_too_long_for_version():
-    with pytest.raises(PayloadError, match=r"version 2 at ECC M \(capacity 26 bytes\)") as err:
+    with pytest.raises(PayloadError, match=r"version 2 at ECC M, which holds 26 bytes") as err:
         qr.encode("x" * 120, version=2, ecc="M")
-    assert "\n" not in str(err.value) and "--version" in str(err.value)
+    assert "\n" not in str(err.value) and "--version 7" in str(err.value)
     assert isinstance(err.value, UserError)
     qr.encode("x" * 26, version=2, ecc="M")
     with pytest.raises(PayloadError):
@@ -312,10 +312,34 @@ def test_payload_too_long_for_version():
 
 
 def test_payload_too_long_for_any_version():
-    with pytest.raises(PayloadError, match="any QR version"):
+    with pytest.raises(PayloadError, match="any QR version") as err:
         qr.encode("x" * 3000, ecc="L")
+    assert "2953 / 2331 / 1663 / 1273 bytes" in str(err.value)
+    assert "--ecc" not in str(err.value) and "shorter text" in str(err.value)
+    # Too long at M but not at L: only the level that holds it is suggested.
+    with pytest.raises(PayloadError, match="it fits with --ecc L ") as err:
+        qr.encode("x" * 2500, ecc="M")
+    assert "--ecc Q" not in str(err.value)
+    # Digits are counted as digits (numeric mode holds 7089 at version 40-L).
+    with pytest.raises(PayloadError, match="7089 / 5596 / 3993 / 3057 digits"):
+        qr.encode("1" * 7100, ecc="L")
     with pytest.raises(PayloadError, match="empty"):
         qr.encode("")
+
+
+@pytest.mark.parametrize("version", [1, 9, 10, 26, 27, 40])
+@pytest.mark.parametrize("ecc", ["L", "M", "Q", "H"])
+@pytest.mark.parametrize("unit, make", [("digits", lambda n: "7" * n),
+                                        ("characters", lambda n: "A" * n),
+                                        ("bytes", lambda n: "a" * n)])
+def test_capacity_is_what_segno_fits(version, ecc, unit, make):
+    """The capacity quoted in messages is exact: segno fits that many, not one more."""
+    import segno
+
+    n = qr.capacity(version, ecc, unit)
+    assert segno.make_qr(make(n), version=version, error=ecc, boost_error=False)
+    with pytest.raises(segno.DataOverflowError):
+        segno.make_qr(make(n + 1), version=version, error=ecc, boost_error=False)
 
 
 @pytest.mark.parametrize("kwargs", [{"version": 0}, {"version": 41}, {"version": 2.0},

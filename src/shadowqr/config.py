@@ -1,34 +1,62 @@
 """Options of an embedding run, with their defaults and limits in one place."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-
-import numpy as np
+import math
+import numbers
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from .errors import OptionError
 from .types import ShadeConfig
 
 METHODS = ("optimized", "initial", "engrave", "pit")
+#: The value that asks shadowqr to choose a setting (module size, light, turn, spot).
+AUTO = "auto"
+#: The smallest module size ``module_size_mm='auto'`` tries (the paper's readability floor).
+AUTO_MIN_MODULE_MM = 1.2
+#: Settings that may be AUTO; None means AUTO too (the older spelling).
+_AUTO_FIELDS = ("light_elevation_deg", "light_azimuth_deg", "rotate_deg")
+#: Command-line flag of each numeric field, for messages.
+_FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-elevation",
+          "light_azimuth_deg": "--light-azimuth", "rotate_deg": "--rotate", "scale": "--scale",
+          "elevation_margin_deg": "--light-margin", "min_feature_mm": "--min-feature",
+          "min_wall_mm": "--min-wall", "depth_mm": "--depth", "alpha": "--alpha",
+          "beta": "--beta", "ecc_budget": "--ecc-budget", "version": "--version",
+          "mask": "--mask", "seed": "--seed", "samples_per_module": "samples_per_module",
+          "wall_mm": "wall_mm", "shadow_margin_mm": "shadow_margin_mm",
+          "elevation_floor_deg": "elevation_floor_deg",
+          "elevation_tolerance_deg": "elevation_tolerance_deg",
+          "low_light_tolerance_deg": "low_light_tolerance_deg"}
+_INTEGERS = ("version", "mask", "seed", "samples_per_module")
+
+
+def is_auto(value) -> bool:
+    """``value`` asks for an automatic choice: None or the text 'auto' (any case)."""
+    return value is None or (isinstance(value, str) and value.strip().lower() == AUTO)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
 class Options:
     """Everything ``shadowqr.embed`` can be told, in millimetres and degrees."""
 
-    module_size_mm: float = 1.5
-    """Side of one QR module on the surface. The paper's readability floor is 1.2 mm."""
+    module_size_mm: float | str = 1.5
+    """Side of one QR module on the surface (the paper's readability floor is 1.2 mm), or
+    'auto': the largest that fits the spot (see ``placement.largest_module_size``)."""
     ecc: str = "M"
     """Reed-Solomon level: L, M, Q or H."""
     version: int | None = None
     """QR version 1-40; None picks the smallest that holds the payload."""
     mask: int | None = None
     """QR mask pattern 0-7; None lets segno choose (ISO/IEC 18004 7.8.3 penalty rules)."""
-    light_elevation_deg: float | None = None
-    """Angle of the light above the tangent plane; None = auto (see below)."""
-    light_azimuth_deg: float | None = None
+    light_elevation_deg: float | str | None = None
+    """Angle of the light above the tangent plane; None or 'auto' = automatic (see below)."""
+    light_azimuth_deg: float | str | None = None
     """In-plane light direction (0 = reference right, 90 = reference up, counter-clockwise as
-    seen from outside); None = the direction needing the lowest elevation."""
-    rotate_deg: float | None = None
+    seen from outside); None or 'auto' = the direction needing the lowest elevation."""
+    rotate_deg: float | str | None = None
     """Turns the code on the surface in steps of 90° (the light stays where it is); None picks
     the quarter turn whose finder patterns need the least carving (the quiet zone cannot be
     raised, so runs that start at it cannot use outward carving)."""
@@ -67,24 +95,40 @@ class Options:
     """Weight of mean carving depth in eq. 5."""
     ecc_budget: float = 0.5
     """Share of each Reed-Solomon block's correction capacity module flips may spend."""
-    force: bool = False
-    """Write the result even when the checks say it will not decode."""
+    write_unreadable: bool = False
+    """Write the result even when the checks say it will not decode (or that the light is
+    below what the spot needs, or that the carving cuts into the --min-wall reserve)."""
     seed: int = 0
     """Seed for every random choice, so runs are reproducible."""
     shade: ShadeConfig = field(default_factory=ShadeConfig)
 
+    def __post_init__(self):
+        # 'auto' and None mean the same for the automatic settings; None is what the stages
+        # test. The module size keeps AUTO until the spot is known (``embed`` resolves it).
+        for name in _AUTO_FIELDS:
+            if is_auto(getattr(self, name)):
+                object.__setattr__(self, name, None)
+        if isinstance(self.module_size_mm, str) and is_auto(self.module_size_mm):
+            object.__setattr__(self, "module_size_mm", AUTO)
+
+    @property
+    def module_size_auto(self) -> bool:
+        return self.module_size_mm == AUTO
+
     def validate(self) -> "Options":
         """Raise OptionError for out-of-range values; return self."""
+        self._check_types()
+        if self.module_size_auto:
+            # The smallest size 'auto' tries must pass every size-dependent check.
+            replace(self, module_size_mm=AUTO_MIN_MODULE_MM).validate()
+            return self
         if not (self.module_size_mm > 0) or self.module_size_mm > 100:
             raise OptionError(f"--module-size must be between 0 and 100 mm, got {self.module_size_mm}")
         if self.ecc not in ("L", "M", "Q", "H"):
             raise OptionError(f"--ecc must be one of L, M, Q, H, got {self.ecc!r}")
         if self.version is not None and not 1 <= int(self.version) <= 40:
             raise OptionError(f"--version must be 1-40, got {self.version}")
-        if self.light_elevation_deg is not None and not 0 < self.light_elevation_deg < 90:
-            raise OptionError(f"--light-elevation must be between 0 and 90 degrees (exclusive), "
-                              f"got {self.light_elevation_deg}; a light at or below the surface "
-                              "cannot cast the code's shadows")
+        self._check_elevation()
         if self.samples_per_module < 5:
             raise OptionError("samples per module must be at least 5 (the paper's 5 x 5)")
         if not 0 < self.wall_mm < 0.2 * self.module_size_mm:
@@ -101,7 +145,7 @@ class Options:
             raise OptionError(f"--module-size {self.module_size_mm} mm is below --min-feature "
                               f"{self.min_feature_mm} mm: the printer cannot make such modules; "
                               "use a larger --module-size (>= 1.2 mm reads reliably)")
-        if self.light_azimuth_deg is not None and not np.isfinite(self.light_azimuth_deg):
+        if self.light_azimuth_deg is not None and not math.isfinite(self.light_azimuth_deg):
             raise OptionError(f"--light-azimuth must be a finite angle in degrees, got "
                               f"{self.light_azimuth_deg}")
         if not 0 < self.depth_mm <= 100:
@@ -111,9 +155,40 @@ class Options:
         if not 0 <= self.elevation_margin_deg <= 45:
             raise OptionError(f"--light-margin must be 0-45 degrees, got "
                               f"{self.elevation_margin_deg}")
-        if self.scale <= 0:
-            raise OptionError(f"--scale must be positive, got {self.scale}")
+        if not (0 < self.scale < math.inf):
+            raise OptionError(f"--scale must be a positive number, got {self.scale}")
         return self
+
+    def _check_types(self) -> None:
+        """Every numeric setting is a number (or 'auto' where allowed): a string or a list
+        here would otherwise fail later as a TypeError far from its cause."""
+        for item in fields(self):
+            name, value = item.name, getattr(self, item.name)
+            if name not in _FLAGS or value is None or (name == "module_size_mm" and value == AUTO):
+                continue
+            if name in _INTEGERS:
+                if not (_is_number(value) and float(value).is_integer()):
+                    raise OptionError(f"{_FLAGS[name]} must be a whole number, got {value!r}")
+            elif not _is_number(value):
+                auto = " or 'auto'" if name in _AUTO_FIELDS or name == "module_size_mm" else ""
+                raise OptionError(f"{_FLAGS[name]} must be a number{auto}, got {value!r}")
+        if not isinstance(self.ecc, str):
+            raise OptionError(f"--ecc must be one of L, M, Q, H, got {self.ecc!r}")
+        if not isinstance(self.shade, ShadeConfig):
+            raise OptionError(f"shade must be a ShadeConfig, got {type(self.shade).__name__}")
+
+    def _check_elevation(self) -> None:
+        e = self.light_elevation_deg
+        if e is None:
+            return
+        if not math.isfinite(e) or e >= 90:
+            raise OptionError(f"--light-elevation is the lamp's angle above the code's surface, "
+                              f"between 0 and 90 degrees (90 is straight above, which casts no "
+                              f"shadows); got {e:g}: use about 12-30, or 'auto'")
+        if e <= 0:
+            raise OptionError(f"--light-elevation must be above 0 degrees (a lamp at or below the "
+                              f"surface casts no shadows on it); got {e:g}: use about 12-30, or "
+                              "'auto'")
 
     def to_dict(self) -> dict:
         return asdict(self)

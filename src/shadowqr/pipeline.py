@@ -8,14 +8,15 @@ from __future__ import annotations
 import hashlib
 import os
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Callable, Generator
 
 import numpy as np
 import trimesh
 
-from . import __version__, baselines, build, carve, printability, check, light, optimize, place, qr, sample, shade, shell
-from .config import Options
+from . import __version__, baselines, build, carve, check, fit, light, optimize, place, \
+    printability, qr, sample, shade, shell
+from .config import Options, is_auto
 from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError, UserError
 from .meshfile import load_mesh
 from .types import CarvePlan, EmbedResult, Frame, Heightfield, ModuleGrid
@@ -74,10 +75,13 @@ def embed(mesh, text: str, at, options: Options | None = None,
         The model, in millimetres after ``scale``.
     text : str
         The payload (a URL, a serial number...).
-    at : (3,) float
-        A point on (or within one module of) the surface, in scaled mesh coordinates.
+    at : (3,) float or 'auto'
+        A point on (or within one module of) the surface, in scaled mesh coordinates; 'auto'
+        searches the surface for the best spot (``placement.resolve_auto``).
     options : Options, optional
         All settings; keyword ``overrides`` replace single fields (``module_size_mm=1.2``).
+        ``module_size_mm``, ``light_elevation_deg``, ``light_azimuth_deg`` and ``rotate_deg``
+        may be 'auto'.
     progress : callable, optional
         Called with each stage's name as it starts (again for every layout tried: with the
         optimized method and the turn automatic, a symbol whose optimized carving fails its
@@ -92,8 +96,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
     Raises
     ------
     UserError
-        Bad input (file, option, placement, payload) or, without ``force``, a result that
-        would not decode.
+        Bad input (file, option, placement, payload) or, without ``write_unreadable``, a
+        result that would not decode.
 
     Examples
     --------
@@ -102,30 +106,108 @@ def embed(mesh, text: str, at, options: Options | None = None,
     >>> result = shadowqr.embed(box, "hello", at=(0, 0, 10), version=2)
     >>> result.report["metrics"]["decoded"]
     True
+    >>> auto = shadowqr.embed(box, "hello", at="auto", module_size_mm="auto")
+    >>> auto.report["qr"]["module_size_mm"] >= 1.2
+    True
     """
-    options = replace(options or Options(), **overrides).validate()
+    options = _options(options, overrides)
     if not isinstance(text, str) or text == "":
         raise OptionError("--text must be a non-empty string")
     timer = _Timer(progress)
     with timer.stage("qr"):
-        layouts = choose_layouts(text, options)
+        first = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
     with timer.stage("load"):
-        source = _describe_source(mesh)
         model = load_mesh(mesh, scale=options.scale)
+        source = _describe_source(mesh)
+    auto = None
+    if at is None:
+        raise OptionError("--at is missing: give a surface point X,Y,Z in mm, or 'auto'")
+    if is_auto(at) or options.module_size_auto:
+        with timer.stage("search"):
+            at, options, auto = _resolve_auto(model, text, at, options)
     with timer.stage("place"):
         # What every layout shares: the spot on the surface and the mesh's adjacency.
-        origin, seed_face = place.snap_to_surface(model, at, max_distance_mm=options.module_size_mm)
+        origin, seed_face = place.snap_to_surface(model, _point(at),
+                                                  max_distance_mm=options.module_size_mm)
+        code = fit.Code(first.version, first.ecc, options.module_size_mm, first.quiet_zone)
+        fit.check_fits_at(model, origin, _rough_normal(model, origin, seed_face, code), code,
+                          text)
+    with timer.stage("qr"):
+        layouts = choose_layouts(text, options)
+    with timer.stage("place"):
         topology = sample.MeshTopology(model)
     attempts = [_embed_layout(model, source, (origin, seed_face), topology, options, timer,
                               grid, rotate) for grid, rotate in layouts]
+    result = _first_that_reads(layouts, attempts)
+    if auto is not None:
+        placement_info, size_info = auto
+        if placement_info is not None:
+            result.report["placement"] = {"auto": True, **{
+                k: v for k, v in placement_info.items()
+                if isinstance(v, (int, float, str, list))}}
+        if size_info is not None:
+            result.report["qr"]["module_size_auto"] = size_info
+    return result
+
+
+def _options(options: Options | None, overrides: dict) -> Options:
+    """``options`` with ``overrides`` applied, validated; an unknown keyword is a user error."""
+    if options is not None and not isinstance(options, Options):
+        raise OptionError(f"options must be a shadowqr.Options, got {type(options).__name__}; "
+                          "or pass the settings as keywords")
+    try:
+        return replace(options or Options(), **overrides).validate()
+    except TypeError as exc:
+        known = ", ".join(f.name for f in fields(Options))
+        raise OptionError(f"{exc}; the options are: {known}") from None
+
+
+def _point(at) -> np.ndarray:
+    """``at`` as a (3,) float array; OptionError for anything else."""
+    try:
+        point = np.asarray(at, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise OptionError(f"--at must be three numbers X,Y,Z in mm or 'auto', got {at!r}") \
+            from None
+    if not np.all(np.isfinite(point)):
+        raise OptionError(f"--at must be three finite numbers X,Y,Z in mm, got {at!r}")
+    return point
+
+
+def _resolve_auto(model, text: str, at, options: Options):
+    """``at='auto'`` and/or ``module_size_mm='auto'``: the spot and size the placement search
+    chooses (on the model already scaled)."""
+    from . import placement
+
+    unscaled = replace(options, scale=1.0)
+    point = None if is_auto(at) else tuple(_point(at))
+    at, chosen, spot, size = placement.resolve_auto(
+        model, text, unscaled, point, module_size_auto=options.module_size_auto)
+    return at, replace(chosen, scale=options.scale).validate(), (spot, size)
+
+
+def _rough_normal(model, origin, seed_face: int, code: "fit.Code") -> np.ndarray:
+    """The surface's facing around the spot, for the quick fit test (a few modules around it:
+    a too-large region may not have a common facing at all)."""
+    radius = min(0.5 * code.side_mm, 10.0 * code.module_size_mm)
+    try:
+        return place.region_normal(model, origin, seed_face, radius_mm=radius)
+    except PlacementError:
+        return np.asarray(model.face_normals[seed_face], dtype=np.float64)
+
+
+def _first_that_reads(layouts, attempts) -> EmbedResult:
+    """Run the layouts in order: the first whose full optimized plan reads wins; if none does,
+    every layout's fallback ladder runs and the shallowest plan that reads wins (the first
+    layout on a tie, the §4.1 carving only if no ladder found a plan). One warning says what
+    was carved instead and why."""
     result, reason = _until_fallback(attempts[0])
     if result is not None:
         return result
-    # The first layout's full optimized plan failed its check: the other quarter turns' full
-    # plans (cheapest first) ...
     first, turn = layouts[0]
     failed = f"the optimized carving of mask {first.mask} turned {turn:g}° failed its check " \
-             f"({reason})"
+             f"({reason})" if len(layouts) > 1 else \
+             f"the optimized carving failed its check ({reason})"
     paused = [0]
     for k in range(1, len(layouts)):
         try:
@@ -135,11 +217,10 @@ def embed(mesh, text: str, at, options: Options | None = None,
         grid, rotate = layouts[k]
         if result is not None:
             result.report["warnings"].insert(
-                0, f"{failed}; turned the code {rotate:g}° (mask {grid.mask}) instead")
+                0, f"{failed}; turned the code {rotate:g}° (mask {grid.mask}) instead, whose "
+                   "optimized carving reads")
             return result
         paused.append(k)
-    # ... then every layout's fallback ladder; the shallowest plan that reads wins (the first
-    # layout on a tie, the §4.1 carving only if no ladder found a plan).
     done, error = [], None
     for k in paused:
         try:
@@ -150,11 +231,14 @@ def embed(mesh, text: str, at, options: Options | None = None,
         raise error
     usable = [d for d in done if d[1].report["metrics"]["method"] != "initial (fallback)"] or done
     k, result = min(usable, key=lambda d: d[1].report["metrics"]["mean_depth_mm"])
-    if k != 0:
+    instead = result.report["metrics"]["fallback_plan"]
+    why = ""
+    if len(paused) > 1:
         grid, rotate = layouts[k]
-        result.report["warnings"].insert(
-            0, f"{failed}, and so did every other turn's; the shallowest fallback that reads "
-               f"is that of the code turned {rotate:g}° (mask {grid.mask})")
+        failed += ", and so did every other turn's"
+        instead += f" of mask {grid.mask} turned {rotate:g}°"
+        why = " (of the plans that read, the shallowest)" if len(usable) > 1 else ""
+    result.report["warnings"].insert(0, f"{failed}; carved {instead} instead{why}")
     return result
 
 
@@ -284,7 +368,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
     module_plan = None
     fallback = None
     history: list = []
-    notes: list[str] = []
+    fallback_plan = None
     raised_quiet = 0
     if options.method == "optimized":
         with timer.stage("modules"):
@@ -344,11 +428,11 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                         field, patch, flipped_plan, tan_e, shader, options.alpha, options.beta,
                         tan_low=tan_low, inward_limit=limit, no_front_steps=True)
                 yield flipped_plan, stepless, 1.0, "no lit steps", \
-                    "rates optimized without lit steps in front of black modules"
+                    "the optimized carving with no lit steps in front of black modules"
                 for f in FALLBACK_RATE_SCALES:
                     if f:
                         yield flipped_plan, rates, f, f"rates x{f:g}", \
-                            f"carving rates scaled by {f:g}"
+                            f"the optimized carving with its rates scaled by {f:g}"
                     else:
                         yield flipped_plan, rates, 0.0, "flips only", \
                             "the module flips alone (no carving rates)"
@@ -359,9 +443,8 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                             tan_low=tan_low, inward_limit=limit, no_front_steps=no_steps)
                     yield plan, unflipped, 1.0, \
                         "no flips, no lit steps" if no_steps else "no flips", \
-                        "rates optimized for the code without module flips" + (
-                            " and without lit steps in front of black modules" if no_steps
-                            else "")
+                        "the carving optimized for the code without module flips" + (
+                            " or lit steps in front of black modules" if no_steps else "")
 
             for base, source, scale, label, what in candidates():
                 trial = replace(base, rates=scale * source.rates)
@@ -378,14 +461,12 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                     if source is not rates:
                         history = source.history
                     raised_quiet = source.raised_quiet_zone_modules if scale else 0
-                    notes.append(f"the optimized carving failed its check ({reason}); "
-                                 f"used {what}")
+                    fallback_plan = what
                     plan, carving, images, readable = trial, carving_try, images_try, \
                         readable_try
                     break
             else:
-                notes.append(f"the optimized carving failed its check ({reason}); fell back "
-                             "to the initial carving")
+                fallback_plan = "the §4.1 initial carving"
                 module_plan = None
                 readable = readable_check(plan, images)
     elif options.method == "pit":
@@ -394,14 +475,14 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
     else:
         readable = readable_check(plan, images)
     wall = _wall_problem(carving, field, inward_limit, frame, options)
-    if wall is not None and not options.force:
+    if wall is not None and not options.write_unreadable:
         raise PlacementError(wall)
     with timer.stage("check"):
         ambient = check.readability(images.Qa, grid, options.samples_per_module)
     reason = check.failure_reason(readable)
-    if reason is not None and not options.force:
+    if reason is not None and not options.write_unreadable:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
-                              "--module-size, a flatter spot, or --force to write it anyway")
+                              "--module-size, a flatter spot, or --write-unreadable to write it anyway")
     window = None
     if options.method != "pit" and reason is None:
         with timer.stage("window"):
@@ -429,7 +510,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                                 f"({_check_summary(mesh_check)}); nothing was written; please "
                                 "report this model and --at")
     displacement = carving.displacement(field)
-    warnings = notes + _warnings(model, options, ambient, elevation, min_elevation) + warnings
+    warnings = _warnings(model, options, ambient, elevation, min_elevation) + warnings
     report = _report(source_name, digest, grid, options, frame, direction, elevation, azimuth,
                      min_elevation, searched, displacement, images, readable, ambient, timer,
                      model, carved, patch.filled_faces, rotate)
@@ -438,6 +519,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
     report["light"]["predicted_window_deg"] = window
     report["warnings"] = warnings
     metrics = report["metrics"]
+    metrics["fallback_plan"] = fallback_plan
     metrics["method"] = fallback or (
         options.method if module_plan is not None or options.method != "optimized"
         else "initial (fallback)")
@@ -727,7 +809,7 @@ def _choose_elevation(min_elevation: float, options: Options) -> float:
                 "(--module-size, --version)")
         return float(elevation)
     elevation = float(options.light_elevation_deg)
-    if elevation < min_elevation and not options.force:
+    if elevation < min_elevation and not options.write_unreadable:
         raise PlacementError(
             f"at --light-elevation {elevation:g}° some white modules would be in shadow: this "
             f"spot needs at least {min_elevation:.1f}°; use a higher elevation or 'auto'")

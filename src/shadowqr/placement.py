@@ -56,8 +56,8 @@ from types import SimpleNamespace
 import numpy as np
 import trimesh
 
-from . import carve, light, pipeline, place, sample
-from .config import Options
+from . import carve, fit, light, pipeline, place, qr, sample
+from .config import AUTO_MIN_MODULE_MM, Options
 from .errors import OptionError, PlacementError
 from .meshfile import atomic_write_bytes, load_mesh
 from .types import CarvePlan, Heightfield
@@ -103,7 +103,6 @@ REFINE_EXACT = 3
 FLAT_DEG = 0.5
 #: ``--module-size auto`` (``largest_module_size``): the sizes tried, the resolution, and the
 #: paper's recommendation for the minimal light elevation a region may need.
-AUTO_MIN_MODULE_MM = 1.2
 AUTO_MAX_MODULE_MM = 4.0
 AUTO_STEP_MM = 0.1
 AUTO_MAX_ELEVATION_DEG = 20.0
@@ -256,7 +255,7 @@ def check_spots(mesh, text: str, points, options: Options | None = None) -> list
     the pipeline (or this module's extra checks: an edge within a module of the region, a thin
     wall) refuses the point. Scores are comparable with ``find_spots``'s; ``rank`` is 0."""
     options = (options or Options()).validate()
-    search = _make_search(mesh, text, options, None, None)
+    search = _make_search(mesh, text, options, None, None, anywhere=False)
     out = []
     for i, point in enumerate(np.asarray(points, dtype=np.float64).reshape(-1, 3)):
         try:
@@ -307,7 +306,7 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
     tried: list[list] = []
     refusals: dict[int, str] = {}
 
-    search = _make_search(model, text, base, None, None)
+    search = _make_search(model, text, base, None, None, anywhere=False)
 
     def attempt(index: int, limit_deg: float | None):
         size = round(AUTO_MIN_MODULE_MM + index * step, 4)
@@ -481,7 +480,8 @@ def _positive(name: str, value) -> int:
     return int(value)
 
 
-def _make_search(mesh, text, options: Options, prefer_side, avoid) -> "_Search":
+def _make_search(mesh, text, options: Options, prefer_side, avoid,
+                 anywhere: bool = True) -> "_Search":
     options = options.validate()
     if not isinstance(text, str) or text == "":
         raise OptionError("--text must be a non-empty string")
@@ -489,8 +489,13 @@ def _make_search(mesh, text, options: Options, prefer_side, avoid) -> "_Search":
     if avoid is not None and (isinstance(avoid, str) or np.ndim(avoid) == 2):
         avoid = [avoid]          # one box given without the list around it
     boxes = [parse_box(b) for b in (avoid or [])]
-    grid, rotate = pipeline.choose_symbol(text, options)
     model = load_mesh(mesh, scale=options.scale)
+    if anywhere:
+        # Before the layout search (minutes for the largest versions): is there room anywhere?
+        first = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
+        code = fit.Code(first.version, first.ecc, options.module_size_mm, first.quiet_zone)
+        fit.check_fits_somewhere(model, code, text, seed=options.seed)
+    grid, rotate = pipeline.choose_symbol(text, options)
     return _Search(model, grid, rotate, options, side, boxes)
 
 

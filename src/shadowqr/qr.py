@@ -308,19 +308,64 @@ def _check_options(version: int | None, ecc: str, mask: int | None) -> str:
     return ecc.upper()
 
 
-def _overflow_message(payload: str, version: int | None, ecc: str) -> str:
-    size = f"payload of {len(payload)} characters"
+#: ISO/IEC 18004 7.4.4 alphanumeric mode's 45 characters.
+_ALPHANUMERIC = frozenset("0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZ $%*+-./:")
+
+
+def _payload_length(payload: str) -> tuple[int, str]:
+    """(length, unit) of ``payload`` in the mode a QR code stores it in (7.4.3-7.4.5)."""
+    if payload.isascii() and payload.isdigit():
+        return len(payload), "digits"
+    if set(payload) <= _ALPHANUMERIC:
+        return len(payload), "characters"
     try:
-        payload.encode("iso-8859-1")
+        return len(payload.encode("iso-8859-1")), "bytes"
     except UnicodeEncodeError:
-        size += f" ({len(payload.encode('utf-8'))} bytes in UTF-8)"
+        return len(payload.encode("utf-8")), "bytes (UTF-8)"
+
+
+def capacity(version: int, ecc: str, unit: str) -> int:
+    """How many digits, alphanumeric characters or bytes one segment of a symbol holds
+    (7.4.3-7.4.5 bit costs; Table 3 character count indicators)."""
+    data, _ = ec_blocks(version, ecc)
+    size = 0 if version <= 9 else 1 if version <= 26 else 2
+    if unit == "digits":
+        bits = 8 * int(data.sum()) - 4 - (10, 12, 14)[size]
+        return 3 * (bits // 10) + (2 if bits % 10 >= 7 else 1 if bits % 10 >= 4 else 0)
+    if unit == "characters":
+        bits = 8 * int(data.sum()) - 4 - (9, 11, 13)[size]
+        return 2 * (bits // 11) + (1 if bits % 11 >= 6 else 0)
+    return (8 * int(data.sum()) - 4 - (8, 16, 16)[size]) // 8
+
+
+def smallest_version(payload: str, ecc: str) -> int | None:
+    """The smallest version holding ``payload`` at ``ecc`` (segno's encoding), None if none."""
+    try:
+        return int(segno.make_qr(payload, error=ecc, boost_error=False).version)
+    except segno.DataOverflowError:
+        return None
+
+
+def _overflow_message(payload: str, version: int | None, ecc: str) -> str:
+    length, unit = _payload_length(payload)
+    size = f"the text ({length} {unit})"
+    fits = {e: smallest_version(payload, e) for e in ECC_LEVELS}
     if version is None:
-        return (f"{size} does not fit any QR version at ECC {ecc} (capacity "
-                f"{byte_capacity(40, ecc)} bytes at version 40); use a lower --ecc or a "
-                "shorter text")
-    return (f"{size} does not fit QR version {version} at ECC {ecc} (capacity "
-            f"{byte_capacity(version, ecc)} bytes); use a larger --version, a lower --ecc, "
-            "or a shorter text")
+        held = " / ".join(str(capacity(40, e, unit)) for e in ECC_LEVELS)
+        text = (f"{size} does not fit any QR version at ECC {ecc}: version 40 holds {held} "
+                f"{unit} at ECC L / M / Q / H")
+        lower = [e for e in ECC_LEVELS if fits[e] is not None]
+    else:
+        text = (f"{size} does not fit QR version {version} at ECC {ecc}, which holds "
+                f"{capacity(version, ecc, unit)} {unit}")
+        lower = [e for e in ECC_LEVELS if fits[e] is not None and fits[e] <= version]
+    advice = []
+    if version is not None and fits[ecc] is not None:
+        advice.append(f"--version {fits[ecc]}")
+    advice += [f"--ecc {e}" for e in lower if ECC_LEVELS.index(e) < ECC_LEVELS.index(ecc)]
+    if not advice:
+        return f"{text}; no QR code holds it at any level: use a shorter text"
+    return f"{text}; it fits with {' or '.join(advice)} (or use a shorter text)"
 
 
 def encode(payload: str, version: int | None = None, ecc: str = "M", mask: int | None = None,

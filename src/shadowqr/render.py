@@ -138,6 +138,25 @@ class RenderSettings:
 # -- Mitsuba variant ------------------------------------------------------------------------
 
 
+def mitsuba_missing() -> str | None:
+    """Why Mitsuba 3 cannot be used here (the optional ``verify`` extra), or None."""
+    try:
+        import mitsuba  # noqa: F401
+    except ImportError:
+        return ("the physically based check needs Mitsuba 3, which is not installed: "
+                "pip install 'shadowqr[verify]'")
+    return None
+
+
+def require_mitsuba() -> None:
+    """MissingDependencyError (one line naming the install command) without Mitsuba."""
+    from .errors import MissingDependencyError
+
+    why = mitsuba_missing()
+    if why is not None:
+        raise MissingDependencyError(why)
+
+
 def _probe(variant: str, timeout_s: float = 180.0) -> bool:
     try:
         done = subprocess.run([sys.executable, "-c", _PROBE, variant], capture_output=True,
@@ -152,6 +171,7 @@ def set_variant(name: str) -> str:
     global _variant_choice
     if name not in _SUPPORTED:
         raise ValueError(f"unsupported Mitsuba variant {name!r}; use one of {_SUPPORTED}")
+    require_mitsuba()
     import mitsuba as mi
 
     mi.set_variant(name)
@@ -168,6 +188,7 @@ def select_variant() -> str:
     """
     if _variant_choice is not None:
         return _variant_choice
+    require_mitsuba()
     wanted = os.environ.get("SHADOWQR_MITSUBA_VARIANT")
     if wanted:
         return set_variant(wanted)

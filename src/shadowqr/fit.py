@@ -1,0 +1,200 @@
+"""Does the code fit? A fast, necessary test before the expensive stages, and what would fit.
+
+A code's region (symbol and quiet zone) is a square on the surface, turned by the light's
+azimuth. Wherever the model shows no surface (an edge, a gap) or a surface facing away inside
+that square, seen along the normal, the code cannot be carved there. Rays over the spot's
+tangent plane find the largest square around it, in its best turn, that has surface under
+every ray: milliseconds, where the full sampling and the layout search take seconds to minutes
+for a large code.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from .config import AUTO_MIN_MODULE_MM
+from .errors import PlacementError
+from .qr import ECC_LEVELS, smallest_version, symbol_size
+
+#: Rays a side of the grid cast over a spot.
+GRID_RAYS = 41
+#: Turns of the square tried (it has a quarter turn's symmetry), and how much larger a square
+#: in a turn between two of them may be before it meets the same ray (1 / cos 2.5° + sin 2.5°).
+TURNS_DEG = np.arange(0.0, 90.0, 5.0)
+TURN_SLACK = 1.05
+#: Module sizes a suggestion may go down to: printable (resin) but below the readability floor.
+SMALLEST_MODULE_MM = 0.8
+#: A suggested code fills at most this share of the room found: the sampling needs a margin
+#: around the region, and the room is measured between rays.
+ROOM_SHARE = 0.9
+
+
+@dataclass(frozen=True)
+class Code:
+    """What decides a code's size: its symbol and its module."""
+
+    version: int
+    ecc: str
+    module_size_mm: float
+    quiet_zone: int = 4
+
+    @property
+    def modules(self) -> int:
+        """Modules a side, the quiet zone included."""
+        return symbol_size(self.version) + 2 * self.quiet_zone
+
+    @property
+    def side_mm(self) -> float:
+        return self.modules * self.module_size_mm
+
+    def describe(self) -> str:
+        return (f"{self.side_mm:.1f} mm square (version {self.version}-{self.ecc}: "
+                f"{self.modules} modules of {self.module_size_mm:g} mm, quiet zone included)")
+
+
+def room_mm(mesh: trimesh.Trimesh, origins: np.ndarray, normals: np.ndarray, limit_mm: float,
+            rays: int = GRID_RAYS, refine: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """How large a square, centred on each spot and in its best turn, has a surface facing the
+    scanner under every ray (seen along the spot's normal from outside the model).
+
+    Each pass casts ``rays`` x ``rays`` rays over the square that holds every turn of the
+    ``limit``-square; where the room found is smaller, the grid is cast again (at most
+    ``refine`` times) over just that much, until its step is 2 % of the room.
+
+    Returns
+    -------
+    lower, upper : (k,) float
+        Side in mm, up to ``limit_mm``: ``upper`` is a square that certainly does not fit (it
+        holds a ray that finds no surface, whatever its turn: the turns between the 5° steps
+        are allowed for); ``lower`` the largest that fits between the rays, less two steps.
+    """
+    origins = np.atleast_2d(np.asarray(origins, dtype=np.float64))
+    normals = np.atleast_2d(np.asarray(normals, dtype=np.float64))
+    limits = np.full(len(origins), float(limit_mm))
+    lower, upper = limits.copy(), np.full(len(origins), np.inf)
+    todo = np.arange(len(origins))
+    for _ in range(refine + 1):
+        side, step = _largest_square(mesh, origins[todo], normals[todo], limits[todo], rays)
+        short = side < limits[todo]
+        lower[todo[short]] = np.maximum(0.0, side[short] - 2.0 * step[short])
+        upper[todo[short]] = np.minimum(upper[todo[short]], TURN_SLACK * side[short])
+        again = short & (step > 0.02 * side)
+        limits[todo[again]] = side[again] + 2.0 * step[again]
+        todo = todo[again]
+        if len(todo) == 0:
+            break
+    return lower, upper
+
+
+def _largest_square(mesh, origins, normals, sides, rays: int):
+    """(side of the largest centred square holding no bad ray, in its best turn, at most
+    ``sides``; the grid step) for each spot, from one batch of rays."""
+    unit = np.linspace(-1.0, 1.0, rays)
+    gx, gy = (a.ravel() for a in np.meshgrid(unit, unit))
+    reach = 0.5 * np.sqrt(2.0) * np.asarray(sides, dtype=np.float64)   # every turn's corner
+    bad = _bad_rays(mesh, origins, normals, reach, gx, gy)
+    angles = np.radians(TURNS_DEG)[:, None]
+    # Half side of the square, turned by each angle, through each grid point (unit grid).
+    through = np.maximum(np.abs(gx * np.cos(angles) + gy * np.sin(angles)),
+                         np.abs(-gx * np.sin(angles) + gy * np.cos(angles)))      # (T, P)
+    nearest = np.where(bad[:, None, :], through[None], np.inf).min(axis=2)        # (k, T)
+    side = np.minimum(2.0 * nearest.max(axis=1) * reach, sides)
+    return side, 2.0 * reach / (rays - 1)
+
+
+def _bad_rays(mesh, origins, normals, reach, gx, gy) -> np.ndarray:
+    """(k, P) bool: the grid point ``(gx, gy) * reach`` of each spot's tangent plane has no
+    surface facing the scanner below it. A miss is confirmed by a second ray a hair away (a
+    ray through a shared edge can slip between two triangles)."""
+    corners = np.array([[x, y, z] for x in mesh.bounds[:, 0] for y in mesh.bounds[:, 1]
+                        for z in mesh.bounds[:, 2]])
+    verdicts = []
+    for nudge in (0.0, 1e-3):
+        starts, directions = [], []
+        for origin, normal, r in zip(origins, normals, reach):
+            u, v = _tangent_axes(normal)
+            top = float(((corners - origin) @ normal).max()) + 1.0
+            x, y = r * (gx + nudge), r * (gy + 0.6 * nudge)
+            starts.append(origin + top * normal + x[:, None] * u + y[:, None] * v)
+            directions.append(np.repeat(-normal[None], len(gx), axis=0))
+        hit = mesh.ray.intersects_first(np.concatenate(starts), np.concatenate(directions))
+        hit = hit.reshape(len(origins), len(gx))
+        facing = np.einsum("kpj,kj->kp", np.asarray(mesh.face_normals)[np.maximum(hit, 0)],
+                           normals)
+        verdicts.append((hit < 0) | (facing <= 0.0))
+    return verdicts[0] & verdicts[1]
+
+
+def check_fits_at(mesh, origin, normal, code: Code, payload: str) -> None:
+    """PlacementError, with sizes and what would fit, when ``code`` cannot fit at ``origin``."""
+    lower, upper = (float(r[0]) for r in room_mm(mesh, origin, normal, 1.02 * code.side_mm))
+    if upper >= code.side_mm:
+        return
+    raise PlacementError(
+        f"the code does not fit here: it is {code.describe()}, but the surface around --at "
+        f"ends or turns away within a square of {lower:.0f}-{upper:.0f} mm (in its best "
+        f"turn); {what_fits(payload, code, ROOM_SHARE * lower)}")
+
+
+def check_fits_somewhere(mesh, code: Code, payload: str, seed: int = 0,
+                         candidates: int = 200) -> None:
+    """PlacementError when no surface point of ``mesh`` has room for ``code``'s square."""
+    points, faces = trimesh.sample.sample_surface_even(mesh, candidates, seed=seed)
+    if len(points) == 0:
+        raise PlacementError("the model has no surface to place a code on")
+    normals = np.asarray(mesh.face_normals)[faces]
+    limit = 1.02 * code.side_mm
+    lower, upper = room_mm(mesh, points, normals, limit, rays=21, refine=0)
+    if upper.max() >= code.side_mm:
+        return
+    top = np.argsort(-upper, kind="stable")[:8]
+    lower[top], upper[top] = room_mm(mesh, points[top], normals[top], limit)
+    best = int(np.argmax(lower))
+    where = ", ".join(f"{c:.1f}" for c in points[best])
+    raise PlacementError(
+        f"no spot on this model has room for the code: it is {code.describe()}; the roomiest "
+        f"surface found (near {where}) holds about a {lower[best]:.1f} mm square; "
+        f"{what_fits(payload, code, ROOM_SHARE * lower[best])}")
+
+
+def what_fits(payload: str, code: Code, side_mm: float) -> str:
+    """The advice after a refusal: the settings whose code fits a ``side_mm`` square (the
+    code's own version at its ECC, or the smallest version holding the payload at a lower
+    ECC), readable module sizes first."""
+    options = []
+    for ecc in ECC_LEVELS[:ECC_LEVELS.index(code.ecc) + 1][::-1]:
+        versions = [smallest_version(payload, ecc)]
+        if ecc == code.ecc:
+            versions.insert(0, code.version)
+        for version in versions:
+            if version is None:
+                continue
+            modules = symbol_size(version) + 2 * code.quiet_zone
+            options.append((ecc, version, math.floor(10.0 * side_mm / modules) / 10.0))
+    for floor in (AUTO_MIN_MODULE_MM, SMALLEST_MODULE_MM):
+        for ecc, version, module in options:
+            if module < floor:
+                continue
+            flags = f"--module-size {module:g}"
+            if ecc != code.ecc:
+                flags += f" --ecc {ecc}"
+            if version != code.version:
+                flags += f" --version {version}"
+            caveat = "" if module >= AUTO_MIN_MODULE_MM else \
+                f" (below {AUTO_MIN_MODULE_MM} mm, where printed codes read reliably)"
+            return f"{flags} would fit{caveat}"
+    version = smallest_version(payload, "L") or 40
+    smallest = Code(version, "L", AUTO_MIN_MODULE_MM)
+    return (f"no code holding this text fits: the smallest, version {version}-L, is "
+            f"{smallest.side_mm:.1f} mm square at {AUTO_MIN_MODULE_MM} mm modules; choose a "
+            "larger surface (or --scale), or a shorter text")
+
+
+def _tangent_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(normal, u)
