@@ -36,15 +36,15 @@ import trimesh
 
 from shadowqr.cli.verify import verify_result
 from shadowqr.errors import UserError
-from shadowqr.meshfile import load_mesh
+from shadowqr.io.meshes import load_mesh
 from shadowqr.pipeline import embed
-from shadowqr.sample import sample_centres
+from shadowqr.surface.sampling import sample_centres
 
 RESULTS = Path(__file__).parent / "results"
 TEXT = "https://example.com/p/42"
 DATA = Path(__file__).resolve().parents[1]
 BUNNY = DATA / "src" / "shadowqr" / "data" / "bunny.ply"
-VASE = DATA / "tests" / "data" / "vase_solid_gcf.off"
+VASE = DATA / "data" / "vase_solid_gcf.off"
 
 VERSIONS = (3, 4, 5, 6)
 BOX_ELEVATIONS = (6.0, 12.0, 20.0)

@@ -21,10 +21,10 @@ import time
 from pathlib import Path
 
 from shadowqr.config import Options
-from shadowqr.meshfile import load_mesh
+from shadowqr.io.meshes import load_mesh
 from shadowqr.pipeline import embed
-from shadowqr.placement import (find_spots, largest_module_size, preview_spots, resolve_auto,
-                                resolve_auto_at)
+from shadowqr.placement.search import (find_spots, largest_module_size, preview_spots,
+                                       resolve_auto, resolve_auto_at)
 
 RESULTS = Path(__file__).parent / "results"
 #: The payload of the end-to-end tests (fits version 2 at ECC M).

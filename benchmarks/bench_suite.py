@@ -52,7 +52,7 @@ from benchmarks.bench_optimize import (BUNNY, BUNNY_V4_AT, MODELS, RESULTS, TEXT
                                        short_error, table)
 from shadowqr.cli.verify import DEFAULT_SPP
 from shadowqr.errors import ShadowQRError
-from shadowqr.meshfile import load_mesh
+from shadowqr.io.meshes import load_mesh
 from shadowqr.config import Options
 from shadowqr.pipeline import embed
 

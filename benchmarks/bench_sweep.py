@@ -16,8 +16,8 @@ import trimesh
 
 import shadowqr
 from shadowqr.cli.demo import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
-from shadowqr.plots import write_sweep_png
-from shadowqr.sweep import describe_window, sweep
+from shadowqr.verify.plots import write_sweep_png
+from shadowqr.verify.sweep import describe_window, sweep
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         *rows,
     ]
     if args.sweep:
-        from shadowqr.sweep import describe_window, sweep
+        from shadowqr.verify.sweep import describe_window, sweep
 
         t = time.perf_counter()
         swept = sweep(result.mesh, result.report, workers=min(2, os.cpu_count() or 1))

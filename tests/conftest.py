@@ -1,4 +1,5 @@
-"""Shared fixtures: test meshes live in tests/data (copied from shared/meshes with attribution)
+"""Shared fixtures: test meshes live in data/ at the repository root (copied from shared/meshes
+with attribution)
 or are generated here; nothing is read from outside the repository."""
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 import pytest
 import trimesh
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 
 
 def bunny_path() -> Path:

@@ -4,8 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shadowqr import baselines, build, check, place, qr, sample, shade
-from shadowqr.types import Heightfield
+from shadowqr.carving import baselines, build
+from shadowqr.simulate import readability, shade
+from shadowqr.surface import orient, sampling
+from shadowqr.code import qr
+from shadowqr.datatypes import Heightfield
 from conftest import box_mesh
 
 PAYLOAD = "https://example.com/p/42"
@@ -16,8 +19,8 @@ S = 5
 def _flat_field(total: int, module: float = MODULE, s: int = S, wall: float = 0.02,
                 heights=None) -> Heightfield:
     """A Heightfield built directly on the plane h = 0 (or on ``heights(x, y)``)."""
-    xs = sample.sample_centres(total, module, s)
-    vx = sample.lattice_coordinates(total, module, s + 1, 0.5 * wall)
+    xs = sampling.sample_centres(total, module, s)
+    vx = sampling.lattice_coordinates(total, module, s + 1, 0.5 * wall)
     f = heights or (lambda x, y: np.zeros(np.broadcast(x, y).shape))
     return Heightfield(module_size_mm=module, samples_per_module=s, total_modules=total,
                        sample_x_mm=xs, sample_y_mm=xs.copy(),
@@ -32,11 +35,11 @@ def _box(version: int):
     mesh = box_mesh()
     total = grid.total_modules
     half = 0.5 * total * MODULE
-    origin, face = place.snap_to_surface(mesh, (0, 0, 10), MODULE)
-    normal = place.region_normal(mesh, origin, face, half)
-    frame, _ = place.make_frame(origin, normal, 90.0)
-    patch = sample.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
-    field = sample.sample(patch, total, MODULE, S)
+    origin, face = orient.snap_to_surface(mesh, (0, 0, 10), MODULE)
+    normal = orient.region_normal(mesh, origin, face, half)
+    frame, _ = orient.make_frame(origin, normal, 90.0)
+    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
+    field = sampling.sample(patch, total, MODULE, S)
     return grid, mesh, frame, patch, field
 
 
@@ -136,7 +139,7 @@ def test_pit_meets_margins_under_ambient_light(box_v2):
     image = _ambient(shader, carving.sample_heights_mm)
     white = np.sort(image[_expand(~dark, S)])
     reference = white[-int(round(0.1 * white.size)):].mean()
-    values = check.module_values(image, S)
+    values = readability.module_values(image, S)
     margin = np.where(function, 0.2, 0.12)
     assert np.all(values[dark] <= reference - margin[dark])
 
@@ -176,7 +179,7 @@ def test_pit_reports_capped_modules(box_v2):
     image = _ambient(shader, carving.sample_heights_mm)
     white = np.sort(image[_expand(~dark, S)])
     reference = white[-int(round(0.1 * white.size)):].mean()
-    values = check.module_values(image, S)
+    values = readability.module_values(image, S)
     ok = values <= reference - np.where(grid.padded_function(), 0.2, 0.12)
     failing = {tuple(rc) for rc in info["unsatisfied"]}
     assert failing == {(int(r), int(c)) for r, c in zip(*np.nonzero(dark & ~ok))}
@@ -194,13 +197,13 @@ def test_pit_reads_under_ambient_light(box_v2):
     grid, mesh, frame, patch, field, shader, carving, info = box_v2
     images = shader.images(field.heights_mm, carving.sample_heights_mm,
                            np.array([0.0, -np.cos(np.radians(12)), np.sin(np.radians(12))]))
-    ambient = check.readability(images.Qa, grid, S)
+    ambient = readability.readability(images.Qa, grid, S)
     assert ambient.decoded
-    assert ambient.symbol_contrast > check.MIN_SYMBOL_CONTRAST
+    assert ambient.symbol_contrast > readability.MIN_SYMBOL_CONTRAST
     deeper, _ = baselines.pit(field, grid.padded_dark(), grid.padded_function(), shader,
                               data_margin=0.2)
-    strict = check.readability(_ambient(shader, deeper.sample_heights_mm), grid, S)
-    assert check.failure_reason(strict) is None
+    strict = readability.readability(_ambient(shader, deeper.sample_heights_mm), grid, S)
+    assert readability.failure_reason(strict) is None
     assert strict.module_errors == 0
 
 

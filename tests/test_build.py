@@ -2,8 +2,10 @@
 import numpy as np
 import pytest
 
-from shadowqr import build, carve, place, qr, sample
-from shadowqr.types import CarvePlan
+from shadowqr.carving import build, carve
+from shadowqr.surface import orient, sampling
+from shadowqr.code import qr
+from shadowqr.datatypes import CarvePlan
 from conftest import box_mesh, smooth_sphere
 
 
@@ -11,11 +13,11 @@ def _carved(mesh, at, version=2, module=1.5, elevation=12.0, azimuth=90.0):
     grid = qr.encode("https://example.com/p/42", version=version, ecc="M")
     total = grid.total_modules
     half = 0.5 * total * module
-    origin, face = place.snap_to_surface(mesh, at, module)
-    normal = place.region_normal(mesh, origin, face, half)
-    frame, axis = place.make_frame(origin, normal, azimuth)
-    patch = sample.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
-    field = sample.sample(patch, total, module, 5)
+    origin, face = orient.snap_to_surface(mesh, at, module)
+    normal = orient.region_normal(mesh, origin, face, half)
+    frame, axis = orient.make_frame(origin, normal, azimuth)
+    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
+    field = sampling.sample(patch, total, module, 5)
     plan = CarvePlan(dark=grid.padded_dark(), rates=np.zeros((total, total)), light_axis=axis,
                      shadow_margin_mm=0.01)
     carving = carve.carve(field, patch, plan, np.tan(np.radians(elevation)))

@@ -1,4 +1,4 @@
-"""The simulator's readability checks (check.py): finder patterns judged against a local
+"""The simulator's readability checks (readability.py): finder patterns judged against a local
 threshold, and the share of the error correction left for the camera."""
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from shadowqr import check, qr
+from shadowqr.simulate import readability
+from shadowqr.code import qr
 
 PAYLOAD = "https://example.com/p/42"
 S = 5
@@ -25,9 +26,9 @@ def _module(image, r, c, value):
 
 def test_a_clean_image_passes_every_check():
     grid = qr.encode(PAYLOAD, version=3)
-    readable = check.readability(_image(grid), grid, S)
+    readable = readability.readability(_image(grid), grid, S)
     assert readable.module_errors == 0 and readable.finder_errors == 0
-    assert readable.decoded and check.failure_reason(readable) is None
+    assert readable.decoded and readability.failure_reason(readable) is None
 
 
 def test_a_dim_finder_ring_module_fails_even_when_error_correction_would_read_the_code():
@@ -37,21 +38,21 @@ def test_a_dim_finder_ring_module_fails_even_when_error_correction_would_read_th
     q = grid.quiet_zone
     image = _image(grid)
     _module(image, q + 5, q + 3, 0.5)          # bottom row of the top-left finder's light ring
-    readable = check.readability(image, grid, S)
+    readable = readability.readability(image, grid, S)
     assert readable.finder_errors == 1
     assert readable.rs_decoded
-    reason = check.failure_reason(readable)
+    reason = readability.failure_reason(readable)
     assert reason is not None and "finder-pattern" in reason
     # A ring corner is off the scan lines through the finder's centre, where a decoder
     # measures the 1:1:3:1:1 runs: not counted.
     corner = _image(grid)
     _module(corner, q + 1, q + 5, 0.5)
-    assert check.readability(corner, grid, S).finder_errors == 0
+    assert readability.readability(corner, grid, S).finder_errors == 0
     # The same darkening on a data module is left to the error correction.
     data = _image(grid)
     rows, cols = np.nonzero(~grid.function & ~grid.dark)
     _module(data, q + rows[0], q + cols[0], 0.5)
-    assert check.readability(data, grid, S).finder_errors == 0
+    assert readability.readability(data, grid, S).finder_errors == 0
 
 
 def test_a_finder_corner_dimmed_evenly_still_counts_as_found():
@@ -62,22 +63,22 @@ def test_a_finder_corner_dimmed_evenly_still_counts_as_found():
     image = _image(grid)
     corner = (q + 9) * S
     image[:corner, :corner] *= 0.6                       # light 0.54, dark 0.18
-    readable = check.readability(image, grid, S)
+    readable = readability.readability(image, grid, S)
     assert readable.finder_errors == 0
     assert readable.module_errors > 0                    # the global threshold is 0.6
 
 
 def test_reserve_problem_asks_for_unused_correction_capacity():
     grid = qr.encode(PAYLOAD, version=3)
-    readable = check.readability(_image(grid), grid, S)
+    readable = readability.readability(_image(grid), grid, S)
     capacity = grid.block_capacity                       # one block of 13 for 3-M
     assert capacity.tolist() == [13]
     ok = replace(readable, block_errors=np.array([9]))
-    assert check.reserve_problem(ok, capacity, 0.25) is None          # floor(0.75 * 13) = 9
+    assert readability.reserve_problem(ok, capacity, 0.25) is None          # floor(0.75 * 13) = 9
     over = replace(readable, block_errors=np.array([10]))
-    reason = check.reserve_problem(over, capacity, 0.25)
+    reason = readability.reserve_problem(over, capacity, 0.25)
     assert reason is not None and "25%" in reason and "[10]" in reason
-    assert check.reserve_problem(over, capacity, 0.0) is None
+    assert readability.reserve_problem(over, capacity, 0.0) is None
     two = replace(readable, block_errors=np.array([6, 7]))
-    assert check.reserve_problem(two, np.array([8, 8]), 0.25) is not None
-    assert check.reserve_problem(two, np.array([8, 10]), 0.25) is None
+    assert readability.reserve_problem(two, np.array([8, 8]), 0.25) is not None
+    assert readability.reserve_problem(two, np.array([8, 10]), 0.25) is None

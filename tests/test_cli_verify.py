@@ -7,7 +7,7 @@ import trimesh
 
 from shadowqr.cli import main
 from shadowqr.cli.verify import verify_result
-from shadowqr.meshfile import mesh_bytes
+from shadowqr.io.meshes import mesh_bytes
 from shadowqr.pipeline import embed
 
 PAYLOAD = "hello"

@@ -4,8 +4,8 @@ import pytest
 import segno
 from scipy.ndimage import gaussian_filter
 
-from shadowqr.decode import (AUTO_MIN_SIDE_PX, decode_all, decode_opencv, decode_zxing,
-                             prepare_image, read_zxing)
+from shadowqr.verify.decode import (AUTO_MIN_SIDE_PX, decode_all, decode_opencv, decode_zxing,
+                                    prepare_image, read_zxing)
 
 PAYLOAD = "https://example.com/p/42"
 

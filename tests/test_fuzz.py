@@ -21,8 +21,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from shadowqr.cli import main
-from shadowqr.meshfile import mesh_bytes
-from shadowqr.printability import check_mesh
+from shadowqr.io.meshes import mesh_bytes
+from shadowqr.carving.printability import check_mesh
 
 #: (shape, weight); the last four are not meshes.
 SHAPES = {"box": 4, "sphere": 2, "subdivided-box": 2, "cylinder": 1, "garbage": 1,

@@ -4,8 +4,11 @@ import pytest
 import trimesh
 
 import shadowqr
-from shadowqr import optimize, pipeline, preview, qr
-from shadowqr.carve import canonical, subregions
+from shadowqr.carving import optimize
+from shadowqr import pipeline
+from shadowqr.io import previews
+from shadowqr.code import qr
+from shadowqr.carving.carve import canonical, subregions
 from shadowqr.cli.demo import bundled_model
 from shadowqr.config import Options
 
@@ -157,7 +160,7 @@ def test_brightness_compensation_lifts_white_modules_that_read_dark():
     assert int(result.images["compensated"].sum()) == metrics["compensated_modules"]
     # The tilted modules appear in the profile preview's data and in the post depth map.
     assert result.images["profile"]["compensated"].any()
-    files = preview.preview_files(result.images, 1.2, 5, result.report["optimization"]["history"])
+    files = previews.preview_files(result.images, 1.2, 5, result.report["optimization"]["history"])
     assert {"depth_post.png", "profile.png", "convergence.png"} <= set(files)
 
 
@@ -194,9 +197,9 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
     scaled down step by step, then the flips alone, then rates for the unflipped code (seven
     flipped plans failed: the flips' share of the error correction is given back), and only
     then the initial carving."""
-    from shadowqr import check
+    from shadowqr.simulate import readability
 
-    real = check.failure_reason
+    real = readability.failure_reason
     calls = []
 
     def first_fail(readable):
@@ -228,9 +231,9 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
     full optimized plan of the next turn (its finder patterns sit on other ground), with a
     warning naming both; when every turn's full plan fails, every layout's fallback ladder
     runs and the shallowest plan that reads wins."""
-    from shadowqr import check
+    from shadowqr.simulate import readability
 
-    real = check.failure_reason
+    real = readability.failure_reason
     calls = []
 
     def failing(count):
@@ -274,8 +277,8 @@ def test_front_step_caps_only_bound_occluders_with_a_black_module_in_front():
     """An occluder with a black module on its light side may be raised only as far as its
     top ramp absorbs: t <= MAX_RAMP_SLOPE (1 - 1/(2 s)) / L for a run of L behind it; other
     subregions are not bounded. The same in every light orientation."""
-    from shadowqr.carve import MAX_RAMP_SLOPE, uncanonical
-    from shadowqr.types import CarvePlan
+    from shadowqr.carving.carve import MAX_RAMP_SLOPE, uncanonical
+    from shadowqr.datatypes import CarvePlan
 
     n, s = 9, 5
     dark_c = np.zeros((n, n), bool)          # canonical: the light comes from row 0

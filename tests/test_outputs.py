@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from shadowqr import outputs
+from shadowqr.io import outputs
 from shadowqr.cli import main
 from conftest import box_mesh
 

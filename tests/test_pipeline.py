@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from shadowqr import decode, embed
+from shadowqr.verify import decode
+from shadowqr import embed
 from shadowqr.errors import PayloadError, PlacementError
 from conftest import DATA, bunny_path, smooth_sphere
 

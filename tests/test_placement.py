@@ -26,11 +26,11 @@ from shadowqr import embed
 from shadowqr.cli import main
 from shadowqr.config import Options
 from shadowqr.errors import OptionError, PlacementError
-from shadowqr.meshfile import load_mesh
+from shadowqr.io.meshes import load_mesh
 from shadowqr.cli.verify import verify_result
-from shadowqr.placement import (AUTO_MAX_ELEVATION_DEG, check_spots, find_spots,
-                                largest_module_size, parse_box, parse_side, preview_spots,
-                                resolve_auto, resolve_auto_at)
+from shadowqr.placement.search import (AUTO_MAX_ELEVATION_DEG, check_spots, find_spots,
+                                       largest_module_size, parse_box, parse_side, preview_spots,
+                                       resolve_auto, resolve_auto_at)
 from conftest import DATA, bunny_path, smooth_sphere
 
 TEXT = "https://example.com/p/42"

@@ -1,4 +1,4 @@
-"""Printability (issue 6): the checks of ``shadowqr.printability`` on known-good and known-bad
+"""Printability (issue 6): the checks of ``shadowqr.carving.printability`` on known-good and known-bad
 meshes, every carved output of this file passing them, and byte-identical, self-describing
 output of ``shadowqr embed`` run twice."""
 import hashlib
@@ -13,8 +13,8 @@ from shadowqr.cli import main
 from shadowqr.config import Options
 from shadowqr.errors import UserError
 from shadowqr.pipeline import embed
-from shadowqr.printability import check_mesh, min_feature_mm, wall_thickness_mm
-from shadowqr.sample import lattice_coordinates
+from shadowqr.carving.printability import check_mesh, min_feature_mm, wall_thickness_mm
+from shadowqr.surface.sampling import lattice_coordinates
 from conftest import box_mesh, smooth_sphere
 from shell_mesh import thin_vase, vase_profile
 
@@ -207,17 +207,19 @@ def test_raised_feature_walls():
 
 def test_min_feature_of_a_real_carving():
     """The pipeline's initial carving of a flat box: narrowest feature = module - wall."""
-    from shadowqr import carve, place, qr, sample
-    from shadowqr.types import CarvePlan
+    from shadowqr.carving import carve
+    from shadowqr.surface import orient, sampling
+    from shadowqr.code import qr
+    from shadowqr.datatypes import CarvePlan
 
     mesh = box_mesh()
     grid = qr.encode("https://example.com/p/42", version=2, ecc="M")
     total = grid.total_modules
     half = 0.5 * total * M
-    origin, face = place.snap_to_surface(mesh, (0, 0, 10), M)
-    frame, axis = place.make_frame(origin, place.region_normal(mesh, origin, face, half), 90.0)
-    patch = sample.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
-    field = sample.sample(patch, total, M, 5, WALL)
+    origin, face = orient.snap_to_surface(mesh, (0, 0, 10), M)
+    frame, axis = orient.make_frame(origin, orient.region_normal(mesh, origin, face, half), 90.0)
+    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
+    field = sampling.sample(patch, total, M, 5, WALL)
     plan = CarvePlan(dark=grid.padded_dark(), rates=np.zeros((total, total)), light_axis=axis,
                      shadow_margin_mm=0.01)
     carving = carve.carve(field, patch, plan, np.tan(np.radians(12.0)))

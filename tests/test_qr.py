@@ -2,7 +2,7 @@
 
 The expected codeword streams are built here from the standard (ISO/IEC 18004:2015 7.4.5 byte
 mode, 7.4.9 terminator, 7.4.10 padding, 7.5.2 error correction, 7.6 interleaving),
-independently of segno and of ``shadowqr.qr``'s own interleaving.
+independently of segno and of ``shadowqr.code.qr``'s own interleaving.
 
 segno (1.6.6) departs from 7.4.10 in one way: when the bit stream after the terminator already
 ends on a codeword boundary it still appends eight 0 bits, i.e. one 0x00 codeword before the
@@ -18,7 +18,7 @@ import pytest
 import segno
 import zxingcpp
 
-from shadowqr import qr, rs
+from shadowqr.code import qr, rs
 from shadowqr.errors import OptionError, PayloadError, UserError
 
 ECCS = ("L", "M", "Q", "H")

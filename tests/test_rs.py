@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shadowqr import rs
+from shadowqr.code import rs
 
 
 def test_annex_example_1m():

@@ -3,21 +3,21 @@ import numpy as np
 import pytest
 import trimesh
 
-from shadowqr import place, sample
+from shadowqr.surface import orient, sampling
 from shadowqr.errors import PlacementError
 from conftest import box_mesh, smooth_sphere
 
 
 def _patch(mesh, at, half, azimuth=90.0):
-    origin, face = place.snap_to_surface(mesh, at, 2.0)
-    normal = place.region_normal(mesh, origin, face, half)
-    frame, _ = place.make_frame(origin, normal, azimuth)
-    return sample.SurfacePatch(mesh, frame, half, face, margin_mm=0.1), frame
+    origin, face = orient.snap_to_surface(mesh, at, 2.0)
+    normal = orient.region_normal(mesh, origin, face, half)
+    frame, _ = orient.make_frame(origin, normal, azimuth)
+    return sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1), frame
 
 
 def test_flat_face_samples_to_zero_heights():
     patch, _ = _patch(box_mesh(), (5, -3, 10), 20.0)
-    field = sample.sample(patch, total_modules=20, module_size_mm=2.0, samples_per_module=5)
+    field = sampling.sample(patch, total_modules=20, module_size_mm=2.0, samples_per_module=5)
     assert field.heights_mm.shape == (100, 100)
     assert field.vertex_heights_mm.shape == (120, 120)
     assert np.abs(field.heights_mm).max() < 1e-9
@@ -41,7 +41,7 @@ def test_sphere_heights_match_the_sphere():
 def test_region_over_an_edge_is_refused():
     with pytest.raises(PlacementError, match="folds over|edge"):
         patch, _ = _patch(box_mesh((30, 30, 10)), (0, 0, 5), 20.0)
-        sample.sample(patch, total_modules=20, module_size_mm=2.0)
+        sampling.sample(patch, total_modules=20, module_size_mm=2.0)
 
 
 def test_engraved_letters_are_filled():
@@ -77,16 +77,16 @@ def test_overlapping_layers_are_refused():
     lid = trimesh.creation.box((60, 60, 2))
     lid.apply_translation((0, 0, 12))
     both = trimesh.util.concatenate([mesh, lid])
-    origin, face = place.snap_to_surface(both, (0, 0, 13), 2.0)
+    origin, face = orient.snap_to_surface(both, (0, 0, 13), 2.0)
     # The lid's top is a fine region; the box top below it is hidden from the scanner, which the
     # pipeline's visibility check reports (see test_pipeline).
-    frame, _ = place.make_frame(origin, np.array([0, 0, 1.0]), 90.0)
-    patch = sample.SurfacePatch(both, frame, 20.0, face, margin_mm=0.1)
+    frame, _ = orient.make_frame(origin, np.array([0, 0, 1.0]), 90.0)
+    patch = sampling.SurfacePatch(both, frame, 20.0, face, margin_mm=0.1)
     assert len(patch.faces) >= 2
 
 
 def test_lattice_insets_make_walls():
-    xs = sample.lattice_coordinates(total_modules=3, module_size_mm=1.5, per_module=6, inset_mm=0.01)
+    xs = sampling.lattice_coordinates(total_modules=3, module_size_mm=1.5, per_module=6, inset_mm=0.01)
     assert xs.shape == (18,)
     assert np.isclose(xs[0], -2.25 + 0.01) and np.isclose(xs[5], -0.75 - 0.01)
     assert np.isclose(xs[6] - xs[5], 0.02)

@@ -1,12 +1,14 @@
-"""Thin shells (issue 6): ``shadowqr.shell`` measures the wall behind every sample of a region
+"""Thin shells (issue 6): ``shadowqr.surface.shell`` measures the wall behind every sample of a region
 and flags carvings that cut deeper than the wall allows."""
 import numpy as np
 import pytest
 import trimesh
 
-from shadowqr import carve, place, qr, sample
-from shadowqr.shell import check_inward, inward_limit_mm, limit_on_lattice, wall_behind_mm
-from shadowqr.types import CarvePlan
+from shadowqr.carving import carve
+from shadowqr.surface import orient, sampling
+from shadowqr.code import qr
+from shadowqr.surface.shell import check_inward, inward_limit_mm, limit_on_lattice, wall_behind_mm
+from shadowqr.datatypes import CarvePlan
 from conftest import box_mesh
 from shell_mesh import thin_vase
 
@@ -16,10 +18,10 @@ MIN_WALL = 0.8
 def _region(mesh, at, total, module_mm, s=5):
     """(frame, patch, field, light_axis) of a region of ``total`` modules at ``at``."""
     half = 0.5 * total * module_mm
-    origin, face = place.snap_to_surface(mesh, at, module_mm)
-    frame, axis = place.make_frame(origin, place.region_normal(mesh, origin, face, half), 90.0)
-    patch = sample.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
-    return frame, patch, sample.sample(patch, total, module_mm, s, 0.02), axis
+    origin, face = orient.snap_to_surface(mesh, at, module_mm)
+    frame, axis = orient.make_frame(origin, orient.region_normal(mesh, origin, face, half), 90.0)
+    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
+    return frame, patch, sampling.sample(patch, total, module_mm, s, 0.02), axis
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import subprocess
 import pytest
 import trimesh
 
-from shadowqr.meshfile import mesh_bytes
+from shadowqr.io.meshes import mesh_bytes
 from shadowqr.pipeline import embed
 from conftest import box_mesh
 

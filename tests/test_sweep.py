@@ -8,14 +8,15 @@ import pytest
 import trimesh
 from PIL import Image
 
-from shadowqr.camera import PhoneCamera
+from shadowqr.verify.camera import PhoneCamera
 from shadowqr.cli import main
-from shadowqr.meshfile import mesh_bytes
+from shadowqr.io.meshes import mesh_bytes
 from shadowqr.pipeline import embed
-from shadowqr.plots import sweep_png
-from shadowqr.qr import encode
-from shadowqr.render import Renderer, RenderSettings
-from shadowqr.sweep import SweepPlan, decode_window, reference_code, reference_reflectance, sweep
+from shadowqr.verify.plots import sweep_png
+from shadowqr.code.qr import encode
+from shadowqr.verify.render import Renderer, RenderSettings
+from shadowqr.verify.sweep import (SweepPlan, decode_window, reference_code, reference_reflectance,
+                                   sweep)
 
 PAYLOAD = "hello"
 DECODERS = ("zxing", "opencv", "any")

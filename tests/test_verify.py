@@ -15,11 +15,11 @@ import pytest
 import segno
 import trimesh
 
-from shadowqr.camera import PhoneCamera
-from shadowqr.decode import read_zxing
-from shadowqr.render import (RenderSettings, Renderer, frame_from_report, render, rotate_light,
-                             select_variant)
-from shadowqr.verify import run_verification, save_images, verify
+from shadowqr.verify.camera import PhoneCamera
+from shadowqr.verify.decode import read_zxing
+from shadowqr.verify.render import (RenderSettings, Renderer, frame_from_report, render,
+                                    rotate_light, select_variant)
+from shadowqr.verify.run import run_verification, save_images, verify
 
 PAYLOAD = "https://example.com/p/42"
 ELEVATION_DEG = 15.0

@@ -10,6 +10,6 @@ __version__ = "0.1.0"
 from .config import Options  # noqa: E402
 from .errors import ShadowQRError, UserError  # noqa: E402
 from .pipeline import embed  # noqa: E402
-from .types import EmbedResult  # noqa: E402
+from .datatypes import EmbedResult  # noqa: E402
 
 __all__ = ["embed", "Options", "EmbedResult", "ShadowQRError", "UserError", "__version__"]

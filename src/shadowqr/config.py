@@ -6,7 +6,7 @@ import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 
 from .errors import OptionError
-from .types import ShadeConfig
+from .datatypes import ShadeConfig
 
 METHODS = ("optimized", "initial", "engrave", "pit")
 #: The value that asks shadowqr to choose a setting (module size, light, turn, spot).

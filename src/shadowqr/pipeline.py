@@ -14,12 +14,15 @@ from typing import Callable, Generator
 import numpy as np
 import trimesh
 
-from . import __version__, baselines, build, carve, check, fit, light, optimize, place, \
-    printability, qr, sample, shade, shell
+from . import __version__
+from .carving import baselines, build, carve, optimize, printability
+from .simulate import readability, shade
+from .surface import fit, light, orient, sampling, shell
+from .code import qr
 from .config import Options, is_auto
 from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError, UserError
-from .meshfile import load_mesh
-from .types import CarvePlan, EmbedResult, Frame, Heightfield, ModuleGrid
+from .io.meshes import load_mesh
+from .datatypes import CarvePlan, EmbedResult, Frame, Heightfield, ModuleGrid
 
 #: Azimuth candidates tried when the light azimuth is automatic: a coarse ring, then the two
 #: half-way neighbours of the best one.
@@ -127,7 +130,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
             at, options, auto = _resolve_auto(model, text, at, options)
     with timer.stage("place"):
         # What every layout shares: the spot on the surface and the mesh's adjacency.
-        origin, seed_face = place.snap_to_surface(model, _point(at),
+        origin, seed_face = orient.snap_to_surface(model, _point(at),
                                                   max_distance_mm=options.module_size_mm)
         code = fit.Code(first.version, first.ecc, options.module_size_mm, first.quiet_zone)
         fit.check_fits_at(model, origin, _rough_normal(model, origin, seed_face, code), code,
@@ -135,7 +138,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     with timer.stage("qr"):
         layouts = choose_layouts(text, options)
     with timer.stage("place"):
-        topology = sample.MeshTopology(model)
+        topology = sampling.MeshTopology(model)
     attempts = [_embed_layout(model, source, (origin, seed_face), topology, options, timer,
                               grid, rotate) for grid, rotate in layouts]
     result = _first_that_reads(layouts, attempts)
@@ -191,7 +194,7 @@ def _rough_normal(model, origin, seed_face: int, code: "fit.Code") -> np.ndarray
     a too-large region may not have a common facing at all)."""
     radius = min(0.5 * code.side_mm, 10.0 * code.module_size_mm)
     try:
-        return place.region_normal(model, origin, seed_face, radius_mm=radius)
+        return orient.region_normal(model, origin, seed_face, radius_mm=radius)
     except PlacementError:
         return np.asarray(model.face_normals[seed_face], dtype=np.float64)
 
@@ -261,7 +264,7 @@ def _resume(attempt) -> EmbedResult:
 
 
 def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
-                  topology: sample.MeshTopology, options: Options, timer: _Timer,
+                  topology: sampling.MeshTopology, options: Options, timer: _Timer,
                   grid: ModuleGrid, rotate: float) -> Generator[str, None, EmbedResult]:
     """``embed`` for one symbol and turn, as a generator returning the ``EmbedResult``: it
     pauses, yielding why, when the full optimized plan fails its check, and carves the
@@ -272,25 +275,25 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
         m = options.module_size_mm
         total = grid.total_modules
         half = 0.5 * total * m
-        normal = place.region_normal(model, origin, seed_face, radius_mm=half)
+        normal = orient.region_normal(model, origin, seed_face, radius_mm=half)
         azimuth, min_elevation, searched = _choose_azimuth(model, origin, normal, seed_face, grid,
                                                            rotate, options, topology)
-        frame, light_axis = place.make_frame(origin, normal, azimuth, rotate)
+        frame, light_axis = orient.make_frame(origin, normal, azimuth, rotate)
         # Refine N over the actual square region (§4.1: mean normal of the region).
-        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
+        patch = sampling.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
                                     topology=topology)
         normal = _area_weighted_normal(model, patch.faces, normal)
-        frame, light_axis = place.make_frame(origin, normal, azimuth, rotate)
+        frame, light_axis = orient.make_frame(origin, normal, azimuth, rotate)
     with timer.stage("sample"):
-        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
+        patch = sampling.SurfacePatch(model, frame, half, seed_face, margin_mm=_margin(options),
                                     topology=topology)
-        field = sample.sample(patch, total, m, options.samples_per_module, options.wall_mm)
+        field = sampling.sample(patch, total, m, options.samples_per_module, options.wall_mm)
         dark = grid.padded_dark()
         white_samples = _lit_targets(dark, options.samples_per_module)
         min_elevation = light.minimal_elevation_deg(field.heights_mm, white_samples,
                                                     field.sample_spacing_mm, light_axis)
         elevation = _choose_elevation(min_elevation, options)
-        direction = place.light_vector(frame.normal, azimuth, elevation)
+        direction = orient.light_vector(frame.normal, azimuth, elevation)
         _check_visibility(model, frame, field, patch, direction, white_samples, options)
         inward_limit = shell.inward_limit_mm(model, frame, field, options.min_wall_mm)
         thinnest = float(np.min(inward_limit)) + options.min_wall_mm
@@ -314,7 +317,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
         with timer.stage("shade"):
             lit = shader.images(field.heights_mm, result.sample_heights_mm, light_frame)
         d = result.displacement(field)
-        phi, psi = check.contrast_and_threshold(lit.Qad)
+        phi, psi = readability.contrast_and_threshold(lit.Qad)
         stages[label] = _depth_metrics(d, lit, phi)
         # White modules a decoder would read as black (what brightness compensation lifts).
         stages[label]["white_below_threshold"] = int(optimize.dim_white_modules(
@@ -324,18 +327,18 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
 
     def readable_check(trial: CarvePlan, lit):
         with timer.stage("check"):
-            return check.readability(lit.Qad, grid, options.samples_per_module,
+            return readability.readability(lit.Qad, grid, options.samples_per_module,
                                      intended_dark=trial.dark[q:-q, q:-q])
 
     def failure_at(trial: CarvePlan, carved, e: float, reserve: float = 0.0) -> str | None:
         """Why the simulated code of ``carved`` would not read with the light at ``e``°
         (or would use more than ``1 - reserve`` of a block's correction capacity)."""
-        d = place.light_vector(frame.normal, azimuth, e)
+        d = orient.light_vector(frame.normal, azimuth, e)
         lit = shader.images(field.heights_mm, carved.sample_heights_mm,
                             np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
         readable_e = readable_check(trial, lit)
-        return check.failure_reason(readable_e) or \
-            check.reserve_problem(readable_e, grid.block_capacity, reserve)
+        return readability.failure_reason(readable_e) or \
+            readability.reserve_problem(readable_e, grid.block_capacity, reserve)
 
     def robustness_problem(trial: CarvePlan, carved) -> str | None:
         """Why the simulated code would not read (with ROBUST_ECC_RESERVE to spare) with the
@@ -363,7 +366,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
             images = shader.images(field.heights_mm, carving.sample_heights_mm, light_frame)
         d = carving.displacement(field)
         stages[options.method] = _depth_metrics(
-            d, images, check.contrast_and_threshold(images.Qad)[0])
+            d, images, readability.contrast_and_threshold(images.Qad)[0])
         depths[options.method] = d
     module_plan = None
     fallback = None
@@ -377,7 +380,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
         evaluate(flipped_plan, "modules")
         with timer.stage("carve"):
             limit = inward_limit if np.isfinite(inward_limit).any() else None
-            rates = optimize.optimize_rates(field, patch, flipped_plan, tan_e, shader,
+            rates = optimize.optimize_rates(field, flipped_plan, tan_e, shader,
                                             options.alpha, options.beta, tan_low=tan_low,
                                             inward_limit=limit)
         history = rates.history
@@ -390,7 +393,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
             ambient occlusion."""
             with timer.stage("post"):
                 for _ in range(2):
-                    _, psi = check.contrast_and_threshold(lit.Qad)
+                    _, psi = readability.contrast_and_threshold(lit.Qad)
                     tilts, count = optimize.compensate_brightness(
                         field, trial, lit, psi, light_frame, options.shade, q)
                     if count == 0:
@@ -400,7 +403,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
             return trial, carved, lit
 
         def problem(trial, carved, readable_now):
-            return check.failure_reason(readable_now) or \
+            return readability.failure_reason(readable_now) or \
                 _wall_problem(carved, field, inward_limit, frame, options) or \
                 robustness_problem(trial, carved)
 
@@ -425,7 +428,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                 """(colours, rates, scale, method label, what the note says) in order."""
                 with timer.stage("carve"):
                     stepless = optimize.optimize_rates(
-                        field, patch, flipped_plan, tan_e, shader, options.alpha, options.beta,
+                        field, flipped_plan, tan_e, shader, options.alpha, options.beta,
                         tan_low=tan_low, inward_limit=limit, no_front_steps=True)
                 yield flipped_plan, stepless, 1.0, "no lit steps", \
                     "the optimized carving with no lit steps in front of black modules"
@@ -439,7 +442,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                 for no_steps in (False, True):
                     with timer.stage("carve"):
                         unflipped = optimize.optimize_rates(
-                            field, patch, plan, tan_e, shader, options.alpha, options.beta,
+                            field, plan, tan_e, shader, options.alpha, options.beta,
                             tan_low=tan_low, inward_limit=limit, no_front_steps=no_steps)
                     yield plan, unflipped, 1.0, \
                         "no flips, no lit steps" if no_steps else "no flips", \
@@ -471,15 +474,15 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
                 readable = readable_check(plan, images)
     elif options.method == "pit":
         # The self-shadow method is designed to read under ambient light: judge it there.
-        readable = check.readability(images.Qa, grid, options.samples_per_module)
+        readable = readability.readability(images.Qa, grid, options.samples_per_module)
     else:
         readable = readable_check(plan, images)
     wall = _wall_problem(carving, field, inward_limit, frame, options)
     if wall is not None and not options.write_unreadable:
         raise PlacementError(wall)
     with timer.stage("check"):
-        ambient = check.readability(images.Qa, grid, options.samples_per_module)
-    reason = check.failure_reason(readable)
+        ambient = readability.readability(images.Qa, grid, options.samples_per_module)
+    reason = readability.failure_reason(readable)
     if reason is not None and not options.write_unreadable:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
                               "--module-size, a flatter spot, or --write-unreadable to write it anyway")
@@ -495,7 +498,7 @@ def _embed_layout(model: trimesh.Trimesh, source: tuple[str, str | None], spot,
         reach = np.sqrt(2.0) * half + float(np.abs(carving.displacement(field)).max()) + 2 * m
         watertight_in = bool(model.is_watertight)
         mesh_check = printability.check_mesh(
-            carved, watertight_in, crossing_faces=sample.faces_near(carved.triangles, origin, reach))
+            carved, watertight_in, crossing_faces=sampling.faces_near(carved.triangles, origin, reach))
         if mesh_check["self_intersections"]:
             # Scanned models may cross themselves there already: only added crossings count.
             before = printability.self_intersections(
@@ -720,7 +723,7 @@ def _lit_targets(dark: np.ndarray, s: int) -> np.ndarray:
 
 
 def _area_weighted_normal(model: trimesh.Trimesh, faces: np.ndarray, current) -> np.ndarray:
-    faces = faces[model.face_normals[faces] @ current > place.FACING_FOR_NORMAL]
+    faces = faces[model.face_normals[faces] @ current > orient.FACING_FOR_NORMAL]
     weighted = (model.face_normals[faces] * model.area_faces[faces, None]).sum(axis=0)
     return weighted / np.linalg.norm(weighted)
 
@@ -752,14 +755,14 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, rotate: 
     candidates = np.arange(0.0, 360.0, AZIMUTH_STEP_DEG)
     searched = []
     white = _lit_targets(dark, SEARCH_SAMPLES)
-    xs = sample.sample_centres(total, m, SEARCH_SAMPLES)
+    xs = sampling.sample_centres(total, m, SEARCH_SAMPLES)
     gx, gy = np.meshgrid(xs, xs)
     # One patch under the square's circumscribed square serves every rotation of the region;
     # where that larger patch is not a valid height field, each azimuth builds its own.
     shared = None
     try:
-        base, _ = place.make_frame(origin, normal, 90.0, 0.0)  # any frame: the square is shared
-        shared = sample.SurfacePatch(model, base, half * np.sqrt(2.0), seed_face,
+        base, _ = orient.make_frame(origin, normal, 90.0, 0.0)  # any frame: the square is shared
+        shared = sampling.SurfacePatch(model, base, half * np.sqrt(2.0), seed_face,
                                      margin_mm=_margin(options), topology=topology)
     except PlacementError:
         shared = None
@@ -767,7 +770,7 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, rotate: 
 
     def evaluate(azimuth):
         nonlocal first_error
-        frame, axis = place.make_frame(origin, normal, azimuth, rotate)
+        frame, axis = orient.make_frame(origin, normal, azimuth, rotate)
         try:
             if shared is not None:
                 # Grid points of this frame expressed in the shared patch's frame.
@@ -775,7 +778,7 @@ def _choose_azimuth(model, origin, normal, seed_face, grid: ModuleGrid, rotate: 
                 local = shared.frame.to_frame(points)
                 heights = shared.heights_at(local[:, 0], local[:, 1]).reshape(gx.shape)
             else:
-                patch = sample.SurfacePatch(model, frame, half, seed_face,
+                patch = sampling.SurfacePatch(model, frame, half, seed_face,
                                             margin_mm=_margin(options), topology=topology)
                 heights = patch.grid_heights(xs, xs)
         except PlacementError as exc:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..config import Options
 from ..pipeline import embed
-from ..outputs import check_outputs
+from ..io.outputs import check_outputs
 from .embed import planned_outputs, summary, write_outputs
 from .progress import stage_progress
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 from ..config import AUTO, Options, is_auto
 from ..errors import MissingDependencyError, OptionError
-from ..meshfile import check_output_path, mesh_bytes
-from ..outputs import check_outputs, write_files
+from ..io.meshes import check_output_path, mesh_bytes
+from ..io.outputs import check_outputs, write_files
 from ..pipeline import embed
-from ..preview import PREVIEW_NAMES, preview_files
+from ..io.previews import PREVIEW_NAMES, preview_files
 from .progress import stage_progress
 
 HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
@@ -248,13 +248,13 @@ def run(args) -> int:
 
 def _verifier_missing() -> str | None:
     """Why the physically based check cannot run here, or None."""
-    from ..render import mitsuba_missing
+    from ..verify.render import mitsuba_missing
     return mitsuba_missing()
 
 
 def _verify_into(result, args) -> bool:
     """Run the physically based check on ``result`` and put its verdict into the report."""
-    from ..meshfile import load_mesh
+    from ..io.meshes import load_mesh
     from .verify import verify_result
 
     with stage_progress("verifying") as progress:

@@ -1,4 +1,4 @@
-"""``shadowqr place``: list the best spots on a mesh for a code (see :mod:`shadowqr.placement`)."""
+"""``shadowqr place``: list the best spots on a mesh for a code (see :mod:`shadowqr.placement.search`)."""
 from __future__ import annotations
 
 import argparse
@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..config import AUTO_MIN_MODULE_MM, METHODS, Options
 from ..errors import OptionError
-from ..outputs import atomic_write_bytes, check_folder, check_outputs
+from ..io.outputs import atomic_write_bytes, check_folder, check_outputs
 from .embed import parse_module_size
 
 HELP = ("find the spots on a mesh where a code needs the lowest light and the shallowest "
@@ -105,7 +105,7 @@ def table(spots: list[dict]) -> str:
 
 
 def run(args) -> int:
-    from ..placement import find_spots, largest_module_size, preview_spots
+    from ..placement.search import find_spots, largest_module_size, preview_spots
 
     if args.count < 1:
         raise OptionError(f"--count must be at least 1, got {args.count}")

@@ -1,6 +1,6 @@
 """``shadowqr sweep``: decoding success rates while the light, the room and the phone change.
 
-A thin shell over :func:`shadowqr.sweep.sweep` (see there for the method): writes ``sweep.json``
+A thin shell over :func:`shadowqr.verify.sweep.sweep` (see there for the method): writes ``sweep.json``
 (every curve, the decode window) and ``sweep.png`` (the paper's Figure 18 b-d style panels).
 Each light condition is path-traced once and the trials vary the camera noise only; rendering
 every trial would be far too slow.
@@ -13,8 +13,8 @@ import os
 from pathlib import Path
 
 from ..errors import InputError, OptionError
-from ..meshfile import load_mesh
-from ..outputs import check_outputs, write_files
+from ..io.meshes import load_mesh
+from ..io.outputs import check_outputs, write_files
 from .verify import load_report, output_folder, step_bar
 
 HELP = ("measure decoding success rates over many noisy trials while light elevation, light "
@@ -41,7 +41,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def summary(result: dict) -> str:
-    from ..sweep import describe_window
+    from ..verify.sweep import describe_window
 
     window = result["decode_window"]
     design = result["design"]["elevation_deg"]
@@ -65,9 +65,9 @@ def _design_index(result: dict) -> int:
 
 
 def run(args) -> int:
-    from ..plots import sweep_png
-    from ..render import require_mitsuba
-    from ..sweep import reference_code, sweep
+    from ..verify.plots import sweep_png
+    from ..verify.render import require_mitsuba
+    from ..verify.sweep import reference_code, sweep
 
     require_mitsuba()
     if args.trials < 1:

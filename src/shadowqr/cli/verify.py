@@ -1,6 +1,6 @@
 """``shadowqr verify``: will it scan? Path-trace the final mesh, photograph it, decode it.
 
-The check is independent of the pipeline's own light simulation (see :mod:`shadowqr.verify`):
+The check is independent of the pipeline's own light simulation (see :mod:`shadowqr.verify.run`):
 Mitsuba renders the triangle mesh under the report's light (and at elevation offsets), a phone
 model takes the photo, zxing-cpp and OpenCV read it. Exit code 0 = passed, 1 = the verification
 ran and failed (the reason is printed), 2 = a user error (nothing is written).
@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from ..camera import PhoneCamera
+from ..verify.camera import PhoneCamera
 from ..errors import InputError, OptionError
-from ..meshfile import load_mesh
-from ..outputs import check_folder, check_outputs, folder_of, write_files
+from ..io.meshes import load_mesh
+from ..io.outputs import check_folder, check_outputs, folder_of, write_files
 from .progress import interactive
 
 HELP = ("check that a carved mesh scans: path-trace it under the report's light, photograph it "
@@ -88,7 +88,7 @@ def parse_offsets(text: str, option: str = "--elevation-offsets") -> tuple[float
 def load_report(path, *, sweep: bool = False) -> dict:
     """Read a report.json and check the keys the verifier (``sweep``: and the 2D reference
     code) needs; raises InputError naming the first problem."""
-    from ..render import frame_from_report
+    from ..verify.render import frame_from_report
 
     path = Path(path)
     if not path.exists():
@@ -163,7 +163,7 @@ def step_bar(title: str):
 
 @dataclass(frozen=True)
 class _TickingCamera(PhoneCamera):
-    """The default phone, reporting each photo: :func:`shadowqr.verify.run_verification`
+    """The default phone, reporting each photo: :func:`shadowqr.verify.run.run_verification`
     takes one photo right after each render, so the photos count the renders."""
 
     tick: Callable[[str], None] | None = None
@@ -182,7 +182,7 @@ class _TickingCamera(PhoneCamera):
 
 def _run(mesh, report: dict, *, seed: int, spp: int, elevation_offsets_deg: Sequence[float],
          original_mesh=None, progress: Callable[[str, int, int], None] | None = None):
-    from ..verify import run_verification
+    from ..verify.run import run_verification
 
     offsets = sorted({float(e) for e in elevation_offsets_deg} | {0.0})
     # One photo per light condition, one of ambient light, and the original's render.
@@ -207,7 +207,7 @@ def _run(mesh, report: dict, *, seed: int, spp: int, elevation_offsets_deg: Sequ
 def _write(verification, folder: Path, extra: dict, *, overwrite: bool = True,
            inputs=()) -> Path:
     """verdict.json and the rendered images, all or nothing."""
-    from ..verify import image_files
+    from ..verify.run import image_files
 
     images = image_files(verification.images)
     verdict = {**verification.verdict, **extra, "images": list(images)}
@@ -226,7 +226,7 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
 
     Parameters
     ----------
-    result : shadowqr.types.EmbedResult (``result.mesh`` carved, ``result.report``)
+    result : shadowqr.datatypes.EmbedResult (``result.mesh`` carved, ``result.report``)
     seed : seeds the renderer and the camera noise
     spp : samples per pixel per light pass
     elevation_offsets_deg : extra light elevations tried (only 0, the design light, decides)
@@ -237,7 +237,7 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
     Returns
     -------
     dict: ``{"passed", "reason", "payload", "conditions", "ambient", "render", "timings_s"}``
-    (+ ``unobtrusiveness`` with an original), see :func:`shadowqr.verify.verify`.
+    (+ ``unobtrusiveness`` with an original), see :func:`shadowqr.verify.run.verify`.
     """
     folder = None
     if out_dir is not None:
@@ -265,7 +265,7 @@ def summary(verdict: dict) -> str:
 
 
 def run(args) -> int:
-    from ..render import require_mitsuba
+    from ..verify.render import require_mitsuba
 
     require_mitsuba()
     if args.spp < 1:

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from .errors import OptionError, PlacementError
-from .types import Frame
+from ..errors import OptionError, PlacementError
+from ..datatypes import Frame
 
 #: Faces tilted more than ~75° from the current normal (walls, steps) are left out of the mean
 #: normal of the region.

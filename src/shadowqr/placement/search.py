@@ -20,7 +20,7 @@ spot than the one before:
    region (rays along -N from nine points) and the height range.
 3. **Exact tier** (the best, spread at least half a region side apart, until ``count`` pass):
    the pipeline's own place and sample stages as ``embed`` runs them with the coarse azimuth
-   (snap, ``place.region_normal``, rotation, ``sample.SurfacePatch`` and the refined normal, the
+   (snap, ``orient.region_normal``, rotation, ``sampling.SurfacePatch`` and the refined normal, the
    5 x 5 sample field, minimal elevation, ``_choose_elevation``, ``_check_visibility``), the
    initial carving on that field, the pipeline's wall check (``shell``) on it at the module
    centres, and a margin: the surface must go on for a module around the region (a code whose
@@ -56,11 +56,14 @@ from types import SimpleNamespace
 import numpy as np
 import trimesh
 
-from . import carve, fit, light, pipeline, place, qr, sample
-from .config import AUTO_MIN_MODULE_MM, Options
-from .errors import OptionError, PlacementError
-from .meshfile import atomic_write_bytes, load_mesh
-from .types import CarvePlan, Heightfield
+from ..carving import carve
+from ..surface import fit, light, orient, sampling
+from .. import pipeline
+from ..code import qr
+from ..config import AUTO_MIN_MODULE_MM, Options
+from ..errors import OptionError, PlacementError
+from ..io.meshes import atomic_write_bytes, load_mesh
+from ..datatypes import CarvePlan, Heightfield
 
 #: Score weights (see the module docstring).
 DEPTH_WEIGHT = 10.0
@@ -511,7 +514,7 @@ class _Search:
         self.total = grid.total_modules
         self.half = 0.5 * self.total * self.m
         self.dark = grid.padded_dark()
-        self.topology = sample.MeshTopology(model)
+        self.topology = sampling.MeshTopology(model)
         self.rotate = float(rotate)
         # The pipeline searches the azimuth with the code unrotated unless a turn is given.
         self.search_rotate = options.rotate_deg or 0.0
@@ -521,7 +524,7 @@ class _Search:
             faces=np.array(model.faces), vertices=np.array(model.vertices),
             face_adjacency=np.array(model.face_adjacency), area_faces=np.array(model.area_faces),
             edges_unique=np.array(model.edges_unique))
-        # What place.snap_to_surface reads, without trimesh's caches.
+        # What orient.snap_to_surface reads, without trimesh's caches.
         self.flat = SimpleNamespace(triangles=self.topology.triangles,
                                     vertices=self.arrays.vertices)
         from scipy.spatial import cKDTree
@@ -604,7 +607,7 @@ class _Search:
 
     def check(self, point, index: int) -> dict:
         """``check_spots`` at one point: its spot, or PlacementError."""
-        point, face = place.snap_to_surface(self.flat, point, self.m)
+        point, face = orient.snap_to_surface(self.flat, point, self.m)
         _, spread, _ = self._neighbourhoods(point[None], self.topology.face_normals[face])
         item = {"at": point, "azimuth_deg": 0.0, "normal_spread": float(spread[0]),
                 "_index": index}
@@ -664,14 +667,14 @@ class _Search:
         """Coarse numbers at ``point`` with the neighbourhood normal ``normal``."""
         options = self.options
         normal = np.asarray(normal, dtype=np.float64)
-        base, _ = place.make_frame(point, normal, 90.0, 0.0)
+        base, _ = orient.make_frame(point, normal, 90.0, 0.0)
         # The surface must reach EDGE_MARGIN_MODULES beyond the region (as the exact tier
         # demands); every turned square of that size lies within this disc around the point.
         outer = self.half + EDGE_MARGIN_MODULES * self.m
         surface = _GridSurface.from_rays(self.model, base, outer * math.sqrt(2.0) + self.m,
                                          self.m / GRID_STEPS)
         s = COARSE_SAMPLES
-        xs = sample.sample_centres(self.total, self.m, s)
+        xs = sampling.sample_centres(self.total, self.m, s)
         gx, gy = np.meshgrid(xs, xs)
         rim = np.linspace(-outer, outer, int(round(2.0 * outer / self.m)) + 1)
         rx, ry = np.meshgrid(rim, rim)
@@ -683,7 +686,7 @@ class _Search:
 
         def thetas(azimuths):
             """(azimuth, minimal elevation) for the azimuths whose square has a surface."""
-            frames = [place.make_frame(point, normal, a, self.search_rotate) for a in azimuths]
+            frames = [orient.make_frame(point, normal, a, self.search_rotate) for a in azimuths]
             heights = _FramePatch.many(surface, [f for f, _ in frames], gx, gy)
             return [(a, light.minimal_elevation_deg(h, white, spacing, axis))
                     for a, h, (f, axis) in zip(azimuths, heights, frames)
@@ -704,14 +707,14 @@ class _Search:
             near = [(abs(((a - 90.0) + 180.0) % 360.0 - 180.0), a) for a, t in searched
                     if t <= best + 0.25]
             azimuth = min(near)[1]
-        frame, axis = place.make_frame(point, normal, azimuth, self.rotate)
+        frame, axis = orient.make_frame(point, normal, azimuth, self.rotate)
         adapter = _FramePatch(surface, frame)
         heights = adapter.heights_at(gx.ravel(), gy.ravel()).reshape(gx.shape)
         if not (np.all(np.isfinite(heights)) and covered(frame)):
             raise PlacementError("the surface has a gap under the region")
         min_elevation = light.minimal_elevation_deg(heights, white, spacing, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
-        direction = place.light_vector(normal, azimuth, elevation)
+        direction = orient.light_vector(normal, azimuth, elevation)
         field = _field(self.m, s, self.total, xs, heights)
         mean_depth, max_depth = self._initial_depth(field, adapter, axis, elevation)
         self._visible(frame, xs, heights, direction, white, surface.top)
@@ -780,20 +783,20 @@ class _Search:
                 local = self._local(np.asarray(item["at"]),
                                     self._reach(search_azimuth, fine) + m)
             model, topology, faces = local.mesh, local.topology, local.faces
-        origin, seed_face = place.snap_to_surface(model, item["at"], max_distance_mm=m)
-        normal = place.region_normal(model, origin, seed_face, radius_mm=half)
+        origin, seed_face = orient.snap_to_surface(model, item["at"], max_distance_mm=m)
+        normal = orient.region_normal(model, origin, seed_face, radius_mm=half)
         if search_azimuth:
             azimuth, _, _ = pipeline._choose_azimuth(model, origin, normal, seed_face, grid,
                                                      self.rotate, options, topology)
         else:
             azimuth = float(item["azimuth_deg"])
-        frame, axis = place.make_frame(origin, normal, azimuth, self.rotate)
-        patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
+        frame, axis = orient.make_frame(origin, normal, azimuth, self.rotate)
+        patch = sampling.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
                                     topology=topology)
         if not fine:
             normal = pipeline._area_weighted_normal(model, patch.faces, normal)
-            frame, axis = place.make_frame(origin, normal, azimuth, self.rotate)
-            patch = sample.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
+            frame, axis = orient.make_frame(origin, normal, azimuth, self.rotate)
+            patch = sampling.SurfacePatch(model, frame, half, seed_face, margin_mm=margin,
                                         topology=topology)
         if self.side is not None and normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
             raise PlacementError("the region faces away from --prefer-side")
@@ -802,7 +805,7 @@ class _Search:
         if not fine:
             try:
                 outer = half + EDGE_MARGIN_MODULES * m
-                grown = sample.SurfacePatch(model, frame, outer, seed_face, margin_mm=margin,
+                grown = sampling.SurfacePatch(model, frame, outer, seed_face, margin_mm=margin,
                                             topology=topology)
                 # Its footprint must cover the grown square (a rim's vertical faces have none).
                 ring = np.linspace(-outer, outer, total + 3)
@@ -811,13 +814,13 @@ class _Search:
                 raise PlacementError(f"the region comes within {EDGE_MARGIN_MODULES:g} module "
                                      f"of an edge or fold ({exc})") from None
         s = pipeline.SEARCH_SAMPLES if fine else options.samples_per_module
-        xs = sample.sample_centres(total, m, s)
+        xs = sampling.sample_centres(total, m, s)
         heights = patch.grid_heights(xs, xs)
         field = _field(m, s, total, xs, heights)
         white = pipeline._lit_targets(self.dark, s)
         min_elevation = light.minimal_elevation_deg(heights, white, field.sample_spacing_mm, axis)
         elevation = pipeline._choose_elevation(min_elevation, options)
-        direction = place.light_vector(frame.normal, azimuth, elevation)
+        direction = orient.light_vector(frame.normal, azimuth, elevation)
         patch_faces = patch.faces if faces is None else faces[patch.faces]
         if not fine:
             pipeline._check_visibility(self.model, frame, field,
@@ -877,7 +880,7 @@ class _Search:
             moves = 0
             for _ in range(REFINE_MOVES):
                 centre = np.asarray(current["at"])
-                u, v = place.reference_axes(np.asarray(current["normal"]))
+                u, v = orient.reference_axes(np.asarray(current["normal"]))
                 # Finer rings are turned half a probe, so they look between the coarser ones.
                 angles = 2.0 * math.pi * (np.arange(REFINE_PROBES) + 0.5 * (level % 2)) \
                     / REFINE_PROBES
@@ -911,7 +914,7 @@ class _Search:
         """The exact tier (fine mode) at the surface point nearest ``target``; None where it
         fails."""
         try:
-            point, face = place.snap_to_surface(self.flat, target, radius)
+            point, face = orient.snap_to_surface(self.flat, target, radius)
         except PlacementError:
             return None
         normals, spread, folded = self._neighbourhoods(point[None],
@@ -945,7 +948,7 @@ class _Search:
         """The pipeline's wall check (``shell``: the carving must leave ``min_wall_mm`` behind
         it along -N) for the initial carving at the module centres; returns the thinnest wall
         found there (None: nothing behind, an open mesh)."""
-        from . import shell
+        from ..surface import shell
 
         s = self.options.samples_per_module
         pick = slice(s // 2, None, s)
@@ -1107,7 +1110,7 @@ class _GridSurface:
 
 def _fill_features(h: np.ndarray, slope: np.ndarray, step: float) -> np.ndarray:
     """Engraved or embossed features enclosed by steps (lettering on a face) replaced by the
-    harmonic interpolation of the surface around them, as ``sample.SurfacePatch`` fills them
+    harmonic interpolation of the surface around them, as ``sampling.SurfacePatch`` fills them
     for the pipeline. A step is a jump between neighbouring heights that the faces hit there
     do not explain: more than ``(their slope + STEP_SLOPE) * step``; the surface is what the
     disc's rim reaches without crossing one. NaN (no surface) stays NaN. Returns the heights
@@ -1140,12 +1143,12 @@ def _fill_features(h: np.ndarray, slope: np.ndarray, step: float) -> np.ndarray:
     # value first (they stay NaN in the result).
     index = ndimage.distance_transform_edt(~surface, return_distances=False, return_indices=True)
     values = h[tuple(index)]
-    values[unknown] = sample._harmonic_fill(np.where(unknown, 0.0, values), unknown)
+    values[unknown] = sampling._harmonic_fill(np.where(unknown, 0.0, values), unknown)
     return np.where(finite, values, np.nan), surface
 
 
 class _LocalMesh:
-    """The faces ``faces`` of a mesh, with what ``place`` and ``sample.SurfacePatch`` read from
+    """The faces ``faces`` of a mesh, with what ``place`` and ``sampling.SurfacePatch`` read from
     a mesh and its topology (vertex and edge ids stay global, face ids are local).
 
     Both answer as on the whole mesh when every face they would look at is here
@@ -1165,7 +1168,7 @@ class _LocalMesh:
             triangles_center=topology.centers[faces], area_faces=arrays.area_faces[faces],
             face_normals=topology.face_normals[faces], triangles=topology.triangles[faces],
             edges_unique=arrays.edges_unique)
-        topo = object.__new__(sample.MeshTopology)
+        topo = object.__new__(sampling.MeshTopology)
         topo.mesh = self.mesh
         topo.face_edges = topology.face_edges[faces]
         topo.open_edge = topology.open_edge
@@ -1301,7 +1304,7 @@ def _render_view(model, spots, d, pixels: int):
         if "u" in spot and "v" in spot:
             u, v = np.asarray(spot["u"]), np.asarray(spot["v"])
         else:
-            u, v = place.reference_axes(n)
+            u, v = orient.reference_axes(n)
         half = 0.5 * float(spot.get("region_size_mm", 40.0))
         offset = where - at
         x, y, z = offset @ u, offset @ v, offset @ n

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sample import SurfacePatch
-from .types import Carving, CarvePlan, Heightfield
+from ..surface.sampling import SurfacePatch
+from ..datatypes import Carving, CarvePlan, Heightfield
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Figures of a robustness sweep, like the paper's Figure 18 b-d (matplotlib, Agg, no pyplot).
 
-:func:`sweep_figure` draws the four curves of :func:`shadowqr.sweep.sweep` in one 2 x 2 figure:
+:func:`sweep_figure` draws the four curves of :func:`shadowqr.verify.sweep.sweep` in one 2 x 2 figure:
 (a) light elevation with the decode window shaded (Fig. 18 d), (b) light azimuth, (c) ambient
 light level with the ambient-only rate (Fig. 18 b), (d) scanning tilt with the 2D code as the
 reference (Fig. 18 c). PNGs are deterministic (no software / date metadata).
@@ -53,7 +53,7 @@ def _frame(ax, xlabel: str, title: str) -> None:
 
 
 def sweep_figure(result: dict):
-    """A ``matplotlib.figure.Figure`` (2 x 2 panels) of a :func:`shadowqr.sweep.sweep` result."""
+    """A ``matplotlib.figure.Figure`` (2 x 2 panels) of a :func:`shadowqr.verify.sweep.sweep` result."""
     from matplotlib.figure import Figure
 
     curves = result["curves"]
@@ -168,7 +168,7 @@ def sweep_png(result: dict) -> bytes:
 
 def write_sweep_png(result: dict, path) -> Path:
     """Write :func:`sweep_png` to ``path`` (through a temporary file); returns the path."""
-    from .meshfile import atomic_write_bytes
+    from ..io.meshes import atomic_write_bytes
 
     path = Path(path)
     atomic_write_bytes(path, sweep_png(result))

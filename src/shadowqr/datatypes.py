@@ -255,7 +255,7 @@ class Readability:
     """Modules whose binarised colour differs from the intended one."""
     finder_errors: int
     """Finder-pattern modules on the wrong side of their local threshold (no error correction
-    protects those; see :func:`shadowqr.check.finder_pattern_errors`)."""
+    protects those; see :func:`shadowqr.simulate.readability.finder_pattern_errors`)."""
     block_errors: np.ndarray
     """(b,) int32: codewords in error per Reed-Solomon block."""
     rs_decoded: bool

@@ -2,7 +2,7 @@
 
 The simulator works in image space: a uniform grid of samples with heights ``h[row, col]``
 (mm, along the frame's outward normal ``N``), spacing ``dx`` mm in both directions, rows along
-the frame's ``v`` axis and columns along ``u`` (see :mod:`shadowqr.types`). Modules are blocks
+the frame's ``v`` axis and columns along ``u`` (see :mod:`shadowqr.datatypes`). Modules are blocks
 of ``s x s`` samples, ``s = samples_per_module``; the grid is ``(kr*s, kc*s)``.
 
 Vectors (normals, the light) are given in FRAME coordinates ``(x, y, z)`` = components along
@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shadowqr.types import Images, ShadeConfig
+from ..datatypes import Images, ShadeConfig
 
 __all__ = ["Shader", "simulate", "SHADOW_TOLERANCE_MM"]
 

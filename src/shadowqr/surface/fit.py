@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from .config import AUTO_MIN_MODULE_MM
-from .errors import PlacementError
-from .qr import ECC_LEVELS, smallest_version, symbol_size
+from ..config import AUTO_MIN_MODULE_MM
+from ..errors import PlacementError
+from ..code.qr import ECC_LEVELS, smallest_version, symbol_size
 
 #: Rays a side of the grid cast over a spot.
 GRID_RAYS = 41

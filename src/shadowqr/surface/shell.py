@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from .types import Frame, Heightfield
+from ..datatypes import Frame, Heightfield
 
 #: Hits closer than this (mm) to the start point are the start surface itself.
 MIN_HIT_MM = 1e-4

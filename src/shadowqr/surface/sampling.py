@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from .errors import PlacementError
-from .place import connected_faces
-from .types import Frame, Heightfield
+from ..errors import PlacementError
+from .orient import connected_faces
+from ..datatypes import Frame, Heightfield
 
 #: Faces whose normal tilts away from N by more than 90° plus this are undercuts. Steps and
 #: undercuts enclosed by the region (engraved lettering, say) are allowed: the scanner sees the

@@ -11,7 +11,7 @@ Two ways of putting a QR code into a surface that do not use a directional light
   enough (ambient occlusion). Function-pattern modules (finders, timing, ...) are given a larger
   contrast margin than data modules, so the decoder can still find the symbol.
 
-Both produce a :class:`~shadowqr.types.Carving` on the shading grid and on the mesh lattice,
+Both produce a :class:`~shadowqr.datatypes.Carving` on the shading grid and on the mesh lattice,
 so they go through the same light simulation, checks and mesh build as the paper's carving.
 The lattice has its own ``(s + 1) x (s + 1)`` vertices a module (inset by ``wall_mm / 2``),
 so a module lowered as a whole meets its neighbours in near-vertical walls.
@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 
-from . import check
-from .types import Carving, Heightfield
+from ..simulate import readability
+from ..datatypes import Carving, Heightfield
 
 __all__ = ["engrave", "pit", "pit_carving"]
 
@@ -116,7 +116,7 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
     simulates the ambient image ``G = shader.tone_map(shader.illumination(h, None), None)``
     and deepens, by ``step_mm``, every black module that is not yet dark enough and not yet at
     ``max_depth_mm``. A black module is dark enough when its centre value (the mean of its
-    central third, :func:`shadowqr.check.module_values`, where a decoder samples it) is at
+    central third, :func:`shadowqr.simulate.readability.module_values`, where a decoder samples it) is at
     least ``margin * GREY_RANGE`` below the white reference, the mean of the brightest 10 % of
     the white-module samples of the same image. ``margin`` is ``function_margin`` for function
     modules and ``data_margin`` for data modules; ``GREY_RANGE`` is 1.0 - 0.0 = 1 because the
@@ -134,7 +134,7 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
     function : (N, N) array_like of bool
         Function-pattern modules (``grid.padded_function()``; the quiet zone's value is
         irrelevant, it has no black module).
-    shader : shadowqr.shade.Shader
+    shader : shadowqr.simulate.shade.Shader
         Built for ``field``'s sample spacing and samples per module; only its ambient image
         is used (no directional light).
     step_mm : float
@@ -186,7 +186,7 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
         heights = field.heights_mm - np.kron(depth, s_expand)
         image = _ambient_image(shader, heights)
         reference = _white_reference(image, white_samples)
-        values = check.module_values(image, s)
+        values = readability.module_values(image, s)
         failing = dark & (values > reference - margin)
         grow = failing & (steps < max_steps)
         if not grow.any():

@@ -15,7 +15,7 @@ with ``O_a``, ``O_d`` the paper's eq. 1 and 2 (plus whatever inter-reflections a
 pi gives ``I = I_a * rho * pi * O_a + I_d * rho * O_d`` (eq. 3) with ``L_a = I_a`` and
 ``E_d = I_d``. So the defaults ``ambient_radiance = 32.6`` and ``directional_irradiance = 1227.6``
 reproduce the paper's ambient : directional balance; the global factor pi is irrelevant because
-the camera auto-exposes (see :mod:`shadowqr.camera`).
+the camera auto-exposes (see :mod:`shadowqr.verify.camera`).
 
 Image convention
 ----------------
@@ -150,7 +150,7 @@ def mitsuba_missing() -> str | None:
 
 def require_mitsuba() -> None:
     """MissingDependencyError (one line naming the install command) without Mitsuba."""
-    from .errors import MissingDependencyError
+    from ..errors import MissingDependencyError
 
     why = mitsuba_missing()
     if why is not None:

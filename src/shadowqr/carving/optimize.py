@@ -24,7 +24,7 @@ import numpy as np
 
 from . import carve as carving_stage
 from .carve import canonical, subregions, uncanonical
-from .types import CarvePlan, Heightfield, ModuleGrid
+from ..datatypes import CarvePlan, Heightfield, ModuleGrid
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 #: Weight of carving past a thin wall's reserve (per module of excess) in the rate objective:
@@ -203,7 +203,7 @@ def subregion_ids(dark: np.ndarray, light_axis: int) -> tuple[np.ndarray, np.nda
     return uncanonical(ids, light_axis), uncanonical(occluder, light_axis)
 
 
-def optimize_rates(field: Heightfield, patch, plan: CarvePlan, tan_elevation: float, shader,
+def optimize_rates(field: Heightfield, plan: CarvePlan, tan_elevation: float, shader,
                    alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
                    tan_low: float | None = None, inward_limit: np.ndarray | None = None,
                    rounds: int = 6, refine_passes: int = 2,

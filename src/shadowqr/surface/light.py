@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .carve import canonical
+from ..carving.carve import canonical
 
 
 def minimal_elevation_deg(heights_mm: np.ndarray, white: np.ndarray, spacing_mm: float,

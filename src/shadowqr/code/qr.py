@@ -1,6 +1,6 @@
 """The QR stage: encode a payload with segno and map every module to what it carries.
 
-``encode`` returns a :class:`~shadowqr.types.ModuleGrid`: segno's module matrix plus, for each
+``encode`` returns a :class:`~shadowqr.datatypes.ModuleGrid`: segno's module matrix plus, for each
 module, whether it belongs to a function pattern and, for data modules, which codeword, bit
 and Reed-Solomon block it carries. The readability check reads codewords back from a sampled
 (binarised) module matrix through this map and runs the Reed-Solomon decoder on each block.
@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import segno
 
-from shadowqr import rs
-from shadowqr.errors import OptionError, PayloadError
-from shadowqr.types import ModuleGrid
+from . import rs
+from ..errors import OptionError, PayloadError
+from ..datatypes import ModuleGrid
 
 ECC_LEVELS = ("L", "M", "Q", "H")
 
@@ -390,7 +390,7 @@ def encode(payload: str, version: int | None = None, ecc: str = "M", mask: int |
     -------
     ModuleGrid
         ``dark`` is segno's matrix (mask, format and version information applied, no quiet
-        zone); the other arrays describe every module, see :class:`~shadowqr.types.ModuleGrid`.
+        zone); the other arrays describe every module, see :class:`~shadowqr.datatypes.ModuleGrid`.
 
     Raises
     ------

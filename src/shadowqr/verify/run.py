@@ -1,9 +1,9 @@
 """Independent verification: path-trace the final mesh, photograph it, try real decoders.
 
 The check a phone would make, done without any of the project's own light simulation: the
-triangle mesh is rendered in 3D by Mitsuba (:mod:`shadowqr.render`), turned into an 8-bit photo
-by a phone-camera model (:mod:`shadowqr.camera`) and read by zxing-cpp and OpenCV
-(:mod:`shadowqr.decode`).
+triangle mesh is rendered in 3D by Mitsuba (:mod:`shadowqr.verify.render`), turned into an 8-bit photo
+by a phone-camera model (:mod:`shadowqr.verify.camera`) and read by zxing-cpp and OpenCV
+(:mod:`shadowqr.verify.decode`).
 
 The verdict (a JSON-ready dict) passes when the photo under the design light (ambient +
 directional at the report's elevation) decodes to the payload with at least one decoder and, if
@@ -25,9 +25,9 @@ from typing import Sequence
 
 import numpy as np
 
-from shadowqr.camera import PhoneCamera
-from shadowqr.decode import decode_opencv, read_zxing
-from shadowqr.render import Renderer, RenderSettings
+from .camera import PhoneCamera
+from .decode import decode_opencv, read_zxing
+from .render import Renderer, RenderSettings
 
 __all__ = ["Verification", "run_verification", "verify", "image_files", "save_images"]
 
@@ -274,7 +274,7 @@ def image_files(images: dict, prefix: str = "") -> dict[str, bytes]:
 
 def save_images(images: dict, directory, prefix: str = "") -> list[Path]:
     """Write :func:`image_files` into ``directory`` (all or nothing); returns the paths."""
-    from .outputs import write_files
+    from ..io.outputs import write_files
 
     folder = Path(directory)
     files = {folder / name: data for name, data in image_files(images, prefix).items()}

@@ -14,8 +14,8 @@ import mapbox_earcut
 import numpy as np
 import trimesh
 
-from .errors import ShadowQRError
-from .types import Frame, Heightfield
+from ..errors import ShadowQRError
+from ..datatypes import Frame, Heightfield
 
 
 def lattice_faces(rows: int, cols: int) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Reading and writing mesh files.
 
 Reads STL, OBJ, PLY, OFF and 3MF through trimesh; writes STL, 3MF, OBJ and PLY by the output's
-extension, through :mod:`shadowqr.outputs` (a temporary file and a rename). 3MF is written by our
+extension, through :mod:`shadowqr.io.outputs` (a temporary file and a rename). 3MF is written by our
 own small writer because trimesh's archive embeds the current time, and shadowqr promises
 byte-identical output for identical input.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .errors import InputError, OptionError
+from ..errors import InputError, OptionError
 from .outputs import atomic_write_bytes, check_folder, folder_of
 
 READ_EXTENSIONS = (".stl", ".obj", ".ply", ".off", ".3mf", ".glb", ".gltf")

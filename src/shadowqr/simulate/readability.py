@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import decode, qr
-from .camera import PhoneCamera
-from .types import ModuleGrid, Readability
+from ..verify import decode
+from ..code import qr
+from ..verify.camera import PhoneCamera
+from ..datatypes import ModuleGrid, Readability
 
 #: Minimal symbol contrast for robust decoding (§5.1, constraint 1).
 MIN_SYMBOL_CONTRAST = 0.2
@@ -50,7 +51,7 @@ def photograph(image: np.ndarray, samples_per_module: int, gamma: float = 1.0 / 
 
     The grey values are turned back into linear radiance (inverting eq. 4's ``gamma``),
     resampled bilinearly to ``px_per_module`` pixels a module and captured by the
-    verification's default :class:`~shadowqr.camera.PhoneCamera` (defocus blur, auto-exposure,
+    verification's default :class:`~shadowqr.verify.camera.PhoneCamera` (defocus blur, auto-exposure,
     sensor noise from ``seed``, tone curve, 8 bits), so the decoders see soft module edges and
     noise instead of the simulator's flat sample blocks.
     """
@@ -70,7 +71,7 @@ def finder_pattern_errors(values: np.ndarray, grid: ModuleGrid,
     correction, measured along the horizontal and vertical lines through the finder's centre,
     and binarises the photo against a local mean (zxing-cpp's hybrid binarizer averages 5 x 5
     blocks; a block is about a module at 8 px a module). So each module on those lines
-    (:func:`shadowqr.qr.finder_scan_lines`) is compared with the mean of the ``window`` x
+    (:func:`shadowqr.code.qr.finder_scan_lines`) is compared with the mean of the ``window`` x
     ``window`` modules around it rather than with the global threshold: a corner that
     curvature dims evenly still reads, a ring module darker than its surroundings does not.
     """

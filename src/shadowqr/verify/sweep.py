@@ -2,8 +2,8 @@
 
 The paper measures robustness by scanning each printed code 50 times while changing one thing:
 the light (Figure 18 d), the room's ambient light (18 b) and the scanning angle (18 c). Here the
-same curves come from the independent verifier's path tracer (:mod:`shadowqr.render`), phone
-model (:mod:`shadowqr.camera`) and decoders (:mod:`shadowqr.decode`):
+same curves come from the independent verifier's path tracer (:mod:`shadowqr.verify.render`), phone
+model (:mod:`shadowqr.verify.camera`) and decoders (:mod:`shadowqr.verify.decode`):
 
 ``elevation``
     light elevation from ``design - 6°`` to ``design + 6°`` in 1° steps (design azimuth);
@@ -46,9 +46,9 @@ from typing import Callable
 
 import numpy as np
 
-from shadowqr.camera import PhoneCamera
-from shadowqr.decode import decode_opencv, decode_zxing
-from shadowqr.render import Renderer, RenderSettings, frame_from_report
+from .camera import PhoneCamera
+from .decode import decode_opencv, decode_zxing
+from .render import Renderer, RenderSettings, frame_from_report
 
 __all__ = ["SweepPlan", "DEFAULT_PLAN", "QUICK_PLAN", "sweep", "decode_window", "describe_window",
            "reference_code", "reference_reflectance"]
@@ -107,7 +107,7 @@ def reference_reflectance(report: dict, renderer: Renderer, *, supersample: int 
     """(H, W) float64 reflectance (albedo where white, 0 where dark) of the 2D code printed on
     an unbounded white plane through the code's frame, as ``renderer``'s camera sees it.
 
-    The camera geometry is the one :mod:`shadowqr.render` gives Mitsuba (orthographic along
+    The camera geometry is the one :mod:`shadowqr.verify.render` gives Mitsuba (orthographic along
     ``-normal``; or a pinhole at ``distance_mm`` rotated by ``tilt_deg`` about ``u``, field of
     view across ``u``), each pixel the mean of ``supersample``^2 rays (a box filter, as Mitsuba's
     film uses).

@@ -1,0 +1,1 @@
+"""The QR symbol: encoding with segno, Reed-Solomon blocks, capacities."""

@@ -1,0 +1,1 @@
+"""Files: reading and writing meshes, writing outputs safely, preview images."""
