@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from shadowqr.simulate.shade import SHADOW_TOLERANCE_MM, Shader, simulate
+from shadowqr.simulate.bounce import wall_view
 from shadowqr.datatypes import Images, ShadeConfig
 
 DX = 0.3  # mm per sample
@@ -549,8 +550,7 @@ def test_wall_bounce_lights_the_floor_in_front_of_a_lit_wall_only():
     r = math.hypot(x, 1.0)
     expected = (math.atan(c / x) - x / r * math.atan(c / r)) / math.pi
     assert front[0] == pytest.approx(expected * math.cos(math.radians(20.0)), rel=1e-12)
-    from shadowqr.simulate.shade import _wall_view
-    assert _wall_view(0.2, 1.0, 1e9) == pytest.approx(0.5 * (1 - 0.2 / math.hypot(0.2, 1.0)))
+    assert wall_view(0.2, 1.0, 1e9) == pytest.approx(0.5 * (1 - 0.2 / math.hypot(0.2, 1.0)))
     # Mirror symmetry: the mirrored ridge under the light from -u, and the transposed one
     # under the light from +v, give the same bounce mirrored / transposed.
     mirrored = sh.wall_bounce(h[:, ::-1], light(20.0, 180.0))[12]
