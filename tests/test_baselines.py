@@ -1,4 +1,4 @@
-"""Baseline carvings (issue 4): plain engraving and the self-shadow pits of [PLL*19]."""
+"""Baseline carvings: plain engraving and the self-shadow pits of [PLL*19]."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,20 +1,11 @@
-"""Baseline carvings to compare the paper's method against (issue 4).
+"""Baseline carvings to compare the paper's method against, neither using a directional light.
 
-Two ways of putting a QR code into a surface that do not use a directional light:
+* :func:`engrave`: every black module sunk by one fixed depth along ``N`` (CAD "QR plate" tools).
+* :func:`pit`: the self-shadow pits of Peng et al. 2019 ([PLL*19]), each black module deepened
+  until its own walls shade it under ambient light alone.
 
-* :func:`engrave` -- what CAD and flat "QR plate" tools do today: every black module is sunk
-  by one fixed depth along the projection direction ``N`` (a flat floor parallel to the
-  original surface, vertical walls), white modules are left alone.
-* :func:`pit` -- the self-shadow method of Peng et al. 2019, "Fabricating QR codes on 3D
-  objects using self-shadows" ([PLL*19] in the paper): the same pits, but each black module's
-  depth is grown until, under *ambient light alone*, the pit's own walls shade its centre
-  enough (ambient occlusion). Function-pattern modules (finders, timing, ...) are given a larger
-  contrast margin than data modules, so the decoder can still find the symbol.
-
-Both produce a :class:`~shadowqr.datatypes.Carving` on the shading grid and on the mesh lattice,
-so they go through the same light simulation, checks and mesh build as the paper's carving.
-The lattice has its own ``(s + 1) x (s + 1)`` vertices a module (inset by ``wall_mm / 2``),
-so a module lowered as a whole meets its neighbours in near-vertical walls.
+Both give a :class:`~shadowqr.datatypes.Carving` that goes through the same simulation, checks
+and mesh build as the paper's carving.
 """
 from __future__ import annotations
 
@@ -112,19 +103,12 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
     """Self-shadow pits of Peng et al. 2019: black modules deepened until dark under ambient light.
 
     Every black module is a pit along ``N`` with a flat floor and vertical walls (the shape of
-    :func:`engrave`, with a depth of its own). Starting from the uncarved surface, each round
-    simulates the ambient image ``G = shader.tone_map(shader.illumination(h, None), None)``
-    and deepens, by ``step_mm``, every black module that is not yet dark enough and not yet at
-    ``max_depth_mm``. A black module is dark enough when its centre value (the mean of its
-    central third, :func:`shadowqr.simulate.readability.module_values`, where a decoder samples it) is at
-    least ``margin * GREY_RANGE`` below the white reference, the mean of the brightest 10 % of
-    the white-module samples of the same image. ``margin`` is ``function_margin`` for function
-    modules and ``data_margin`` for data modules; ``GREY_RANGE`` is 1.0 - 0.0 = 1 because the
-    tone-mapped images span [0, 1] (a flat, unoccluded surface maps to exactly 1.0).
-
-    Every black module is re-tested each round: deepening a pit changes the ambient occlusion
-    of its neighbours a little, so a module that passed may fail again and is deepened again.
-    The rounds end when every black module passes or every failing one is at the cap.
+    :func:`engrave`, with a depth of its own). Each round simulates the ambient image and
+    deepens by ``step_mm`` every black module not yet dark enough and not yet at
+    ``max_depth_mm``; every black module is re-tested each round (a deeper pit shades its
+    neighbours too). A module is dark enough when its centre value
+    (:func:`shadowqr.simulate.readability.module_values`) is at least ``margin * GREY_RANGE``
+    below the white reference (the mean of the brightest 10 % of white-module samples).
 
     Parameters
     ----------
@@ -142,7 +126,8 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
     max_depth_mm : float
         Cap on a module's depth (mm); it is rounded down to a multiple of ``step_mm``.
     function_margin, data_margin : float
-        Required darkness below the white reference, as a fraction of the grey range.
+        Required darkness below the white reference, as a fraction of the grey range, for
+        function and data modules.
 
     Returns
     -------
@@ -151,14 +136,26 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
         modules still not dark enough at the end (all at the cap), "max_depth_mm": the deepest
         pit carved (mm), "unsatisfied": [[row, col], ...] of those modules (full-symbol
         indices, quiet zone included)}``.
-
-    Notes
-    -----
-    Deterministic (the shader is). The cost is one ambient-occlusion pass a round; rounds are
-    about ``deepest pit / step_mm``.
     """
     dark = _module_array(dark, field, "dark", bool)
     function = _module_array(function, field, "function", bool)
+    step_mm, max_depth_mm = _checked_pit_options(field, shader, step_mm, max_depth_mm,
+                                                 function_margin, data_margin)
+    margin = np.where(function, float(function_margin), float(data_margin)) * GREY_RANGE
+    steps, failing, iterations = _deepen_until_dark(field, shader, dark, margin, step_mm,
+                                                    max_depth_mm)
+    depth = steps * step_mm
+    rows, cols = np.nonzero(failing)
+    info = {"iterations": iterations,
+            "unsatisfied_modules": int(failing.sum()),
+            "max_depth_mm": round(float(depth.max()), 9) if depth.size else 0.0,
+            "unsatisfied": [[int(r), int(c)] for r, c in zip(rows, cols)]}
+    return pit_carving(field, depth), info
+
+
+def _checked_pit_options(field: Heightfield, shader, step_mm, max_depth_mm, function_margin,
+                         data_margin) -> tuple[float, float]:
+    """``(step_mm, max_depth_mm)`` as floats, once every option of :func:`pit` is valid."""
     step_mm = float(step_mm)
     max_depth_mm = float(max_depth_mm)
     if not (math.isfinite(step_mm) and step_mm > 0):
@@ -174,8 +171,14 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
         raise ValueError("the shader was built for another sampling of the region "
                          f"({shader.spacing_mm} mm, {shader.samples_per_module} a module) "
                          f"than the field ({field.sample_spacing_mm} mm, {s} a module)")
+    return step_mm, max_depth_mm
 
-    margin = np.where(function, float(function_margin), float(data_margin)) * GREY_RANGE
+
+def _deepen_until_dark(field: Heightfield, shader, dark: np.ndarray, margin: np.ndarray,
+                       step_mm: float, max_depth_mm: float):
+    """The rounds of :func:`pit`: (N, N) depth in steps, (N, N) bool black modules still not
+    dark enough, and the number of rounds that deepened a pit."""
+    s = field.samples_per_module
     white_samples = np.repeat(np.repeat(~dark, s, axis=0), s, axis=1)
     max_steps = int(math.floor(max_depth_mm / step_mm + 1e-9))
     steps = np.zeros(dark.shape, dtype=np.int64)
@@ -193,10 +196,4 @@ def pit(field: Heightfield, dark: np.ndarray, function: np.ndarray, shader, *,
             break
         steps[grow] += 1
         iterations += 1
-    depth = steps * step_mm
-    rows, cols = np.nonzero(failing)
-    info = {"iterations": iterations,
-            "unsatisfied_modules": int(failing.sum()),
-            "max_depth_mm": round(float(depth.max()), 9) if depth.size else 0.0,
-            "unsatisfied": [[int(r), int(c)] for r, c in zip(rows, cols)]}
-    return pit_carving(field, depth), info
+    return steps, failing, iterations

@@ -1,12 +1,9 @@
 """Mesh build: the region's triangles replaced by the carved lattice, stitched watertight.
 
-The lattice (``Heightfield.vertex_*``) is triangulated as a grid whose narrow strips between
-modules form the near-vertical module walls. Between the lattice's square border and the outer
-boundary loop of the replaced faces lies a thin annulus on the uncarved surface (inside the
-quiet zone's margin); it is triangulated by ear clipping in the frame plane, with every vertex
-of both rings kept so no T-junction appears. Vertices of the input outside the replaced faces
-keep their positions and the faces around them are untouched, so the output is watertight
-whenever the input is.
+The lattice's narrow strips between modules are the module walls; the thin annulus between the
+lattice's border and the replaced faces' boundary loop is ear-clipped in the frame plane with
+every vertex of both rings kept (no T-junction). Faces outside the region are untouched, so the
+output is watertight whenever the input is.
 """
 from __future__ import annotations
 

@@ -1,21 +1,9 @@
 """Carving (paper §4.1 and eq. 8): heights that put every black module in cast shadow.
 
-Work happens in a *canonical* orientation in which the light comes from the top of the arrays
-(row 0); ``np.rot90`` by the plan's ``light_axis`` gets there and back. Each column of modules
-is then independent (the paper's 1D illustrations, Figures 4, 7, 8, 10):
-
-* a *carving subregion* is a white module together with the run of black modules right behind
-  it (away from the light);
-* the shadow line is the light ray through a reference point ``k`` on the original surface,
-  ``k`` at the fraction ``t`` (the carving rate) of the way from the white module's back edge
-  ``p_t`` to the run's end ``p_b``;
-* black samples are lowered to ``Δ`` below that line (inward carving) where the surface is above
-  it; the white module is raised (outward carving) along a ramp that reaches the line at its
-  back edge, so the line indeed starts on the occluder. ``t = 0`` is the paper's initial carving
-  (§4.1): no outward carving, the shadow line through the white module's original edge.
-
-The same formula is evaluated on the shading grid and on the mesh lattice, so what is simulated
-is what is built.
+Work happens in a *canonical* orientation in which the light comes from row 0 (``np.rot90`` by
+the plan's ``light_axis``), where every column of modules is independent. The same formula is
+evaluated on the shading grid and on the mesh lattice, so what is simulated is what is built;
+``docs/method/optimization.md`` describes the subregions, the shadow line and the ramps.
 """
 from __future__ import annotations
 
@@ -42,12 +30,9 @@ class Subregions:
     """int: for a white module, the length of the black run right behind it (0 if none)."""
 
 
-#: Steepest outward ramp on a white occluder, as a multiple of the light's slope tan(theta)
-#: (at 12° such a ramp is lit about 1.7 times as brightly as a level white module). The raise a
-#: run of L modules needs, t * L * m * tan(theta), costs least as a ramp (a level step of the
-#: same height costs more than the inward carving it saves). 0.6 and 1.0 give the same mean
-#: depth; with 1.0 the ramp runs parallel to the shadow line and on one bunny spot (v3, 1.5 mm,
-#: 29°) the simulated code no longer read; 0.35 leaves more total displacement.
+#: Steepest outward ramp on a white occluder, as a multiple of the light's slope tan(theta): a
+#: ramp costs less than a level step of the same height, and a steeper one outshines the other
+#: white modules (the choice is discussed in docs/method/optimization.md).
 MAX_RAMP_SLOPE = 0.6
 
 

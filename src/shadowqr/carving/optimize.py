@@ -1,35 +1,17 @@
-"""Unobtrusive carving (paper §5): module optimization, carving optimization, post-processing.
+"""Unobtrusive carving (paper §5): module flips (§5.2), carving rates (§5.3; the objective and
+its solvers are in ``rates``) and brightness compensation (§5.4).
 
-* ``optimize_modules`` (§5.2, eq. 7): greedy black-module suppression. Each step flips the
-  data/EC module whose flip shortens the black runs along the light the most (flips inside an
-  already corrupted codeword first, as they are free; otherwise in the codeword whose modules
-  together gain most); the depth a run
-  needs grows with its length (§4.1), so its cost is the run's carved-depth integral, which is
-  proportional to ``L**2`` for a run of ``L`` modules. The readability loss of eq. 7 is replaced
-  by a hard budget: at most ``ecc_budget`` of each Reed-Solomon block's correction capacity may
-  be spent (a flipped codeword costs one; more flips in the same codeword are free), so a real
-  camera keeps the rest. Function patterns, format and version information are never flipped.
-* ``optimize_rates`` (§5.3, eqs. 8-9): one carving rate ``t`` per carving subregion, all
-  subregions solved together: the separable objective is evaluated for every subregion at once
-  on a grid of rates, then refined by a vectorised golden-section search. The occlusion of every
-  black module is kept by construction (``carve``), so readability is not part of this step.
-* ``compensate_brightness`` (§5.4, eq. 10): white modules that curvature darkens below the
-  binarisation threshold are turned toward the light about their front edge.
+The method, with the paper's equations, is in ``docs/method/optimization.md``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import carve as carving_stage
 from .carve import canonical, subregions, uncanonical
+from .rates import RateObjective, TrialCarving, descend_on_grid, refine_by_golden_section
 from ..datatypes import CarvePlan, Heightfield, ModuleGrid
-
-GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-#: Weight of carving past a thin wall's reserve (per module of excess) in the rate objective:
-#: far above anything eq. 5 can gain.
-WALL_PENALTY = 1e3
 
 
 @dataclass(frozen=True)
@@ -71,32 +53,10 @@ def optimize_modules(grid: ModuleGrid, light_axis: int, ecc_budget: float,
     touched: set[int] = set()
     flipped = []
     n = dark.shape[0]
-    rows = np.arange(n)[:, None]
     while True:
-        sub = subregions(dark)
-        start, end = sub.run_start, sub.run_end
-        length = end - start + 1
-        a = rows - start
-        b = end - rows
-        gain = np.where(dark & flippable & (length >= min_run),
-                        length ** 2 - a ** 2 - b ** 2, 0)
-        free = np.isin(codeword, list(touched)) if touched else np.zeros_like(dark)
-        has_budget = np.zeros_like(dark)
-        valid_block = block >= 0
-        has_budget[valid_block] = used[block[valid_block]] < allowed[block[valid_block]]
-        # Flips inside an already corrupted codeword cost no budget: take those first. Else
-        # spend one codeword of budget where it buys the most: the codeword whose flippable
-        # modules together gain most, starting with its best module.
-        cheap = (gain > 0) & free
-        if cheap.any():
-            score = np.where(cheap, gain, -1)
-        else:
-            new = (gain > 0) & has_budget
-            if not new.any():
-                break
-            totals = np.bincount(codeword[new], weights=gain[new])
-            chosen = int(np.argmax(totals))   # first maximum: deterministic
-            score = np.where(new & (codeword == chosen), gain, -1)
+        score = _flip_scores(dark, flippable, codeword, block, used, allowed, touched, min_run)
+        if score is None:
+            break
         best = int(np.argmax(score))          # first maximum in row-major order: deterministic
         r, c = divmod(best, n)
         dark[r, c] = False
@@ -112,6 +72,37 @@ def optimize_modules(grid: ModuleGrid, light_axis: int, ecc_budget: float,
     return ModulePlan(dark=uncanonical(dark, light_axis),
                       flipped=[(r - q, c - q) for r, c in symbol],
                       budget_used=used, budget_allowed=allowed)
+
+
+def _flip_scores(dark: np.ndarray, flippable: np.ndarray, codeword: np.ndarray,
+                 block: np.ndarray, used: np.ndarray, allowed: np.ndarray, touched: set,
+                 min_run: int) -> np.ndarray | None:
+    """(N, N) canonical gain of each module allowed to flip next (-1 or 0 elsewhere), None when
+    no flip is left: how much its flip shortens the ``L**2`` cost of its run."""
+    rows = np.arange(dark.shape[0])[:, None]
+    sub = subregions(dark)
+    start, end = sub.run_start, sub.run_end
+    length = end - start + 1
+    a = rows - start
+    b = end - rows
+    gain = np.where(dark & flippable & (length >= min_run),
+                    length ** 2 - a ** 2 - b ** 2, 0)
+    free = np.isin(codeword, list(touched)) if touched else np.zeros_like(dark)
+    has_budget = np.zeros_like(dark)
+    valid_block = block >= 0
+    has_budget[valid_block] = used[block[valid_block]] < allowed[block[valid_block]]
+    # Flips inside an already corrupted codeword cost no budget: take those first. Else
+    # spend one codeword of budget where it buys the most: the codeword whose flippable
+    # modules together gain most, starting with its best module.
+    cheap = (gain > 0) & free
+    if cheap.any():
+        return np.where(cheap, gain, -1)
+    new = (gain > 0) & has_budget
+    if not new.any():
+        return None
+    totals = np.bincount(codeword[new], weights=gain[new])
+    chosen = int(np.argmax(totals))   # first maximum: deterministic
+    return np.where(new & (codeword == chosen), gain, -1)
 
 
 def run_cost(dark: np.ndarray, light_axis: int) -> float:
@@ -173,6 +164,8 @@ def layout_order(grids: list, turns: list[int], ecc_budget: float | None,
 
 @dataclass(frozen=True)
 class RateResult:
+    """Result of the carving-rate optimization."""
+
     rates: np.ndarray
     """(N, N) float64 carving rates (frame orientation)."""
     history: list
@@ -182,270 +175,47 @@ class RateResult:
     """Quiet-zone occluders raised (outward carving just outside the symbol)."""
 
 
-def subregion_ids(dark: np.ndarray, light_axis: int) -> tuple[np.ndarray, np.ndarray]:
-    """(N, N) int id of the carving subregion each module belongs to (-1 none), and (N, N) bool
-    marking its occluder (the white module whose rate sets the subregion's carving).
-
-    Occluders in the quiet zone count too: a raised quiet-zone module stays light to a decoder,
-    and without it the long runs of the finder patterns on the light's side (7 modules) could
-    only be carved inward, the deepest carving of the code."""
-    n = dark.shape[0]
-    dk = canonical(dark, light_axis)
-    sub = subregions(dk)
-    occluder = (~dk) & (sub.occluder_run_length > 0)
-    ids = -np.ones((n, n), dtype=np.int64)
-    occ_index = -np.ones((n, n), dtype=np.int64)
-    occ_index[occluder] = np.arange(int(occluder.sum()))
-    ids[occluder] = occ_index[occluder]
-    cols = np.broadcast_to(np.arange(n)[None, :], (n, n))
-    black = dk & (sub.run_start > 0)
-    ids[black] = occ_index[sub.run_start[black] - 1, cols[black]]
-    return uncanonical(ids, light_axis), uncanonical(occluder, light_axis)
-
-
 def optimize_rates(field: Heightfield, plan: CarvePlan, tan_elevation: float, shader,
-                   alpha: float, beta: float, grid_points: int = 9, refine_steps: int = 4,
+                   alpha: float, beta: float, *, grid_points: int = 9, refine_steps: int = 4,
                    tan_low: float | None = None, inward_limit: np.ndarray | None = None,
                    rounds: int = 6, refine_passes: int = 2,
                    no_front_steps: bool = False) -> RateResult:
     """Carving rates minimising eq. 5 over the rates (eq. 9), every subregion at once.
 
-    The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2``: ``Disp`` the
-    squared ambient difference ``||Q_a - U||**2`` over the region and ``D`` the mean depth over
-    the carved samples (eq. 6), both normalised by their initial values (§5.5). Per subregion,
-    ``disp_i`` sums the squared difference over its modules grown by one (carving one changes
-    its neighbours' ambient occlusion).
-
-    ``D = S / C`` (summed depth over carved count) is not a sum over subregions, but its square
-    is, to first order, about the present ``D``: ``d(D**2) = 2 D (dS - D dC) / C``. Each round
-    therefore minimises the separable surrogate ``alpha * disp_i / Disp(0) + beta * 2 D (S_i -
-    D C_i) / (C D(0)**2)`` for every subregion at once on a grid of rates (evaluated once, for
-    all subregions together), updates ``D`` from the result, and stops when the rates settle
-    or the true objective stops falling (for the depth alone this is Dinkelbach's method for
-    a ratio); a vectorised golden-section search then refines every rate at once.
-
-    With ``no_front_steps`` an occluder that has a black module on its light side is raised
-    no more than its top ramp absorbs (:func:`front_step_caps`): no lit step stands above the
-    surface next to that black module to bounce light onto it (the pipeline's first fallback).
+    The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2`` plus a penalty
+    for carving past ``inward_limit`` (:class:`~shadowqr.carving.rates.RateObjective`). Up to
+    ``rounds`` rounds move every subregion to its best rate on a grid of ``grid_points``
+    rates under the separable surrogate; ``refine_passes`` golden-section passes of
+    ``refine_steps`` steps then refine every rate at once. With ``tan_low`` a raised occluder
+    keeps the next module lit down to that light slope; with ``no_front_steps`` no lit step
+    stands in front of a black module (:func:`~shadowqr.carving.rates.front_step_caps`).
     """
-    s = field.samples_per_module
     n = field.total_modules
-    ids, occluder = subregion_ids(plan.dark, plan.light_axis)
-    count = int(ids.max()) + 1 if ids.size and ids.max() >= 0 else 0
-    sample_ids = np.repeat(np.repeat(ids, s, axis=0), s, axis=1).ravel()
-    inside = sample_ids >= 0
-    sid = sample_ids[inside]
-    if count == 0:
-        return RateResult(rates=np.zeros((n, n)), history=[], subregions=count)
-    # A raised occluder lengthens its shadow when the light is lower than designed: cap t so the
-    # module after the run stays lit from its front edge down to the slope tan_low. With the
-    # edge raised by t*L*m*tan and the ray at tan_low, that is t < tan_low / tan (less 0.05).
-    cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
-    t_cap = np.full(count, cap)
-    if no_front_steps:
-        t_cap = np.minimum(t_cap, front_step_caps(plan, ids, occluder, count, s))
-    U = shader.tone_map(shader.illumination(field.heights_mm, None), None)
-    occ_ids = ids[occluder]                       # subregion id of each occluder
+    carving = TrialCarving.build(field, plan, tan_elevation, shader, tan_low=tan_low,
+                                 inward_limit=inward_limit, no_front_steps=no_front_steps)
+    if carving is None:
+        return RateResult(rates=np.zeros((n, n)), history=[], subregions=0)
+    objective, start = RateObjective.build(carving, alpha, beta)
+    path = descend_on_grid(objective, start, grid_points, rounds)
+    path += refine_by_golden_section(objective, path[-1], 1.0 / (grid_points - 1),
+                                     refine_passes, refine_steps)
+    if len(path) == 1:
+        path.append(path[0])
+    history = [{"iteration": i, "objective": round(trial.eq5, 6),
+                "mean_depth_mm": round(trial.mean_depth(), 5),
+                "visual_disparity": round(trial.rms, 5)} for i, trial in enumerate(path)]
+    rates = carving.module_rates(path[-1].rates)
+    return RateResult(rates=rates, history=history, subregions=carving.count,
+                      raised_quiet_zone_modules=raised_quiet_zone_modules(rates, plan))
 
-    surface = carving_stage.SampledSurface(field)
-    # Raising or lowering a subregion changes the ambient occlusion of its neighbours too, so
-    # its disparity is summed over its modules grown by one module in every direction.
-    footprint = _dilated_membership(ids, count)
 
-    def evaluate(t_sub: np.ndarray) -> _Trial:
-        """The carving with rates t_sub (count,), summarised per subregion."""
-        t_sub = np.minimum(t_sub, t_cap)
-        trial = replace(plan, rates=_rates(n, occluder, occ_ids, t_sub))
-        heights = carving_stage.carve_samples(field, surface, trial, tan_elevation)
-        Qa = shader.tone_map(shader.illumination(heights, None), None)
-        diff2 = (Qa - U) ** 2
-        module_diff2 = diff2.reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
-        depth = np.abs(heights - field.heights_mm).ravel()[inside]
-        worst = np.zeros(count)
-        if inward_limit is not None:
-            # Thin shells: carving past the wall reserve (in modules) is penalised, whatever
-            # alpha and beta, so the search prefers the rate that moves the carving outward
-            # (the pipeline checks the result afterwards).
-            excess = np.maximum(0.0, -(heights - field.heights_mm) - np.maximum(inward_limit, 0.0))
-            np.maximum.at(worst, sid, excess.ravel()[inside])
-        return _Trial(disp=footprint @ module_diff2,
-                      depth=np.bincount(sid, weights=depth, minlength=count),
-                      carved=np.bincount(sid, weights=(depth > 1e-9).astype(np.float64),
-                                         minlength=count),
-                      rms=float(np.sqrt(diff2.mean())),
-                      wall=WALL_PENALTY * worst / field.module_size_mm)
-
-    state = evaluate(np.zeros(count))
-    norm_disp = max(float(state.disp.sum()), 1e-12)
-    mean0 = max(state.mean_depth(), 1e-12)
-    rms0 = max(state.rms, 1e-12)
-
-    def eq5(st: _Trial) -> float:
-        """Eq. 5 itself: the region's squared ambient difference and the squared mean depth,
-        both relative to the initial carving."""
-        return alpha * (st.rms / rms0) ** 2 + beta * (st.mean_depth() / mean0) ** 2
-
-    def true_objective(st: _Trial) -> float:
-        return eq5(st) + float(st.wall.sum())
-
-    history = []
-
-    def record(st: _Trial):
-        history.append({"iteration": len(history),
-                        "objective": round(eq5(st), 6),
-                        "mean_depth_mm": round(st.mean_depth(), 5),
-                        "visual_disparity": round(st.rms, 5)})
-
-    def surrogate_for(st: _Trial):
-        """The separable surrogate about ``st`` (see above): a function of a _Trial, giving
-        one value per subregion."""
-        mean = st.mean_depth()
-        weight = beta * 2.0 * mean / (max(float(st.carved.sum()), 1.0) * mean0 ** 2)
-        return lambda tr: alpha * tr.disp / norm_disp + weight * (tr.depth - mean * tr.carved) \
-            + tr.wall
-
-    t_now = np.zeros(count)
-    f_now = true_objective(state)
-
-    def accept(t_new: np.ndarray) -> bool:
-        """Move to rates t_new if the whole objective goes down (the subregions interact a
-        little: shared ambient occlusion, the global mean)."""
-        nonlocal t_now, state, f_now
-        new_state = evaluate(t_new)
-        f_new = true_objective(new_state)
-        if f_new >= f_now - 1e-12:
-            return False
-        t_now, state, f_now = t_new, new_state, f_new
-        record(state)
-        return True
-
-    record(state)
-    grid_t = np.linspace(0.0, 1.0, grid_points)
-    cached = [evaluate(np.full(count, t)) for t in grid_t]
-    # Rounds on the grid of rates (its evaluations are cached): each moves every subregion to
-    # its best grid rate for the present surrogate, until the rates settle or stop helping.
-    for _ in range(rounds):
-        surrogate = surrogate_for(state)
-        values = np.stack([surrogate(c) for c in cached])
-        t_next = np.minimum(grid_t[np.argmin(values, axis=0)], t_cap)
-        if np.array_equal(t_next, t_now) or not accept(t_next):
-            break
-    # Golden-section refinement of every subregion's rate inside the bracket around its grid
-    # rate, for the surrogate about the present state; a second pass searches the same
-    # brackets with the surrogate about the refined state.
-    step = 1.0 / (grid_points - 1)
-    centre = t_now.copy()
-    for _ in range(refine_passes):
-        surrogate = surrogate_for(state)
-        lo = np.clip(centre - step, 0, 1)
-        hi = np.clip(centre + step, 0, 1)
-        x1 = hi - GOLDEN * (hi - lo)
-        x2 = lo + GOLDEN * (hi - lo)
-        f1 = surrogate(evaluate(x1))
-        f2 = surrogate(evaluate(x2))
-        for _ in range(refine_steps):
-            left = f1 < f2
-            hi = np.where(left, x2, hi)
-            lo = np.where(left, lo, x1)
-            new_x1 = np.where(left, hi - GOLDEN * (hi - lo), x2)
-            new_x2 = np.where(left, x1, lo + GOLDEN * (hi - lo))
-            f_new = surrogate(evaluate(np.where(left, new_x1, new_x2)))
-            f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
-            x1, x2 = new_x1, new_x2
-        # Keep a subregion's rate where the refinement did not improve on it.
-        better = np.minimum(f1, f2) < surrogate(state)
-        t_refined = np.minimum(np.where(better, np.where(f1 < f2, x1, x2), t_now), t_cap)
-        if not accept(t_refined):
-            break
-    if len(history) == 1:
-        record(state)
-    rates = _rates(n, occluder, occ_ids, t_now)
+def raised_quiet_zone_modules(rates: np.ndarray, plan: CarvePlan) -> int:
+    """Modules of the quiet zone with a carving rate (raised occluders next to the symbol)."""
+    n = rates.shape[0]
     q = _quiet_zone(n, plan)
     border = np.ones((n, n), dtype=bool)
     border[q:n - q, q:n - q] = False
-    return RateResult(rates=rates, history=history, subregions=count,
-                      raised_quiet_zone_modules=int(np.count_nonzero(border & (rates > 0))))
-
-
-def front_step_caps(plan: CarvePlan, ids: np.ndarray, occluder: np.ndarray, count: int,
-                    samples_per_module: int) -> np.ndarray:
-    """(count,) upper bounds of the subregions' rates that leave no step at the front edge of
-    an occluder with a black module on its light side.
-
-    The occluder's back edge is raised by about ``t L m tan`` (``L`` the black run behind it)
-    and its top ramps down toward the light with slope ``MAX_RAMP_SLOPE tan`` over the module
-    less its level half sample; a larger raise ends in a step at the front edge, a wall facing
-    the light that bounces light onto the black module in front (paper §5.4, inner
-    reflections). So ``t <= MAX_RAMP_SLOPE (1 - 1 / (2 s)) / L`` there, 1 elsewhere.
-
-    Parameters
-    ----------
-    plan : CarvePlan (``dark``, ``light_axis``)
-    ids, occluder : from :func:`subregion_ids`
-    count : number of subregions
-    samples_per_module : s
-    """
-    k = plan.light_axis
-    dark = canonical(plan.dark, k)
-    sid = canonical(ids, k)
-    run_len = subregions(dark).occluder_run_length
-    # In canonical orientation the light comes from row 0: the light side is row - 1.
-    black_in_front = np.zeros_like(dark)
-    black_in_front[1:] = dark[:-1]
-    hit = canonical(occluder, k) & black_in_front & (run_len > 0)
-    ramp = carving_stage.MAX_RAMP_SLOPE * (1.0 - 0.5 / samples_per_module)
-    caps = np.ones(count)
-    np.minimum.at(caps, sid[hit], np.minimum(1.0, ramp / run_len[hit]))
-    return caps
-
-
-@dataclass(frozen=True)
-class _Trial:
-    """One trial carving of the rate optimization, per subregion (and for the region)."""
-
-    disp: np.ndarray
-    """Squared ambient difference over the subregion's modules grown by one."""
-    depth: np.ndarray
-    """Summed |displacement| over the subregion's samples."""
-    carved: np.ndarray
-    """Samples of the subregion that are carved."""
-    rms: float
-    """RMS visual disparity of the whole region."""
-    wall: np.ndarray
-    """Thin-wall penalty."""
-
-    def mean_depth(self) -> float:
-        """D̄ of eq. 6 over the whole region."""
-        return float(self.depth.sum()) / max(float(self.carved.sum()), 1.0)
-
-
-def _rates(n: int, occluder: np.ndarray, occ_ids: np.ndarray, t_sub: np.ndarray) -> np.ndarray:
-    """(N, N) rates with each occluder holding its subregion's rate."""
-    rates = np.zeros((n, n))
-    rates[occluder] = t_sub[occ_ids]
-    return rates
-
-
-def _dilated_membership(ids: np.ndarray, count: int):
-    """(count, N*N) sparse 0/1 matrix: the modules of each subregion grown by one module."""
-    import scipy.sparse
-
-    n = ids.shape[0]
-    rows, cols = [], []
-    for offset_r in (-1, 0, 1):
-        for offset_c in (-1, 0, 1):
-            shifted = np.full((n + 2, n + 2), -1, dtype=np.int64)
-            shifted[1 + offset_r:1 + offset_r + n, 1 + offset_c:1 + offset_c + n] = ids
-            view = shifted[1:n + 1, 1:n + 1].ravel()
-            keep = view >= 0
-            rows.append(view[keep])
-            cols.append(np.flatnonzero(keep))
-    rows = np.concatenate(rows)
-    cols = np.concatenate(cols)
-    matrix = scipy.sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, n * n))
-    matrix = matrix.tocsr()
-    matrix.data[:] = 1.0          # duplicates (a module reached twice) count once
-    return matrix
+    return int(np.count_nonzero(border & (rates > 0)))
 
 
 def _quiet_zone(total_modules: int, plan: CarvePlan) -> int:
@@ -517,7 +287,7 @@ def _tilt_caps(field: Heightfield, plan: CarvePlan, tan_e: float) -> np.ndarray:
     ``g m / (tan(theta) + g_b)`` of the module behind it, ``g_b`` that module's slope along the
     light (rising away from it; a surface falling away lengthens the shadow). Before a white
     module the shadow must stay short of its centre third's first sample (a quarter module):
-    ``g <= 0.25 (tan(theta) + g_b)``; before a black module only ``0.6 tan(theta)`` (as before).
+    ``g <= 0.25 (tan(theta) + g_b)``; before a black module only ``0.6 tan(theta)``.
     """
     k = plan.light_axis
     s = field.samples_per_module

@@ -1,17 +1,10 @@
-"""Printability checks of a carved mesh: is it a clean solid, how small are its features, how
-thick are its walls.
-
-* ``check_mesh``: watertight, consistent winding, manifold (manifold3d), no degenerate or
-  duplicate faces and no self-intersections (every edge tested against every face with
-  embree, see ``self_intersections``).
-* ``min_feature_mm``: the narrowest carved plateau, ridge or groove between two steps of the
-  carved lattice, and the steepest side wall of raised features.
-* ``wall_thickness_mm``: distance from surface points to the next surface inward (the inner
-  wall of a shell).
-
-All lengths are millimetres.
+"""Printability checks of a carved mesh (lengths in mm): is it a clean solid
+(``check_mesh``), how narrow are its carved features (``min_feature_mm``), how thick are its
+walls (``wall_thickness_mm``).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -152,7 +145,6 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     the plane of a distant coplanar face, so each hit is confirmed by an exact float64
     segment-triangle test; unconfirmed hits, and hits on faces sharing a vertex with the edge
     (position-wise), are skipped by recasting just past them (at most 8 times an edge).
-    About 1 s for 300k faces.
 
     Parameters
     ----------
@@ -184,10 +176,32 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     scaled = ((positions - lo) * scale).astype(np.float32)
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene=scene, vertices=scaled, indices=canon_faces.astype(np.int32))
+    rays = _edge_rays(canon_faces, scaled, int(ids.max()) + 1)
+    crossing = _cast_edge_rays(scene, rays, canon_faces, positions)
+    return int(np.count_nonzero(crossing))
 
+
+@dataclass(frozen=True)
+class _EdgeRays:
+    """The unique edges of a mesh as trimmed rays in the scaled copy."""
+
+    edges: np.ndarray
+    """(k, 2) canonical vertex ids."""
+    start: np.ndarray
+    """(k, 3) float64: the edge's first vertex (scaled)."""
+    direction: np.ndarray
+    """(k, 3) float64 unit direction toward the second vertex."""
+    length: np.ndarray
+    """(k,) edge length (scaled units)."""
+    trim: np.ndarray
+    """(k,) length cut off at either end."""
+
+
+def _edge_rays(canon_faces: np.ndarray, scaled: np.ndarray, id_count: int) -> _EdgeRays:
+    """Every unique edge of ``canon_faces`` long enough to survive its end trims."""
     edges = np.sort(canon_faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     edges = edges[edges[:, 0] != edges[:, 1]]
-    key = edges[:, 0] * (int(ids.max()) + 1) + edges[:, 1]
+    key = edges[:, 0] * id_count + edges[:, 1]
     edges = edges[np.unique(key, return_index=True)[1]]
     a = scaled[edges[:, 0]].astype(np.float64)
     b = scaled[edges[:, 1]].astype(np.float64)
@@ -197,8 +211,15 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     direction = (b - a) / length[:, None]
     trim = np.maximum(_END_TRIM_FRACTION * length, _END_TRIM_MIN)
     keep = length > 2.0 * trim
-    edges, a, direction, length, trim = edges[keep], a[keep], direction[keep], length[keep], \
-        trim[keep]
+    return _EdgeRays(edges=edges[keep], start=a[keep], direction=direction[keep],
+                     length=length[keep], trim=trim[keep])
+
+
+def _cast_edge_rays(scene, rays: _EdgeRays, canon_faces: np.ndarray,
+                    positions: np.ndarray) -> np.ndarray:
+    """(k,) bool: the edges whose ray confirmedly crosses a face they do not touch."""
+    edges, a, direction, length, trim = rays.edges, rays.start, rays.direction, rays.length, \
+        rays.trim
     start = trim.copy()          # current ray start, distance from a
     stop = length - trim
     live = np.arange(len(edges))
@@ -214,21 +235,21 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
         got = prim >= 0
         if not got.any():
             break
-        rays = live[got]
+        cast = live[got]
         tri = canon_faces[prim[got]]
-        touches = np.any((tri == edges[rays, 0:1]) | (tri == edges[rays, 1:2]), axis=1)
+        touches = np.any((tri == edges[cast, 0:1]) | (tri == edges[cast, 1:2]), axis=1)
         # Embree (float32) proposes, float64 decides: a ray lying in the plane of a distant
         # coplanar face (a sloped groove bottom) can report a hit that is not there.
         real = ~touches
-        real[real] = _segment_crosses(positions[edges[rays[real], 0]],
-                                      positions[edges[rays[real], 1]],
-                                      positions[tri[real]], trim[rays[real]] / length[rays[real]])
-        crossing[rays[real]] = True
+        real[real] = _segment_crosses(positions[edges[cast[real], 0]],
+                                      positions[edges[cast[real], 1]],
+                                      positions[tri[real]], trim[cast[real]] / length[cast[real]])
+        crossing[cast[real]] = True
         # Recast the other rays just past their hit.
-        again = rays[~real]
+        again = cast[~real]
         start[again] = start[again] + tfar[got][~real] + trim[again]
         live = again[start[again] < stop[again]]
-    return int(np.count_nonzero(crossing))
+    return crossing
 
 
 def _segment_crosses(a: np.ndarray, b: np.ndarray, triangles: np.ndarray,
