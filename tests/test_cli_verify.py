@@ -3,26 +3,23 @@ box fails with exit 1 and a reason, user errors exit 2 with one line and write n
 import json
 
 import pytest
-import trimesh
 
 from shadowqr.cli import main
-from shadowqr.cli.verify import verify_result
+from shadowqr.verify import verify_result
 from shadowqr.io.meshes import mesh_bytes
-from shadowqr.pipeline import embed
 
 PAYLOAD = "hello"
 FAST = ["--spp", "16"]
 
 
 @pytest.fixture(scope="module")
-def carved(tmp_path_factory):
+def carved(tmp_path_factory, flat_box, carved_box):
     """(folder, embed result): the box carved with the pipeline, written as STL + report, and
     the uncarved box beside it."""
     folder = tmp_path_factory.mktemp("verify")
-    box = trimesh.creation.box((80.0, 80.0, 20.0))
-    result = embed(box, PAYLOAD, (0.0, 0.0, 10.0), version=2)
+    result = carved_box
     (folder / "box_qr.stl").write_bytes(mesh_bytes(result.mesh, ".stl"))
-    (folder / "box.stl").write_bytes(mesh_bytes(box, ".stl"))
+    (folder / "box.stl").write_bytes(mesh_bytes(flat_box, ".stl"))
     (folder / "box_qr.report.json").write_text(json.dumps(result.report))
     return folder, result
 
@@ -35,6 +32,7 @@ def _report(folder, path, change):
     return path
 
 
+@pytest.mark.slow
 def test_verify_passes_and_measures_unobtrusiveness(carved, tmp_path, capsys):
     folder, _ = carved
     out = tmp_path / "out"
@@ -78,6 +76,7 @@ def test_verify_default_output_folder(carved, tmp_path, capsys):
     assert verdict["elevation_offsets_deg"] == [-1.0, 0.0]
 
 
+@pytest.mark.slow
 def test_verify_fails_when_the_light_comes_from_the_other_side(carved, tmp_path, capsys):
     folder, _ = carved
 
@@ -99,6 +98,7 @@ def test_verify_fails_when_the_light_comes_from_the_other_side(carved, tmp_path,
     assert all(text is None for text in verdict["conditions"][0]["decoded"].values())
 
 
+@pytest.mark.slow
 def test_verify_fails_on_the_uncarved_box(carved, tmp_path, capsys):
     folder, _ = carved
     code = main(["verify", str(folder / "box.stl"), "--report",
@@ -153,6 +153,7 @@ def test_verify_user_errors(carved, tmp_path, capsys, case):
     assert expected in lines[0]
 
 
+@pytest.mark.slow
 def test_verify_result_for_embed(carved, tmp_path):
     folder, result = carved
     calls = []
@@ -167,10 +168,25 @@ def test_verify_result_for_embed(carved, tmp_path):
     assert written["seed"] == 3 and written["passed"] is True
 
 
-def test_progress_bar_on_a_terminal(monkeypatch):
+@pytest.mark.parametrize("terminal", [True, False])
+def test_progress_bar_only_on_a_terminal(monkeypatch, capsys, terminal):
+    """On a terminal a bar on stderr shows the step and the count, then clears itself; in a
+    pipe nothing is written at all."""
+    import re
+
     import shadowqr.cli.verify as cli_verify
 
-    monkeypatch.setattr(cli_verify, "interactive", lambda: True)
+    monkeypatch.setattr(cli_verify, "interactive", lambda: terminal)
+    monkeypatch.setenv("FORCE_COLOR", "1")  # rich: draw as on a terminal under capture
+    monkeypatch.setenv("TERM", "xterm")
     with cli_verify.step_bar("verifying") as update:
         update("light conditions", 1, 2)
         update("light conditions", 2, 2)
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    if not terminal:
+        assert captured.err == ""
+        return
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", captured.err)
+    assert "verifying: light conditions" in text and "2/2" in text
+    assert captured.err.endswith("\x1b[2K")  # transient: the bar's line is erased at the end

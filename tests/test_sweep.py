@@ -5,13 +5,11 @@ import json
 
 import numpy as np
 import pytest
-import trimesh
 from PIL import Image
 
 from shadowqr.verify.camera import PhoneCamera
 from shadowqr.cli import main
 from shadowqr.io.meshes import mesh_bytes
-from shadowqr.pipeline import embed
 from shadowqr.verify.plots import sweep_png
 from shadowqr.code.qr import encode
 from shadowqr.verify.render import Renderer, RenderSettings
@@ -23,10 +21,9 @@ DECODERS = ("zxing", "opencv", "any")
 
 
 @pytest.fixture(scope="module")
-def carved(tmp_path_factory):
+def carved(tmp_path_factory, carved_box):
     folder = tmp_path_factory.mktemp("sweep")
-    result = embed(trimesh.creation.box((80.0, 80.0, 20.0)), PAYLOAD, (0.0, 0.0, 10.0),
-                   version=2)
+    result = carved_box
     (folder / "box_qr.stl").write_bytes(mesh_bytes(result.mesh, ".stl"))
     (folder / "box_qr.report.json").write_text(json.dumps(result.report))
     return folder, result

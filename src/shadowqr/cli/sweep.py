@@ -1,9 +1,7 @@
 """``shadowqr sweep``: decoding success rates while the light, the room and the phone change.
 
-A thin shell over :func:`shadowqr.verify.sweep.sweep` (see there for the method): writes ``sweep.json``
-(every curve, the decode window) and ``sweep.png`` (the paper's Figure 18 b-d style panels).
-Each light condition is path-traced once and the trials vary the camera noise only; rendering
-every trial would be far too slow.
+Writes ``sweep.json`` (every curve, the decode window) and ``sweep.png``; the method is
+:func:`shadowqr.verify.sweep.sweep`.
 """
 from __future__ import annotations
 
@@ -15,7 +13,8 @@ from pathlib import Path
 from ..errors import InputError, OptionError
 from ..io.meshes import load_mesh
 from ..io.outputs import check_outputs, write_files
-from .verify import load_report, output_folder, step_bar
+from ..verify.report_file import load_report
+from .verify import output_folder, step_bar
 
 HELP = ("measure decoding success rates over many noisy trials while light elevation, light "
         "azimuth, ambient level and scanning tilt vary (JSON + plots)")

@@ -1,30 +1,7 @@
 """Phone-camera emulation: linear radiance in, an 8-bit grey photo out.
 
-The pipeline of :meth:`PhoneCamera.capture`, in the order a camera applies it:
-
-1. grey: RGB radiance becomes luminance (Rec. 709 weights);
-2. optics: optional defocus, a Gaussian blur of ``blur_sigma_px`` pixels;
-3. exposure: the signal is scaled so that the ``exposure_percentile``-th percentile of the
-   (blurred) image lands at ``exposure_target`` of the sensor's full scale, *in linear units*
-   (defaults: the 99th percentile maps to 0.9, i.e. to grey 0.9 ** (1 / 2.2) = 0.953, 243 / 255,
-   after the tone curve). A fixed ``exposure`` multiplier replaces the automatic one;
-4. sensor noise: shot noise (Poisson, approximated by a Gaussian of variance = signal in
-   electrons, with ``full_well_electrons`` electrons at full scale) plus Gaussian read noise of
-   ``read_noise_electrons``; then clipping to the sensor's range [0, 1];
-5. tone curve: ``gamma`` (G = I ** gamma, the paper's eq. 4 with gamma = 1 / 2.2), ``srgb``
-   (the IEC 61966-2-1 curve) or ``linear``;
-6. 8-bit quantisation (round to 0..255).
-
 Noise comes only from the ``numpy.random.Generator`` handed in (or one seeded from an int), so a
 capture is deterministic for a seed.
-
-Example
--------
->>> import numpy as np
->>> radiance = np.full((4, 4), 20.0); radiance[0, 0] = 2.0
->>> photo = PhoneCamera(blur_sigma_px=0.0).capture(radiance, 0)
->>> photo.dtype, photo.shape
-(dtype('uint8'), (4, 4))
 """
 from __future__ import annotations
 
@@ -56,7 +33,13 @@ def _srgb(x: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PhoneCamera:
-    """A phone camera reduced to what matters for reading a QR code (see module docstring)."""
+    """A phone camera reduced to what matters for reading a QR code.
+
+    :meth:`capture` applies, in this order: luminance (Rec. 709); a Gaussian defocus blur;
+    exposure (the ``exposure_percentile``-th percentile of the blurred image mapped to
+    ``exposure_target`` of full scale, linear; or the fixed ``exposure``); shot and read noise
+    in electrons, clipped to [0, 1]; the tone curve; rounding to 0..255.
+    """
 
     exposure_percentile: float = 99.0
     """Auto-exposure reference percentile of the image (0-100)."""

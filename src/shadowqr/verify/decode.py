@@ -1,24 +1,8 @@
-"""Read QR codes from grey images with two independent, off-the-shelf decoders.
+"""Read QR codes from grey images with two independent decoders, zxing-cpp and OpenCV.
 
-The verifier and the readability check both need "would a phone read this?". Two decoders with
-different detectors and binarisers (zxing-cpp and OpenCV) make the answer less dependent on one
-implementation's quirks.
-
-Images are numpy arrays ``(H, W)``: ``float`` in ``[0, 1]`` or ``uint8`` (0 = black, 1 / 255 =
-white). ``(H, W, 3)`` RGB input is converted to grey (Rec. 709 luma weights).
-
-Small renders are hard for decoders (below about 4 pixels a module detection becomes
-unreliable), so every function accepts an ``upscale`` factor (``None`` = automatic: enlarge until
-the shorter side is at least :data:`AUTO_MIN_SIDE_PX`) and pads the image with a light border, so
-a code whose quiet zone touches the image edge still has one.
-
-Example
--------
->>> import numpy as np, segno
->>> dark = np.pad(np.array(segno.make("hello", micro=False).matrix, dtype=bool), 4)
->>> gray = np.kron(np.where(dark, 0.0, 1.0), np.ones((4, 4)))
->>> decode_zxing(gray)
-'hello'
+Images are numpy arrays ``(H, W)``: ``float`` in ``[0, 1]`` or ``uint8``; ``(H, W, 3)`` RGB is
+converted to grey (Rec. 709). Small images are enlarged (``upscale``, ``None`` = automatic) and
+padded with a light border, so a quiet zone that touches the image edge is still one.
 """
 from __future__ import annotations
 

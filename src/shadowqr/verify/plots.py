@@ -1,13 +1,8 @@
-"""Figures of a robustness sweep, like the paper's Figure 18 b-d (matplotlib, Agg, no pyplot).
+"""The figure of a robustness sweep, like the paper's Figure 18 b-d (matplotlib Agg, no pyplot).
 
-:func:`sweep_figure` draws the four curves of :func:`shadowqr.verify.sweep.sweep` in one 2 x 2 figure:
-(a) light elevation with the decode window shaded (Fig. 18 d), (b) light azimuth, (c) ambient
-light level with the ambient-only rate (Fig. 18 b), (d) scanning tilt with the 2D code as the
-reference (Fig. 18 c). PNGs are deterministic (no software / date metadata).
-
-Example
--------
->>> write_sweep_png(result, "out/sweep.png")                  # doctest: +SKIP
+Four panels: light elevation with the decode window, light azimuth, ambient light level with
+ambient light alone, scanning tilt with the 2D code as the reference. PNGs carry no metadata, so
+they are byte-identical for the same result.
 """
 from __future__ import annotations
 
@@ -53,18 +48,26 @@ def _frame(ax, xlabel: str, title: str) -> None:
 
 
 def sweep_figure(result: dict):
-    """A ``matplotlib.figure.Figure`` (2 x 2 panels) of a :func:`shadowqr.verify.sweep.sweep` result."""
+    """A ``matplotlib.figure.Figure`` (2 x 2 panels) of a :func:`shadowqr.verify.sweep.sweep`
+    result."""
     from matplotlib.figure import Figure
 
     curves = result["curves"]
     design = result["design"]
     fig = Figure(figsize=(12.0, 9.5), dpi=110)
     axes = fig.subplots(2, 2)
+    _elevation_panel(axes[0, 0], curves["elevation"], design, result["decode_window"])
+    _azimuth_panel(axes[0, 1], curves["azimuth"], design)
+    _ambient_panel(axes[1, 0], curves["ambient"], design, result.get("ambient_only"))
+    _tilt_panel(axes[1, 1], curves["tilt"])
+    _figure_legend(fig)
+    _title(fig, result)
+    fig.tight_layout(rect=(0, 0, 1, 0.925))
+    return fig
 
-    # (a) light elevation, with the decode window.
-    ax = axes[0, 0]
-    c = curves["elevation"]
-    window = result["decode_window"]
+
+def _elevation_panel(ax, c: dict, design: dict, window: dict) -> None:
+    """(a) light elevation, with the decode window shaded."""
     if window["low_deg"] is not None:
         ax.axvspan(window["low_deg"], window["high_deg"], color="#2ca02c", alpha=0.12,
                    label=f"decode window (≥ {100 * window['threshold']:.0f} %)")
@@ -75,9 +78,9 @@ def sweep_figure(result: dict):
            f"(a) light elevation (cf. paper Fig. 18 d)\n{_window_text(window)}")
     _legend(ax)
 
-    # (b) light azimuth.
-    ax = axes[0, 1]
-    c = curves["azimuth"]
+
+def _azimuth_panel(ax, c: dict, design: dict) -> None:
+    """(b) light azimuth at the design elevation."""
     ax.axvline(0.0, color="grey", ls="--", lw=1,
                label=f"design azimuth {design['azimuth_deg']:.0f}°")
     _rates(ax, c["x"], c["rates"])
@@ -85,15 +88,14 @@ def sweep_figure(result: dict):
            f"(b) light azimuth (elevation {design['elevation_deg']:.1f}°)")
     _legend(ax)
 
-    # (c) ambient light level, log scale, with ambient light alone at the right.
-    ax = axes[1, 0]
-    c = curves["ambient"]
+
+def _ambient_panel(ax, c: dict, design: dict, alone: dict | None) -> None:
+    """(c) ambient light level on a log scale, ambient light alone at the right."""
     x = np.asarray(c["x"], dtype=np.float64)
     ax.axvline(1.0, color="grey", ls="--", lw=1,
                label=f"design: ambient / directional irradiance "
                      f"{design['ambient_to_directional']:.2f} on the flat surface")
     _rates(ax, x, c["rates"], c.get("reference_2d"))
-    alone = result.get("ambient_only")
     ticks = list(x)
     labels = [f"{v:g}×" for v in x]
     if alone is not None:
@@ -110,23 +112,28 @@ def sweep_figure(result: dict):
            "(c) ambient light (cf. paper Fig. 18 b)")
     _legend(ax)
 
-    # (d) scanning tilt, 2D reference.
-    ax = axes[1, 1]
-    c = curves["tilt"]
+
+def _tilt_panel(ax, c: dict) -> None:
+    """(d) scanning tilt, with the 2D code as the reference."""
     _rates(ax, c["x"], c["rates"], c.get("reference_2d"))
     _frame(ax, "scanning tilt from the surface normal [°]",
            "(d) scanning angle, perspective camera (cf. paper Fig. 18 c)")
     _legend(ax)
 
+
+def _figure_legend(fig) -> None:
+    """One legend naming the decoder curves of every panel."""
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], **style) for _, style in
-               (*(_STYLES[n] for n in ("any", "zxing", "opencv")), _REFERENCE)]
-    labels = [label for label, _ in (*(_STYLES[n] for n in ("any", "zxing", "opencv")),
-                                     _REFERENCE)]
+    styles = (*(_STYLES[n] for n in ("any", "zxing", "opencv")), _REFERENCE)
+    handles = [Line2D([], [], **style) for _, style in styles]
+    labels = [label for label, _ in styles]
     fig.legend(handles, labels, loc="upper center", ncol=4, fontsize=10, frameon=False,
                bbox_to_anchor=(0.5, 0.945))
 
+
+def _title(fig, result: dict) -> None:
+    design = result["design"]
     qr = result.get("qr", {})
     code = (f"version {qr.get('version', '?')}-{qr.get('ecc', '?')}, "
             f"{qr.get('module_size_mm', '?')} mm modules")
@@ -135,8 +142,6 @@ def sweep_figure(result: dict):
                  f"design light {design['elevation_deg']:.1f}° elevation, "
                  f"{design['azimuth_deg']:.0f}° azimuth; path-traced renders "
                  f"({result['render']['spp']} spp), emulated phone camera", fontsize=12)
-    fig.tight_layout(rect=(0, 0, 1, 0.925))
-    return fig
 
 
 def _legend(ax) -> None:

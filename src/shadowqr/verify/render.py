@@ -1,52 +1,9 @@
 """Physically based renders of the final triangle mesh with Mitsuba 3 (the independent check).
 
-Nothing here shares code with the project's height-field light simulation: the carved mesh is
-handed to a Monte-Carlo path tracer as triangles, so cast shadows, ambient occlusion and diffuse
-inter-reflections (lit walls bouncing light onto pit floors) come from 3D ray tracing.
-
-Light model (matching the paper's eq. 3 up to one global factor)
-----------------------------------------------------------------
-A Lambertian surface of albedo rho under a ``constant`` environment of radiance ``L_a`` and a
-``directional`` emitter of irradiance ``E_d`` has outgoing radiance
-
-    L = rho * L_a * O_a + rho / pi * E_d * O_d,
-
-with ``O_a``, ``O_d`` the paper's eq. 1 and 2 (plus whatever inter-reflections add). Multiplying by
-pi gives ``I = I_a * rho * pi * O_a + I_d * rho * O_d`` (eq. 3) with ``L_a = I_a`` and
-``E_d = I_d``. So the defaults ``ambient_radiance = 32.6`` and ``directional_irradiance = 1227.6``
-reproduce the paper's ambient : directional balance; the global factor pi is irrelevant because
-the camera auto-exposes (see :mod:`shadowqr.verify.camera`).
-
-Image convention
-----------------
-Every render is an ``(H, W)`` float64 array of linear radiance, rows from the image top to
-bottom = the code's ``v`` direction, columns left to right = the code's ``u`` direction, i.e. the
-code as it is read from outside, unmirrored. The orthographic camera looks along ``-normal`` at the
-frame origin and covers the symbol with its quiet zone (side ``total_modules * module_size_mm``)
-plus ``margin_modules`` on every side. The perspective camera sits at ``distance_mm`` from the
-origin, rotated about the frame's ``u`` axis by ``tilt_deg`` (positive tilt moves it toward
-``+v``, the code's bottom edge) and looks at the origin with the same field of view across ``u``.
-
-Variants
---------
-``llvm_ad_rgb`` (vectorised JIT) is used when it works, else ``scalar_rgb``. Whether it works is
-tested once per process in a subprocess, because a broken LLVM set-up aborts the whole process
-(Dr.Jit >= 1.5 with LLVM 15 dies with "Cannot select: fminimum"; installing a newer libLLVM,
-e.g. Debian's ``libllvm19``, fixes it). Override with :func:`set_variant` before any other use of
-Mitsuba, or with the environment variable ``SHADOWQR_MITSUBA_VARIANT``.
-
-Example
--------
->>> import trimesh
->>> plate = trimesh.creation.box((60, 60, 5)).apply_translation((0, 0, -2.5))
->>> report = {"frame": {"origin": [0, 0, 0], "normal": [0, 0, 1], "u": [1, 0, 0],
-...                     "v": [0, -1, 0]},
-...           "light": {"direction": [0, 0.966, 0.259], "elevation_deg": 15.0,
-...                     "azimuth_deg": 90.0},
-...           "qr": {"modules": 25, "module_size_mm": 1.5, "quiet_zone_modules": 4}}
->>> image = render(plate, report, spp=4)
->>> image.shape
-(280, 280)
+Every render is an ``(H, W)`` float64 array of linear radiance: rows along the code's ``v``,
+columns along ``u`` (the code as read from outside, unmirrored). Ambient and directional light
+are separate passes. The scene, the light units and the variant choice are described in
+docs/method/verification.md.
 """
 from __future__ import annotations
 
@@ -111,7 +68,8 @@ class RenderSettings:
     albedo: float = 0.36
     """rho of the Lambertian material (the paper's SLA resin)."""
     ambient_radiance: float = 32.6
-    """Radiance of the constant environment = the paper's I_a (see module docstring)."""
+    """Radiance of the constant environment = the paper's I_a (eq. 3; see
+    docs/method/verification.md)."""
     directional_irradiance: float = 1227.6
     """Irradiance of the directional light = the paper's I_d."""
     projection: str = "orthographic"

@@ -1,24 +1,13 @@
-"""Independent verification: path-trace the final mesh, photograph it, try real decoders.
+"""Render the carved mesh, photograph it, decode it: the verdict of the independent check.
 
-The check a phone would make, done without any of the project's own light simulation: the
-triangle mesh is rendered in 3D by Mitsuba (:mod:`shadowqr.verify.render`), turned into an 8-bit photo
-by a phone-camera model (:mod:`shadowqr.verify.camera`) and read by zxing-cpp and OpenCV
-(:mod:`shadowqr.verify.decode`).
-
-The verdict (a JSON-ready dict) passes when the photo under the design light (ambient +
-directional at the report's elevation) decodes to the payload with at least one decoder and, if
-``with_ambient_check``, the photo under ambient light alone decodes with neither (the code must be
-unobtrusive). Extra light conditions (elevation / azimuth offsets) are reported but do not decide.
-
-Example
--------
->>> verdict = verify(carved_mesh, report, spp=32)          # doctest: +SKIP
->>> verdict["passed"], verdict["reason"]                     # doctest: +SKIP
-(True, 'decoded under the design light (elevation 15.0°) by zxing and opencv; ...')
+The verdict passes when the photo under the design light decodes to the payload with at least
+one decoder and (with the ambient check) the photo under ambient light alone decodes with
+neither. Extra light conditions are reported but do not decide.
 """
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
@@ -102,88 +91,150 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
         settings = replace(settings, spp=int(spp))
     if "payload" not in report:
         raise ValueError("report lacks 'payload'")
-    payload = str(report["payload"])
     timings = {"setup": 0.0, "render": 0.0, "capture": 0.0, "decode": 0.0}
-
-    renderer = Renderer(mesh, report, settings)
-    view = renderer.view
-    box = renderer.code_box_px()
-    quiet_px = int(round(float(report["qr"].get("quiet_zone_modules", 4))
-                         * settings.px_per_module))
+    shot = _shot(mesh, report, settings, camera, seed, timings)
     timings["setup"] += time.perf_counter() - t_start
 
     images: dict[str, np.ndarray] = {}
-    t = time.perf_counter()
-    ambient_radiance = renderer.render_ambient(seed=seed)
-    timings["render"] += time.perf_counter() - t
+    with _timed(timings, "render"):
+        ambient_radiance = shot.renderer.render_ambient(seed=seed)
+    offsets = _light_offsets(elevation_offsets_deg, azimuth_offsets_deg)
+    conditions = [_lit_condition(shot, index, d_elev, d_azim, ambient_radiance, images)
+                  for index, (d_elev, d_azim) in enumerate(offsets)]
+    ambient = None
+    if with_ambient_check:
+        ambient = _ambient_condition(shot, len(offsets), ambient_radiance, images)
+    images["radiance_ambient"] = ambient_radiance
+    unobtrusiveness = None
+    if original_mesh is not None:
+        unobtrusiveness = _unobtrusiveness(shot, original_mesh, report, ambient_radiance,
+                                           images)
 
+    design = conditions[0]
+    ambient_ok = ambient is None or ambient["ok"]
+    timings["total"] = time.perf_counter() - t_start
+    verdict = {
+        "passed": bool(design["ok"] and ambient_ok),
+        "reason": _reason(design, ambient, shot.payload, shot.renderer.view.elevation_deg),
+        "payload": shot.payload,
+        "conditions": conditions,
+        "ambient": ambient,
+        "unobtrusiveness": unobtrusiveness,
+        "render": _render_info(shot.renderer, settings),
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+    if unobtrusiveness is None:
+        del verdict["unobtrusiveness"]
+    return Verification(verdict=verdict, images=images)
+
+
+@contextmanager
+def _timed(timings: dict, key: str):
+    """Add the seconds the block takes to ``timings[key]``."""
+    t = time.perf_counter()
+    yield
+    timings[key] += time.perf_counter() - t
+
+
+@dataclass(frozen=True)
+class _Shot:
+    """What every photo of one verification shares."""
+
+    renderer: Renderer
+    camera: PhoneCamera
+    payload: str
+    seed: int
+    box: tuple[int, int, int, int]
+    """Pixel box of the symbol with its quiet zone (see :meth:`Renderer.code_box_px`)."""
+    quiet_px: int
+    timings: dict
+
+
+def _shot(mesh, report: dict, settings: RenderSettings, camera: PhoneCamera, seed: int,
+          timings: dict) -> _Shot:
+    renderer = Renderer(mesh, report, settings)
+    quiet_px = int(round(float(report["qr"].get("quiet_zone_modules", 4))
+                         * settings.px_per_module))
+    return _Shot(renderer=renderer, camera=camera, payload=str(report["payload"]), seed=seed,
+                 box=renderer.code_box_px(), quiet_px=quiet_px, timings=timings)
+
+
+def _light_offsets(elevation_offsets_deg, azimuth_offsets_deg) -> list[tuple[float, float]]:
+    """(elevation offset, azimuth offset) of each light condition; the design light first."""
     offsets = [(0.0, 0.0)]
     offsets += [(float(e), 0.0) for e in elevation_offsets_deg if float(e) != 0.0]
     offsets += [(0.0, float(a)) for a in azimuth_offsets_deg if float(a) % 360.0 != 0.0]
-    conditions = []
-    for index, (d_elev, d_azim) in enumerate(offsets):
-        direction = renderer.light_direction(d_elev, d_azim)
-        t = time.perf_counter()
-        radiance = ambient_radiance + renderer.render_directional(
-            direction, seed=seed + 1 + index)
-        timings["render"] += time.perf_counter() - t
-        t = time.perf_counter()
-        photo = camera.capture(radiance, np.random.default_rng([seed, index]))
-        timings["capture"] += time.perf_counter() - t
-        t = time.perf_counter()
+    return offsets
+
+
+def _photograph(shot: _Shot, radiance: np.ndarray, index: int):
+    """(photo, decoded, mirrored) of one capture; ``index`` seeds its noise."""
+    with _timed(shot.timings, "capture"):
+        photo = shot.camera.capture(radiance, np.random.default_rng([shot.seed, index]))
+    with _timed(shot.timings, "decode"):
         decoded, mirrored = _read(photo)
-        timings["decode"] += time.perf_counter() - t
-        tag = _tag(d_elev, d_azim)
-        images[f"radiance_lit_{tag}"] = radiance
-        images[f"photo_lit_{tag}"] = photo
-        conditions.append({
-            "elevation_deg": view.elevation_deg + d_elev,
-            "elevation_offset_deg": d_elev,
-            "azimuth_offset_deg": d_azim,
-            "direction": [float(x) for x in direction],
-            "decoded": decoded,
-            "ok": bool(_names(decoded, payload)),
-            "mirrored": mirrored,
-            "contrast": _contrast(photo, box, quiet_px),
-        })
+    return photo, decoded, mirrored
 
-    ambient = None
-    if with_ambient_check:
-        t = time.perf_counter()
-        photo = camera.capture(ambient_radiance, np.random.default_rng([seed, len(offsets)]))
-        timings["capture"] += time.perf_counter() - t
-        t = time.perf_counter()
-        decoded, _ = _read(photo)
-        timings["decode"] += time.perf_counter() - t
-        images["photo_ambient"] = photo
-        ambient = {"decoded": decoded, "ok": all(text is None for text in decoded.values()),
-                   "contrast": _contrast(photo, box, quiet_px)}
-    images["radiance_ambient"] = ambient_radiance
 
-    unobtrusiveness = None
-    if original_mesh is not None:
-        t = time.perf_counter()
-        original = Renderer(original_mesh, report, settings).render_ambient(seed=seed)
-        timings["render"] += time.perf_counter() - t
-        # One fixed exposure, the one the camera picks for the original: both photos are then
-        # comparable pixel by pixel (same seed, so identical surfaces give identical noise).
-        exposure = camera.auto_exposure(original)
-        r0, r1, c0, c1 = box
-        difference = (camera.develop(ambient_radiance, exposure)
-                      - camera.develop(original, exposure))[r0:r1, c0:c1]
-        images["radiance_original_ambient"] = original
-        images["ambient_difference"] = difference
-        magnitude = np.abs(difference)
-        unobtrusiveness = {"rms": float(np.sqrt(np.mean(difference ** 2))),
-                           "p99": float(np.percentile(magnitude, 99)),
-                           "mean": float(np.mean(difference)),
-                           "exposure": float(exposure)}
+def _lit_condition(shot: _Shot, index: int, d_elev: float, d_azim: float,
+                   ambient_radiance: np.ndarray, images: dict) -> dict:
+    """Render, photograph and decode under ambient + the offset directional light."""
+    renderer = shot.renderer
+    direction = renderer.light_direction(d_elev, d_azim)
+    with _timed(shot.timings, "render"):
+        radiance = ambient_radiance + renderer.render_directional(
+            direction, seed=shot.seed + 1 + index)
+    photo, decoded, mirrored = _photograph(shot, radiance, index)
+    tag = _tag(d_elev, d_azim)
+    images[f"radiance_lit_{tag}"] = radiance
+    images[f"photo_lit_{tag}"] = photo
+    return {
+        "elevation_deg": renderer.view.elevation_deg + d_elev,
+        "elevation_offset_deg": d_elev,
+        "azimuth_offset_deg": d_azim,
+        "direction": [float(x) for x in direction],
+        "decoded": decoded,
+        "ok": bool(_names(decoded, shot.payload)),
+        "mirrored": mirrored,
+        "contrast": _contrast(photo, shot.box, shot.quiet_px),
+    }
 
-    design = conditions[0]
-    lit_ok = design["ok"]
-    ambient_ok = ambient is None or ambient["ok"]
-    elevation = f"elevation {view.elevation_deg:.1f}°"
-    if not lit_ok:
+
+def _ambient_condition(shot: _Shot, index: int, ambient_radiance: np.ndarray,
+                       images: dict) -> dict:
+    """The photo under ambient light alone: ``ok`` when no decoder reads it."""
+    photo, decoded, _ = _photograph(shot, ambient_radiance, index)
+    images["photo_ambient"] = photo
+    return {"decoded": decoded, "ok": all(text is None for text in decoded.values()),
+            "contrast": _contrast(photo, shot.box, shot.quiet_px)}
+
+
+def _unobtrusiveness(shot: _Shot, original_mesh, report: dict, ambient_radiance: np.ndarray,
+                     images: dict) -> dict:
+    """How much the carved surface differs from the original under ambient light alone."""
+    camera = shot.camera
+    with _timed(shot.timings, "render"):
+        original = Renderer(original_mesh, report, shot.renderer.settings).render_ambient(
+            seed=shot.seed)
+    # One fixed exposure, the one the camera picks for the original: both photos are then
+    # comparable pixel by pixel (same seed, so identical surfaces give identical noise).
+    exposure = camera.auto_exposure(original)
+    r0, r1, c0, c1 = shot.box
+    difference = (camera.develop(ambient_radiance, exposure)
+                  - camera.develop(original, exposure))[r0:r1, c0:c1]
+    images["radiance_original_ambient"] = original
+    images["ambient_difference"] = difference
+    magnitude = np.abs(difference)
+    return {"rms": float(np.sqrt(np.mean(difference ** 2))),
+            "p99": float(np.percentile(magnitude, 99)),
+            "mean": float(np.mean(difference)),
+            "exposure": float(exposure)}
+
+
+def _reason(design: dict, ambient: dict | None, payload: str, elevation_deg: float) -> str:
+    """The verdict's one-line explanation."""
+    elevation = f"elevation {elevation_deg:.1f}°"
+    if not design["ok"]:
         wrong = {n: x for n, x in design["decoded"].items() if x is not None and x != payload}
         if wrong:
             reason = (f"decoders read the wrong text under the design light ({elevation}): "
@@ -191,7 +242,7 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
         else:
             reason = (f"no decoder read the code under the design light ({elevation}): "
                       f"{_fmt(design['decoded'])}; photo contrast {design['contrast']:.2f}")
-    elif not ambient_ok:
+    elif not (ambient is None or ambient["ok"]):
         readers = [n for n, x in ambient["decoded"].items() if x is not None]
         reason = (f"the code is readable under ambient light alone ({' and '.join(readers)} read "
                   f"it): it is not unobtrusive; ambient photo contrast {ambient['contrast']:.2f}")
@@ -201,24 +252,14 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
                   + ("; unreadable under ambient light alone" if ambient is not None else ""))
     if design["mirrored"]:
         reason += "; warning: the code reads mirrored"
+    return reason
 
-    timings["total"] = time.perf_counter() - t_start
-    verdict = {
-        "passed": bool(lit_ok and ambient_ok),
-        "reason": reason,
-        "payload": payload,
-        "conditions": conditions,
-        "ambient": ambient,
-        "unobtrusiveness": unobtrusiveness,
-        "render": {"variant": renderer.variant, "spp": settings.spp,
-                   "max_depth": settings.max_depth, "resolution_px": renderer.resolution_px,
-                   "px_per_module": settings.px_per_module, "projection": settings.projection,
-                   "tilt_deg": settings.tilt_deg, "faces": renderer.face_count},
-        "timings_s": {k: round(v, 4) for k, v in timings.items()},
-    }
-    if unobtrusiveness is None:
-        del verdict["unobtrusiveness"]
-    return Verification(verdict=verdict, images=images)
+
+def _render_info(renderer: Renderer, settings: RenderSettings) -> dict:
+    return {"variant": renderer.variant, "spp": settings.spp,
+            "max_depth": settings.max_depth, "resolution_px": renderer.resolution_px,
+            "px_per_module": settings.px_per_module, "projection": settings.projection,
+            "tilt_deg": settings.tilt_deg, "faces": renderer.face_count}
 
 
 def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,

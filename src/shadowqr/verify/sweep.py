@@ -1,40 +1,9 @@
 """Decoding success rates over many noisy trials, one scene parameter varied at a time.
 
-The paper measures robustness by scanning each printed code 50 times while changing one thing:
-the light (Figure 18 d), the room's ambient light (18 b) and the scanning angle (18 c). Here the
-same curves come from the independent verifier's path tracer (:mod:`shadowqr.verify.render`), phone
-model (:mod:`shadowqr.verify.camera`) and decoders (:mod:`shadowqr.verify.decode`):
-
-``elevation``
-    light elevation from ``design - 6°`` to ``design + 6°`` in 1° steps (design azimuth);
-``azimuth``
-    light azimuth from ``design - 20°`` to ``design + 20°`` in 5° steps (design elevation);
-``ambient``
-    the ambient level from 0.25x to 8x the report's (a dim room to a bright one) with the design
-    directional light, plus ambient light alone (``ambient_only``: the code should NOT decode);
-``tilt``
-    a perspective phone tilted by 0°-40° about the code's horizontal axis.
-
-Speed: path tracing every trial would cost minutes per point. Light is linear, so each light
-condition is rendered once (at a good ``spp``) and the trials differ only in the camera: every
-trial captures the same radiance with its own sensor noise (seeded by ``seed``, condition and
-trial) and is decoded by zxing-cpp and OpenCV. The ambient curve needs no extra renders at all
-(``k * ambient + directional``). Decoding, the other half of the cost, can run in worker
-processes while Mitsuba renders the next condition (``workers``).
-
-The reference curve (``reference_2d``) is the original 2D code: a perfect black (0) / white
-(the mesh's albedo) segno image of the payload with the report's version, ECC level and mask,
-lit like the model and seen through the same camera geometry (orthographic or tilted
-perspective) and the same phone model. On a flat print the light direction only rescales the
-image uniformly, which auto-exposure cancels, so the light curves have no reference; the ambient
-curve carries it for comparison (flat for the same reason, but computed, not assumed) and the
-tilt curve, where perspective degrades both codes, is the paper's Figure 18 c comparison.
-
-Example
--------
->>> result = sweep(carved_mesh, report, quick=True)                  # doctest: +SKIP
->>> result["decode_window"]["low_deg"], result["decode_window"]["high_deg"]   # doctest: +SKIP
-(9.0, 15.0)
+The curves of the paper's Figure 18 b-d from the independent verifier: light elevation, light
+azimuth, ambient level (with ambient light alone) and camera tilt. Each light condition is
+path-traced once; the trials differ only in the camera noise. The 2D reference is the original
+code as a flat print seen through the same camera. See docs/method/verification.md.
 """
 from __future__ import annotations
 
@@ -289,10 +258,41 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
     payload = str(report["payload"])
     view = frame_from_report(report)
     reference_code(report)  # fail early on a report segno cannot reproduce
-    sharp = replace(camera, blur_sigma_px=0.0)
-    design_elevation = view.elevation_deg
-    design_azimuth = view.azimuth_deg
+    points = _points(plan, view.elevation_deg, view.azimuth_deg)
+    pool = _executor(workers)
+    try:
+        queue = _TrialQueue(pool, camera, payload, seed, trials, progress,
+                            points.renders + points.decoded)
+        renderer = Renderer(mesh, report, settings)
+        _queue_light_curves(queue, renderer, points, plan, seed)
+        _queue_tilt_curves(queue, mesh, report, settings, points, plan, seed)
+        _queue_ambient_reference(queue, report, renderer, settings, points, plan)
+        results = queue.results()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    timings = queue.timings
+    timings["total"] = time.perf_counter() - t_start
+    return _sweep_result(results, points, plan, report, view, settings, renderer, camera,
+                         trials=trials, seed=seed, quick=quick, workers=workers,
+                         timings=timings)
 
+
+@dataclass(frozen=True)
+class _Points:
+    """The light conditions one sweep samples around the design light."""
+
+    design_elevation_deg: float
+    design_azimuth_deg: float
+    elevation_offsets: tuple[float, ...]
+    """Sorted, 0 included, only elevations within 0.5-89.5 degrees."""
+    azimuth_offsets: tuple[float, ...]
+    """Sorted, 0 included."""
+    renders: int
+    decoded: int
+    """Points whose trials are decoded (every curve's points, references included)."""
+
+
+def _points(plan: SweepPlan, design_elevation: float, design_azimuth: float) -> _Points:
     elevation_offsets = [float(e) for e in plan.elevation_offsets_deg
                          if 0.5 <= design_elevation + float(e) <= 89.5]
     if 0.0 not in elevation_offsets:
@@ -302,126 +302,190 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
     n_renders = 1 + len(elevation_offsets) + (len(azimuth_offsets) - 1) + 2 * len(plan.tilts_deg)
     n_points = (len(elevation_offsets) + len(azimuth_offsets) - 1 + len(plan.ambient_scales) + 1
                 + 2 * len(plan.tilts_deg) + len(plan.ambient_scales))
-    total_steps = n_renders + n_points
-    done_steps = 0
-    timings = {"render": 0.0, "decode": 0.0, "decode_wait": 0.0}
+    return _Points(design_elevation_deg=design_elevation, design_azimuth_deg=design_azimuth,
+                   elevation_offsets=tuple(elevation_offsets),
+                   azimuth_offsets=tuple(azimuth_offsets), renders=n_renders, decoded=n_points)
 
-    def step(what: str) -> None:
-        nonlocal done_steps
-        done_steps += 1
-        if progress is not None:
-            progress(what, done_steps, total_steps)
 
-    pending: dict[str, Future] = {}
-    condition_ids: dict[str, int] = {}
+class _TrialQueue:
+    """Times the renders, queues each light condition's trials on the pool and counts the
+    steps for ``progress``. Conditions are numbered in the order they are queued: the number
+    seeds their trials' noise."""
 
-    def submit(key: str, radiance: np.ndarray, pool: Executor) -> None:
-        """Queue the trials of one light condition (a radiance image)."""
-        condition_ids[key] = len(condition_ids)
-        exposure = (camera.exposure if camera.exposure is not None
-                    else camera.auto_exposure(radiance))
-        future = pool.submit(_decode_trials, camera.optics(radiance), float(exposure), sharp,
-                             payload, seed, condition_ids[key], trials)
-        pending[key] = future
+    def __init__(self, pool: Executor, camera: PhoneCamera, payload: str, seed: int,
+                 trials: int, progress: Callable[[str, int, int], None] | None,
+                 total_steps: int):
+        self.pool = pool
+        self.camera = camera
+        self.sharp = replace(camera, blur_sigma_px=0.0)
+        self.payload = payload
+        self.seed = seed
+        self.trials = trials
+        self.progress = progress
+        self.total_steps = total_steps
+        self.done_steps = 0
+        self.timings = {"render": 0.0, "decode": 0.0, "decode_wait": 0.0}
+        self.pending: dict[str, Future] = {}
+        self.condition_ids: dict[str, int] = {}
 
-    def rendered(what: str, work: Callable[[], np.ndarray]) -> np.ndarray:
+    def step(self, what: str) -> None:
+        self.done_steps += 1
+        if self.progress is not None:
+            self.progress(what, self.done_steps, self.total_steps)
+
+    def rendered(self, what: str, work: Callable[[], np.ndarray]) -> np.ndarray:
+        """``work()``, a render, timed and counted as a step."""
         t = time.perf_counter()
         image = work()
-        timings["render"] += time.perf_counter() - t
-        step(f"rendered {what}")
+        self.timings["render"] += time.perf_counter() - t
+        self.step(f"rendered {what}")
         return image
 
-    pool = _executor(workers)
-    try:
-        renderer = Renderer(mesh, report, settings)
-        ambient = rendered("ambient light", lambda: renderer.render_ambient(seed=seed))
-        directional = {}
-        for index, d_elev in enumerate(elevation_offsets):
-            directional[("e", d_elev)] = rendered(
-                f"light elevation {design_elevation + d_elev:.1f}°",
-                lambda d=d_elev, i=index: renderer.render_directional(
-                    elevation_offset_deg=d, seed=seed + 1 + i))
-            submit(f"elevation:{d_elev}", ambient + directional[("e", d_elev)], pool)
-            if d_elev == 0.0:
-                design = directional[("e", 0.0)]
-                for scale in plan.ambient_scales:
-                    submit(f"ambient:{scale}", scale * ambient + design, pool)
-                submit("ambient_only", ambient, pool)
-        for index, d_azim in enumerate(azimuth_offsets):
-            if d_azim == 0.0:
-                continue
-            directional[("a", d_azim)] = rendered(
-                f"light azimuth {d_azim:+.0f}°",
-                lambda d=d_azim, i=index: renderer.render_directional(
-                    azimuth_offset_deg=d, seed=seed + 101 + i))
-            submit(f"azimuth:{d_azim}", ambient + directional[("a", d_azim)], pool)
+    def submit(self, key: str, radiance: np.ndarray) -> None:
+        """Queue the trials of one light condition (a radiance image)."""
+        camera = self.camera
+        self.condition_ids[key] = len(self.condition_ids)
+        exposure = (camera.exposure if camera.exposure is not None
+                    else camera.auto_exposure(radiance))
+        future = self.pool.submit(_decode_trials, camera.optics(radiance), float(exposure),
+                                  self.sharp, self.payload, self.seed, self.condition_ids[key],
+                                  self.trials)
+        self.pending[key] = future
 
-        # 2D reference lighting: a flat Lambertian print, L = rho * (k * L_a + E_d sin(theta) / pi).
-        flat_light = (settings.directional_irradiance
-                      * math.sin(math.radians(design_elevation)) / math.pi)
-        for index, tilt in enumerate(plan.tilts_deg):
-            tilted = Renderer(mesh, report, replace(settings, projection="perspective",
-                                                    tilt_deg=float(tilt)))
-            lit = (rendered(f"ambient light, camera tilt {tilt:.0f}°",
-                            lambda r=tilted, i=index: r.render_ambient(seed=seed + 201 + i))
-                   + rendered(f"design light, camera tilt {tilt:.0f}°",
-                              lambda r=tilted, i=index: r.render_directional(
-                                  seed=seed + 301 + i)))
-            submit(f"tilt:{tilt}", lit, pool)
-            paper = reference_reflectance(report, tilted)
-            submit(f"tilt2d:{tilt}", paper * (settings.ambient_radiance + flat_light), pool)
-        paper = reference_reflectance(report, renderer)
-        for scale in plan.ambient_scales:
-            submit(f"ambient2d:{scale}", paper * (scale * settings.ambient_radiance + flat_light),
-                   pool)
-
+    def results(self) -> dict[str, np.ndarray]:
+        """Wait for every queued condition: key -> (trials, 2) bool successes."""
         results = {}
         t = time.perf_counter()
-        for key, future in pending.items():
+        for key, future in self.pending.items():
             results[key], seconds = future.result()
-            timings["decode"] += seconds
-            step(f"decoded {key}")
-        timings["decode_wait"] += time.perf_counter() - t
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+            self.timings["decode"] += seconds
+            self.step(f"decoded {key}")
+        self.timings["decode_wait"] += time.perf_counter() - t
+        return results
 
-    def curve(prefix: str, xs) -> dict:
-        per = [_rates(results[f"{prefix}:{x}"]) for x in xs]
-        return {name: [p[name] for p in per] for name in (*DECODERS, "any")}
 
-    elevation_rates = curve("elevation", elevation_offsets)
+def _queue_light_curves(queue: _TrialQueue, renderer: Renderer, points: _Points,
+                        plan: SweepPlan, seed: int) -> None:
+    """Render ambient light and each elevation and azimuth; queue those conditions, and the
+    ambient levels (``k * ambient + design light``) and ambient light alone."""
+    ambient = queue.rendered("ambient light", lambda: renderer.render_ambient(seed=seed))
+    for index, d_elev in enumerate(points.elevation_offsets):
+        directional = queue.rendered(
+            f"light elevation {points.design_elevation_deg + d_elev:.1f}°",
+            lambda d=d_elev, i=index: renderer.render_directional(
+                elevation_offset_deg=d, seed=seed + 1 + i))
+        queue.submit(f"elevation:{d_elev}", ambient + directional)
+        if d_elev == 0.0:
+            for scale in plan.ambient_scales:
+                queue.submit(f"ambient:{scale}", scale * ambient + directional)
+            queue.submit("ambient_only", ambient)
+    for index, d_azim in enumerate(points.azimuth_offsets):
+        if d_azim == 0.0:
+            continue
+        directional = queue.rendered(
+            f"light azimuth {d_azim:+.0f}°",
+            lambda d=d_azim, i=index: renderer.render_directional(
+                azimuth_offset_deg=d, seed=seed + 101 + i))
+        queue.submit(f"azimuth:{d_azim}", ambient + directional)
+
+
+def _flat_light(settings: RenderSettings, design_elevation: float) -> float:
+    """The directional light's radiance share on a flat Lambertian print, E_d sin(theta) / pi
+    (its reflectance multiplies it and the ambient radiance)."""
+    return (settings.directional_irradiance
+            * math.sin(math.radians(design_elevation)) / math.pi)
+
+
+def _queue_tilt_curves(queue: _TrialQueue, mesh, report: dict, settings: RenderSettings,
+                       points: _Points, plan: SweepPlan, seed: int) -> None:
+    """For each camera tilt: render the mesh in perspective and queue it, with the 2D code seen
+    the same way."""
+    flat_light = _flat_light(settings, points.design_elevation_deg)
+    for index, tilt in enumerate(plan.tilts_deg):
+        tilted = Renderer(mesh, report, replace(settings, projection="perspective",
+                                                tilt_deg=float(tilt)))
+        lit = (queue.rendered(f"ambient light, camera tilt {tilt:.0f}°",
+                              lambda r=tilted, i=index: r.render_ambient(seed=seed + 201 + i))
+               + queue.rendered(f"design light, camera tilt {tilt:.0f}°",
+                                lambda r=tilted, i=index: r.render_directional(
+                                    seed=seed + 301 + i)))
+        queue.submit(f"tilt:{tilt}", lit)
+        paper = reference_reflectance(report, tilted)
+        queue.submit(f"tilt2d:{tilt}", paper * (settings.ambient_radiance + flat_light))
+
+
+def _queue_ambient_reference(queue: _TrialQueue, report: dict, renderer: Renderer,
+                             settings: RenderSettings, points: _Points,
+                             plan: SweepPlan) -> None:
+    """Queue the 2D code under each ambient level (no render: a flat print is computed)."""
+    flat_light = _flat_light(settings, points.design_elevation_deg)
+    paper = reference_reflectance(report, renderer)
+    for scale in plan.ambient_scales:
+        queue.submit(f"ambient2d:{scale}",
+                     paper * (scale * settings.ambient_radiance + flat_light))
+
+
+def _curve(results: dict, prefix: str, xs) -> dict:
+    per = [_rates(results[f"{prefix}:{x}"]) for x in xs]
+    return {name: [p[name] for p in per] for name in (*DECODERS, "any")}
+
+
+def _azimuth_rates(results: dict, azimuth_offsets) -> dict:
+    """The azimuth curve; its 0 offset is the elevation curve's design point."""
     azimuth_rates = {name: [] for name in (*DECODERS, "any")}
     for d_azim in azimuth_offsets:
         rates = _rates(results["elevation:0.0" if d_azim == 0.0 else f"azimuth:{d_azim}"])
         for name in azimuth_rates:
             azimuth_rates[name].append(rates[name])
-    elevations = [design_elevation + e for e in elevation_offsets]
-    # Irradiance on an unoccluded flat part: pi * L_a from the sky, E_d sin(theta) from the light.
+    return azimuth_rates
+
+
+def _flat_irradiance(settings: RenderSettings, design_elevation: float) -> tuple[float, float]:
+    """Irradiance on an unoccluded flat part: pi * L_a from the sky, E_d sin(theta) from the
+    light."""
     flat_ambient = math.pi * settings.ambient_radiance
     flat_direct = settings.directional_irradiance * math.sin(math.radians(design_elevation))
-    curves = {
+    return flat_ambient, flat_direct
+
+
+def _curves(results: dict, points: _Points, plan: SweepPlan, settings: RenderSettings) -> dict:
+    elevation_offsets = list(points.elevation_offsets)
+    azimuth_offsets = list(points.azimuth_offsets)
+    elevations = [points.design_elevation_deg + e for e in elevation_offsets]
+    flat_ambient, flat_direct = _flat_irradiance(settings, points.design_elevation_deg)
+    return {
         "elevation": {"label": "light elevation", "unit": "deg", "x": elevations,
-                      "offset_deg": elevation_offsets, "rates": elevation_rates},
+                      "offset_deg": elevation_offsets,
+                      "rates": _curve(results, "elevation", elevation_offsets)},
         "azimuth": {"label": "light azimuth offset from design", "unit": "deg",
                     "x": azimuth_offsets,
-                    "azimuth_deg": [design_azimuth + a for a in azimuth_offsets],
-                    "rates": azimuth_rates},
+                    "azimuth_deg": [points.design_azimuth_deg + a for a in azimuth_offsets],
+                    "rates": _azimuth_rates(results, azimuth_offsets)},
         "ambient": {"label": "ambient light level (x design)", "unit": "x",
                     "x": [float(s) for s in plan.ambient_scales],
                     "ambient_to_directional": [s * flat_ambient / flat_direct
                                                for s in plan.ambient_scales],
-                    "rates": curve("ambient", plan.ambient_scales),
-                    "reference_2d": curve("ambient2d", plan.ambient_scales)},
+                    "rates": _curve(results, "ambient", plan.ambient_scales),
+                    "reference_2d": _curve(results, "ambient2d", plan.ambient_scales)},
         "tilt": {"label": "scanning tilt", "unit": "deg", "x": [float(t) for t in plan.tilts_deg],
-                 "rates": curve("tilt", plan.tilts_deg),
-                 "reference_2d": curve("tilt2d", plan.tilts_deg)},
+                 "rates": _curve(results, "tilt", plan.tilts_deg),
+                 "reference_2d": _curve(results, "tilt2d", plan.tilts_deg)},
     }
-    timings["total"] = time.perf_counter() - t_start
+
+
+def _sweep_result(results: dict, points: _Points, plan: SweepPlan, report: dict, view,
+                  settings: RenderSettings, renderer: Renderer, camera: PhoneCamera, *,
+                  trials: int, seed: int, quick: bool, workers: int, timings: dict) -> dict:
+    """The JSON-ready result of :func:`sweep`."""
+    curves = _curves(results, points, plan, settings)
+    elevation = curves["elevation"]
+    flat_ambient, flat_direct = _flat_irradiance(settings, points.design_elevation_deg)
     return {
-        "payload": payload,
+        "payload": str(report["payload"]),
         "qr": {k: report["qr"][k] for k in ("version", "ecc", "mask", "modules",
                                             "module_size_mm") if k in report["qr"]},
-        "design": {"elevation_deg": design_elevation, "azimuth_deg": design_azimuth,
+        "design": {"elevation_deg": points.design_elevation_deg,
+                   "azimuth_deg": points.design_azimuth_deg,
                    "direction": [float(x) for x in view.light],
                    "ambient_radiance": settings.ambient_radiance,
                    "directional_irradiance": settings.directional_irradiance,
@@ -434,11 +498,12 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
         "render": {"variant": renderer.variant, "spp": settings.spp,
                    "max_depth": settings.max_depth, "resolution_px": renderer.resolution_px,
                    "px_per_module": settings.px_per_module, "faces": renderer.face_count,
-                   "renders": n_renders},
+                   "renders": points.renders},
         "curves": curves,
         "ambient_only": {"rates": _rates(results["ambient_only"]),
                          "note": "ambient light alone; an unobtrusive code decodes rarely"},
-        "decode_window": decode_window(elevations, elevation_rates["any"], design_elevation),
+        "decode_window": decode_window(elevation["x"], elevation["rates"]["any"],
+                                       points.design_elevation_deg),
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "workers": int(workers),
     }
