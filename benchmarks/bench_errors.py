@@ -22,7 +22,9 @@ from pathlib import Path
 
 import trimesh
 
-RESULTS = Path(__file__).parent / "results" / "errors.md"
+from benchmarks.common import load_average, render, table, table_row, write_result
+
+HEADER = ["case", "median s", "min–max s", "exit", "lines", "message"]
 
 
 def _cases(folder: Path) -> list[tuple[str, list[str]]]:
@@ -66,29 +68,21 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="runs per case (default 3)")
     args = parser.parse_args(argv)
-    load = os.getloadavg()[0]
+    load = load_average()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for label, case in _cases(Path(tmp)):
             times, code, message = _time(case, args.repeat)
             lines = message.splitlines()
             shown = lines[-1].replace(tmp, "…").replace("|", "\\|") if lines else ""
-            rows.append(f"| {label} | {statistics.median(times):.2f} | {min(times):.2f}–"
-                        f"{max(times):.2f} | {code} | {len(lines)} | {shown} |")
-            print(rows[-1], flush=True)
-    text = "\n".join([
-        "# How fast bad input is refused",
-        "",
-        "Each case runs `python -m shadowqr embed …` as a new process (start-up and imports "
-        f"included), {args.repeat} times; wall seconds. Machine: {platform.machine()}, "
-        f"{os.cpu_count()} cores, load {load:.1f} at the start. "
-        "`python -m benchmarks.bench_errors`.",
-        "",
-        "| case | median s | min–max s | exit | lines | message |",
-        "|---|---|---|---|---|---|",
-        *rows, ""])
-    RESULTS.write_text(text)
-    print(f"wrote {RESULTS}")
+            rows.append([label, f"{statistics.median(times):.2f}",
+                         f"{min(times):.2f}–{max(times):.2f}", code, len(lines), shown])
+            print(table_row(rows[-1]), flush=True)
+    text = render("errors.md", {"repeat": args.repeat, "arch": platform.machine(),
+                                "cpus": os.cpu_count(), "load": f"{load:.1f}",
+                                "table": table(HEADER, rows)})
+    path = write_result("errors.md", text)
+    print(f"wrote {path}")
     return 0
 
 

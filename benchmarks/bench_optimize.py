@@ -6,45 +6,24 @@ Run from the repository root::
 
 Writes ``benchmarks/results/optimize.md`` (also printed), ``optimize.csv`` (one row per embed
 run) and the figures ``alpha_beta.png`` (paper Fig. 15), ``convergence.png`` (Fig. 16) and
-``stages.png`` (Fig. 2 b-d) in ``benchmarks/results/``:
-
-1. method comparison (``initial`` vs ``optimized``) on a flat box, a sphere, a vase and the
-   bunny, QR versions 3-6, with the light's elevation automatic (plus 12° and 20° on the box);
-   the mean carving depth D̄ is also measured on the output mesh by ray casting;
-2. timing of the optimization stages (bunny version 4, 3 repeats) and its growth with the QR
-   version (flat box, versions 2-10);
-3. the α/β trade-off of eq. 5;
-4. convergence of the rate optimization;
-5. the depth map after each stage.
-
-Runs are sequential (single process) so the timings are not disturbed; identical embed runs
-are computed once and shared between sections; every optimized mesh of section 1 is also
-checked by the physically based verifier. About 10 minutes on 2 cores.
+``stages.png`` (Fig. 2 b-d): the two methods on a flat box, a sphere, a vase and the bunny
+(each optimized mesh checked by the physically based verifier), timing, the α/β trade-off of
+eq. 5, convergence, the depth after each stage and brightness compensation. Runs are sequential
+so the timings are not disturbed; identical runs are shared between sections. About 10 minutes
+on 2 cores.
 """
 from __future__ import annotations
 
 import argparse
-import csv
-import os
-import platform
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
-import trimesh
 
-from shadowqr.cli.verify import verify_result
-from shadowqr.errors import UserError
-from shadowqr.io.meshes import load_mesh
-from shadowqr.pipeline import embed
-from shadowqr.surface.sampling import sample_centres
-
-RESULTS = Path(__file__).parent / "results"
-TEXT = "https://example.com/p/42"
-DATA = Path(__file__).resolve().parents[1]
-BUNNY = DATA / "src" / "shadowqr" / "data" / "bunny.ply"
-VASE = DATA / "data" / "vase_solid_gcf.off"
+from benchmarks.common import (BUNNY_V4_AT, MODELS, RESULTS, TEXT, Runner, f3, load_average,
+                               machine, render, short_error, spot_text, table, write_csv,
+                               write_result)
+from benchmarks.optimize_figures import figure_alpha_beta, figure_convergence, figure_stages
 
 VERSIONS = (3, 4, 5, 6)
 BOX_ELEVATIONS = (6.0, 12.0, 20.0)
@@ -53,214 +32,46 @@ CURVED_ELEVATIONS = (20.0,)
 GROWTH_VERSIONS = tuple(range(2, 11))
 TIMING_REPEATS = 3
 ALPHA_BETA = ((1.0, 0.0), (0.5, 0.5), (0.0, 1.0))
-#: |Δh| above this counts as carved when measuring D̄ on the output mesh (mm).
-MESH_TOL_MM = 1e-6
-#: A second, coarser threshold: re-triangulating a curved region moves its uncarved surface by
-#: up to a few µm (chord error), which the 1e-6 mm threshold counts as carving.
-MESH_TOL_COARSE_MM = 0.01
-#: Depth maps are coloured up to this percentile of |displacement| (the few deepest samples
-#: would otherwise wash out the rest); the colour bar is marked as extended.
-COLOR_PERCENTILE = 99.0
+#: The physically based check's light offsets from the design elevation (°).
+PBR_OFFSETS = (-2.5, 0.0, 2.5)
+METHOD_HEADER = ["model", "v", "elev. req → used (°)", "rot (°)", "mask", "method", "D̄ (mm)",
+                 "D̄ mesh (mm)", "D̄ mesh @report-carved (mm)", "mean |d| over region (mm)",
+                 "max in (mm)", "max out (mm)", "disparity",
+                 "contrast", "decoded", "flipped", "D̄ opt/init", "D̄ opt/own §4.1 stage",
+                 "disparity down", "PBR −2.5° / 0 / +2.5°"]
+#: (stage key, title) of the depth maps after each stage.
+STAGES = [("initial", "(b) initial carving §4.1"), ("modules", "(c) after module flips"),
+          ("carve", "(c') after rate optimization"), ("post", "(d) after post-processing")]
 
 
-# -- test models -------------------------------------------------------------------------------
+# -- 1. initial vs optimized -------------------------------------------------------------------
 
 
-def _vase() -> trimesh.Trimesh:
-    mesh = trimesh.load(VASE, force="mesh")
-    mesh.apply_scale(150)
-    return mesh
-
-
-#: name -> (mesh factory, spot, embed overrides, label)
-MODELS = {
-    "box": (lambda: trimesh.creation.box((120, 120, 20)), (0.0, 0.0, 10.0), {},
-            "box 120×120×20 mm, 1.5 mm modules"),
-    "sphere": (lambda: trimesh.creation.icosphere(subdivisions=6, radius=40), (0.0, 0.0, 40.0),
-               {"module_size_mm": 1.0}, "icosphere r = 40 mm, 1.0 mm modules"),
-    "vase": (_vase, (0.0, 0.0, 38.955), {}, "vase ×150, 1.5 mm modules"),
-    "bunny": (lambda: str(BUNNY), (1.6, -25.3, 123.8), {"module_size_mm": 1.2},
-              "bunny, 1.2 mm modules"),
-    # Versions 4-6 do not fit at the first spots (the ear hides a larger bunny code; a larger
-    # vase code folds over the rim): the same models at a second spot / with smaller modules.
-    "bunny_b": (lambda: str(BUNNY), (7.8, -33.1, 123.9), {"module_size_mm": 1.2},
-                "bunny, 1.2 mm modules, second spot"),
-    "vase_12": (_vase, (0.0, 0.0, 38.955), {"module_size_mm": 1.2},
-                "vase ×150, 1.2 mm modules"),
-}
-BUNNY_V4_AT = (7.8, -33.1, 123.9)
-
-
-class Runner:
-    """Runs ``embed`` once per distinct setting and keeps the results (and failures)."""
-
-    def __init__(self):
-        self.meshes: dict[str, object] = {}
-        self.originals: dict[str, trimesh.Trimesh] = {}
-        self.cache: dict[tuple, dict] = {}
-        self.rows: list[dict] = []
-
-    def mesh(self, name: str):
-        if name not in self.meshes:
-            self.meshes[name] = MODELS[name][0]()
-            self.originals[name] = load_mesh(self.meshes[name])
-        return self.meshes[name]
-
-    def run(self, section: str, name: str, *, at=None, repeat: int | None = None,
-            verify: bool = False, **overrides) -> dict:
-        """{'ok', 'report', 'images' (depth maps), 'error', 'wall_s', 'mesh_depth'} of one run
-        (+ 'verify', the physically based check at the design light and ±2.5°, if asked);
-        ``repeat`` distinguishes deliberate repetitions from shared runs."""
-        at = tuple(at or MODELS[name][1])
-        options = {**MODELS[name][2], **overrides}
-        key = (name, at, tuple(sorted(options.items())), repeat)
-        if key in self.cache:
-            entry = self.cache[key]
-            self._row(section, name, at, options, entry, shared=True)
-            return entry
-        mesh = self.mesh(name)
-        t = time.perf_counter()
-        try:
-            result = embed(mesh, TEXT, at, **options)
-        except UserError as exc:
-            entry = {"ok": False, "error": f"{type(exc).__name__}: {exc}",
-                     "wall_s": time.perf_counter() - t}
-        else:
-            wall = time.perf_counter() - t
-            entry = {"ok": True, "report": result.report, "wall_s": wall,
-                     "mesh_depth": mesh_mean_depth(self.originals[name], result),
-                     "images": {k: v for k, v in result.images.items()
-                                if k.startswith("depth")}}
-            if verify:
-                verdict = verify_result(result)
-                entry["verify"] = {"passed": verdict["passed"], "decoded": {
-                    c["elevation_offset_deg"]: c["ok"] for c in verdict["conditions"]}}
-        self.cache[key] = entry
-        self._row(section, name, at, options, entry, shared=False)
-        return entry
-
-    def _row(self, section, name, at, options, entry, shared):
-        row = {"section": section, "model": name, "at": " ".join(f"{c:g}" for c in at),
-               "version": options.get("version"), "module_mm": options.get("module_size_mm", 1.5),
-               "elevation_requested": options.get("light_elevation_deg") or "auto",
-               "method_requested": options.get("method", "optimized"),
-               "alpha": options.get("alpha", 0.5), "beta": options.get("beta", 0.5),
-               "shared_run": shared, "ok": entry["ok"], "error": entry.get("error", ""),
-               "wall_s": round(entry["wall_s"], 3)}
-        if entry["ok"]:
-            rep = entry["report"]
-            m = rep["metrics"]
-            row.update({"method": m["method"], "elevation_deg": rep["light"]["elevation_deg"],
-                        "min_elevation_deg": rep["light"]["min_elevation_deg"]})
-            for k in ("mean_depth_mm", "max_inward_mm", "max_outward_mm", "visual_disparity",
-                      "symbol_contrast", "decoded", "flipped_modules", "compensated_modules"):
-                row[k] = m[k]
-            md = entry["mesh_depth"]
-            row.update({"rotate_deg": rep.get("rotate_deg"),
-                        "stage_initial_mean_depth_mm": m["stages"]["initial"]["mean_depth_mm"],
-                        "mesh_mean_depth_mm": round(md["mean"], 5),
-                        "mesh_mean_depth_10um_mm": round(md["mean_coarse"], 5),
-                        "mesh_mean_depth_on_report_carved_mm": round(md["mean_reported"], 5),
-                        "mesh_max_abs_dh_on_report_uncarved_mm": round(md["max_off_reported"], 5),
-                        "mesh_carved_samples": md["carved_samples"],
-                        "mesh_carved_samples_10um": md["coarse_samples"],
-                        "mesh_max_inward_mm": round(md["max_in"], 5),
-                        "mesh_max_outward_mm": round(md["max_out"], 5),
-                        "mesh_rays_missed": md["missed"]})
-            for k, v in rep["timings_s"].items():
-                row[f"t_{k}"] = v
-        self.rows.append(row)
-
-
-# -- D̄ measured on the output mesh -------------------------------------------------------------
-
-
-def _heights(mesh: trimesh.Trimesh, origin, normal, points_above, up: float):
-    """Height along N of the first surface below each point (NaN where the ray misses)."""
-    directions = np.repeat(-normal[None], len(points_above), axis=0)
-    loc, index_ray, _ = mesh.ray.intersects_location(points_above, directions,
-                                                     multiple_hits=False)
-    h = np.full(len(points_above), np.nan)
-    h[index_ray] = (loc - origin) @ normal
-    return h
-
-
-def mesh_mean_depth(original: trimesh.Trimesh, result) -> dict:
-    """Ray-cast original and carved mesh along -N at the region's sample centres (module/5
-    spacing, quiet zone included); mean |Δh| where |Δh| > MESH_TOL_MM."""
-    rep = result.report
-    frame = rep["frame"]
-    origin, normal = np.array(frame["origin"]), np.array(frame["normal"])
-    u, v = np.array(frame["u"]), np.array(frame["v"])
-    m = rep["qr"]["module_size_mm"]
-    total = rep["qr"]["modules"] + 2 * rep["qr"]["quiet_zone_modules"]
-    xs = sample_centres(total, m, 5)
-    gx, gy = np.meshgrid(xs, xs)
-    up = total * m + 10.0      # well above the region; nothing else lies along +N (checked)
-    points = origin + gx.ravel()[:, None] * u + gy.ravel()[:, None] * v + up * normal
-    h0 = _heights(original, origin, normal, points, up)
-    h1 = _heights(result.mesh, origin, normal, points, up)
-    ok = np.isfinite(h0) & np.isfinite(h1)
-    # The report's carved samples (same grid: rows along v, columns along u).
-    reported = (np.abs(np.asarray(result.images["depth"])) > 1e-9).ravel()
-    same = reported.shape == ok.shape
-    full = h1 - h0
-    dh = full[ok]
-    carved = np.abs(dh) > MESH_TOL_MM
-    coarse = np.abs(dh) > MESH_TOL_COARSE_MM
-    on_reported = ok & reported if same else np.zeros_like(ok)
-    off_reported = ok & ~reported if same else np.zeros_like(ok)
-    return {"mean": float(np.abs(dh[carved]).mean()) if carved.any() else 0.0,
-            "mean_coarse": float(np.abs(dh[coarse]).mean()) if coarse.any() else 0.0,
-            "mean_reported": float(np.abs(full[on_reported]).mean()) if on_reported.any()
-            else float("nan"),
-            "max_off_reported": float(np.abs(full[off_reported]).max()) if off_reported.any()
-            else 0.0,
-            "carved_samples": int(carved.sum()), "coarse_samples": int(coarse.sum()),
-            "max_in": float(max(0.0, -dh.min())) if dh.size else 0.0,
-            "max_out": float(max(0.0, dh.max())) if dh.size else 0.0,
-            "missed": int((~ok).sum()), "samples": int(ok.size)}
-
-
-# -- formatting --------------------------------------------------------------------------------
-
-
-def f3(x) -> str:
-    return f"{x:.3f}"
-
-
-def table(header: list[str], rows: list[list]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(str(c) for c in r) + " |" for r in rows)]
-
-
-def short_error(msg: str) -> str:
-    return msg.replace("|", "/")
-
-
-# -- sections ----------------------------------------------------------------------------------
-
-
-def section_methods(runner: Runner, flags: list[str]):
-    rows, skipped = [], []
+def _method_configs() -> list[tuple]:
+    """(model, version, elevation or None for auto) of the method comparison, auto first."""
     configs = []
     for name in MODELS:
         for version in VERSIONS:
             configs.append((name, version, None))
             extra = BOX_ELEVATIONS if name == "box" else CURVED_ELEVATIONS
             configs += [(name, version, e) for e in extra]
+    return configs
+
+
+def section_methods(runner: Runner, flags: list[str]):
+    """The comparison table and the settings not run (below the spot's minimal elevation, or
+    refused by ``embed``)."""
+    rows, skipped = [], []
     min_elev: dict[tuple, float] = {}
-    for name, version, elev in configs:
+    for name, version, elev in _method_configs():
         label = "auto" if elev is None else f"{elev:g}°"
         if elev is not None and (name, version) in min_elev and elev < min_elev[(name, version)]:
             skipped.append(f"{name} v{version} @ {label}: below the spot's minimal elevation "
                            f"{min_elev[(name, version)]:.1f}° (not run)")
             continue
-        runs = {}
-        for method in ("initial", "optimized"):
-            runs[method] = runner.run("methods", name, version=version, method=method,
-                                      light_elevation_deg=elev,
-                                      verify=method == "optimized")
+        runs = {method: runner.run("methods", name, version=version, method=method,
+                                   light_elevation_deg=elev, verify=method == "optimized")
+                for method in ("initial", "optimized")}
         errors = {k: r["error"] for k, r in runs.items() if not r["ok"]}
         if errors:
             msgs = sorted(set(errors.values()))
@@ -271,82 +82,68 @@ def section_methods(runner: Runner, flags: list[str]):
             min_elev[(name, version)] = runs["initial"]["report"]["light"]["min_elevation_deg"]
         init = runs["initial"]["report"]["metrics"] if runs["initial"]["ok"] else None
         for method in ("initial", "optimized"):
-            r = runs[method]
-            if not r["ok"]:
-                continue
-            m = r["report"]["metrics"]
-            used = r["report"]["light"]["elevation_deg"]
-            ratio = down = own = ""
-            if method == "optimized":
-                st0 = m["stages"]["initial"]["mean_depth_mm"]
-                own = f"{m['mean_depth_mm'] / st0:.2f}" if st0 else ""
-            if method == "optimized" and init is not None:
-                rt = m["mean_depth_mm"] / init["mean_depth_mm"] if init["mean_depth_mm"] else np.nan
-                ratio = f"{rt:.2f}" + ("" if rt <= 0.5 else " ⚠")
-                dd = m["visual_disparity"] < init["visual_disparity"]
-                down = "yes" if dd else "NO ⚠"
-                if rt > 0.5:
-                    flags.append(f"{name} v{version} @ {label}: D̄_opt/D̄_init = {rt:.2f} > 0.5 "
-                                 f"({m['mean_depth_mm']:.3f} vs {init['mean_depth_mm']:.3f} mm)")
-                if not dd:
-                    flags.append(f"{name} v{version} @ {label}: visual disparity did not drop "
-                                 f"({init['visual_disparity']:.4f} → {m['visual_disparity']:.4f})")
-            if name == "box" and method == "optimized" and abs(used - 12.0) < 1e-6 \
-                    and m["mean_depth_mm"] > 0.25:
-                flags.append(f"box v{version} @ {label} (used 12°), 1.5 mm modules: optimized "
-                             f"D̄ = {m['mean_depth_mm']:.3f} mm > 0.25 mm")
-            md = r["mesh_depth"]
-            rot = r["report"].get("rotate_deg")
-            pbr = ""
-            if "verify" in r:
-                ok = r["verify"]["decoded"]
-                pbr = " ".join(("✓" if ok.get(o) else "✗") for o in (-2.5, 0.0, 2.5))
-                if not all(ok.get(o) for o in (-2.5, 0.0, 2.5)):
-                    flags.append(f"{name} v{version} @ {label}: the physically based check "
-                                 f"failed at some of design −2.5°/0/+2.5° ({pbr})")
-            rows.append([name, version, f"{label} → {used:.1f}",
-                         "" if rot is None else f"{rot:g}", r["report"]["qr"]["mask"], m["method"],
-                         f3(m["mean_depth_mm"]), f3(md["mean"]), f3(md["mean_reported"]),
-                         f3(m["mean_depth_mm"] * m["carved_fraction"]),
-                         f3(m["max_inward_mm"]),
-                         f3(m["max_outward_mm"]), f"{m['visual_disparity']:.4f}",
-                         f"{m['symbol_contrast']:.3f}", "yes" if m["decoded"] else "NO",
-                         m["flipped_modules"], ratio, own, down, pbr])
-    header = ["model", "v", "elev. req → used (°)", "rot (°)", "mask", "method", "D̄ (mm)",
-              "D̄ mesh (mm)", "D̄ mesh @report-carved (mm)", "mean |d| over region (mm)",
-              "max in (mm)", "max out (mm)", "disparity",
-              "contrast", "decoded", "flipped", "D̄ opt/init", "D̄ opt/own §4.1 stage",
-              "disparity down", "PBR −2.5° / 0 / +2.5°"]
-    return table(header, rows), skipped
+            if runs[method]["ok"]:
+                rows.append(_method_row(name, version, label, method, runs[method], init, flags))
+    return table(METHOD_HEADER, rows), skipped
 
 
-def section_timing(runner: Runner):
-    lines = []
-    reps = []
-    for i in range(TIMING_REPEATS):
-        reps.append(runner.run("timing_bunny_v4", "bunny", at=BUNNY_V4_AT, version=4,
-                               module_size_mm=1.2, repeat=i))
-    ok = [r for r in reps if r["ok"]]
-    if not ok:
-        lines.append(f"Bunny v4 at {BUNNY_V4_AT} failed: {reps[0]['error']}")
-    else:
-        def med(key):
-            return statistics.median(r["report"]["timings_s"].get(key, 0.0) for r in ok)
+def _method_row(name: str, version: int, label: str, method: str, r: dict, init,
+                flags: list[str]) -> list:
+    """One row of the comparison (``method`` as requested); flags what misses the paper's
+    claims."""
+    m = r["report"]["metrics"]
+    used = r["report"]["light"]["elevation_deg"]
+    ratio = down = own = ""
+    if method == "optimized":
+        st0 = m["stages"]["initial"]["mean_depth_mm"]
+        own = f"{m['mean_depth_mm'] / st0:.2f}" if st0 else ""
+    if method == "optimized" and init is not None:
+        ratio, down = _against_initial(f"{name} v{version} @ {label}", m, init, flags)
+    if name == "box" and method == "optimized" and abs(used - 12.0) < 1e-6 \
+            and m["mean_depth_mm"] > 0.25:
+        flags.append(f"box v{version} @ {label} (used 12°), 1.5 mm modules: optimized "
+                     f"D̄ = {m['mean_depth_mm']:.3f} mm > 0.25 mm")
+    md = r["mesh_depth"]
+    rot = r["report"].get("rotate_deg")
+    pbr = ""
+    if "verify" in r:
+        ok = r["verify"]["decoded"]
+        pbr = " ".join(("✓" if ok.get(o) else "✗") for o in PBR_OFFSETS)
+        if not all(ok.get(o) for o in PBR_OFFSETS):
+            flags.append(f"{name} v{version} @ {label}: the physically based check "
+                         f"failed at some of design −2.5°/0/+2.5° ({pbr})")
+    return [name, version, f"{label} → {used:.1f}",
+            "" if rot is None else f"{rot:g}", r["report"]["qr"]["mask"], m["method"],
+            f3(m["mean_depth_mm"]), f3(md["mean"]), f3(md["mean_reported"]),
+            f3(m["mean_depth_mm"] * m["carved_fraction"]),
+            f3(m["max_inward_mm"]),
+            f3(m["max_outward_mm"]), f"{m['visual_disparity']:.4f}",
+            f"{m['symbol_contrast']:.3f}", "yes" if m["decoded"] else "NO",
+            m["flipped_modules"], ratio, own, down, pbr]
 
-        opt = [sum(r["report"]["timings_s"].get(k, 0.0) for k in ("modules", "carve", "post"))
-               for r in ok]
-        rep = ok[0]["report"]
-        m = rep["metrics"]
-        lines += [f"Bunny, version {rep['qr']['version']}-{rep['qr']['ecc']}, 1.2 mm modules, "
-                  f"at {BUNNY_V4_AT}, light {rep['light']['elevation_deg']:.1f}° (auto), "
-                  f"{len(ok)} runs (median; individual module+carve+post: "
-                  f"{', '.join(f'{t:.2f}' for t in opt)} s). D̄ = {m['mean_depth_mm']:.3f} mm, "
-                  f"decoded: {m['decoded']}.", ""]
-        lines += table(["modules (s)", "carve (s)", "post (s)", "modules+carve+post (s)",
-                        "shade (s)", "embed total (s)"],
-                       [[f"{med('modules'):.2f}", f"{med('carve'):.2f}", f"{med('post'):.2f}",
-                         f"{statistics.median(opt):.2f}", f"{med('shade'):.2f}",
-                         f"{med('total'):.2f}"]])
+
+def _against_initial(where: str, m: dict, init: dict, flags: list[str]) -> tuple[str, str]:
+    """'D̄ opt/init' and 'disparity down' cells; flags a ratio above 0.5 or a disparity that
+    did not drop."""
+    rt = m["mean_depth_mm"] / init["mean_depth_mm"] if init["mean_depth_mm"] else np.nan
+    ratio = f"{rt:.2f}" + ("" if rt <= 0.5 else " ⚠")
+    dd = m["visual_disparity"] < init["visual_disparity"]
+    down = "yes" if dd else "NO ⚠"
+    if rt > 0.5:
+        flags.append(f"{where}: D̄_opt/D̄_init = {rt:.2f} > 0.5 "
+                     f"({m['mean_depth_mm']:.3f} vs {init['mean_depth_mm']:.3f} mm)")
+    if not dd:
+        flags.append(f"{where}: visual disparity did not drop "
+                     f"({init['visual_disparity']:.4f} → {m['visual_disparity']:.4f})")
+    return ratio, down
+
+
+# -- 2. timing ---------------------------------------------------------------------------------
+
+
+def section_timing(runner: Runner) -> list[str]:
+    """Stage times of the bunny v4 (median of repeats) and their growth with the QR version."""
+    lines = _timing_bunny(runner)
     lines += ["", "Growth with the QR version on the flat box (light auto = 12°; one run each; "
                   "runs shared with the method table where the settings coincide):", ""]
     rows = []
@@ -358,9 +155,10 @@ def section_timing(runner: Runner):
             continue
         rep = r["report"]
         t = rep["timings_s"]
-        total = rep["qr"]["modules"] + 2 * rep["qr"]["quiet_zone_modules"]
+        quiet = 2 * rep["qr"]["quiet_zone_modules"]
+        total = rep["qr"]["modules"] + quiet
         opt = t.get("modules", 0) + t.get("carve", 0) + t.get("post", 0)
-        rows.append([version, module, f"{rep['qr']['modules']} (+{2 * rep['qr']['quiet_zone_modules']})",
+        rows.append([version, module, f"{rep['qr']['modules']} (+{quiet})",
                      f"{total * module:.1f}", f"{(total * 5) ** 2:,}",
                      f"{t.get('modules', 0):.2f}", f"{t.get('carve', 0):.2f}",
                      f"{t.get('post', 0):.2f}", f"{opt:.2f}", f"{t['total']:.2f}",
@@ -371,7 +169,37 @@ def section_timing(runner: Runner):
     return lines
 
 
-def section_alpha_beta(runner: Runner, flags: list[str]):
+def _timing_bunny(runner: Runner) -> list[str]:
+    reps = [runner.run("timing_bunny_v4", "bunny", at=BUNNY_V4_AT, version=4,
+                       module_size_mm=1.2, repeat=i) for i in range(TIMING_REPEATS)]
+    ok = [r for r in reps if r["ok"]]
+    if not ok:
+        return [f"Bunny v4 at {BUNNY_V4_AT} failed: {reps[0]['error']}"]
+
+    def med(key):
+        return statistics.median(r["report"]["timings_s"].get(key, 0.0) for r in ok)
+
+    opt = [sum(r["report"]["timings_s"].get(k, 0.0) for k in ("modules", "carve", "post"))
+           for r in ok]
+    rep = ok[0]["report"]
+    m = rep["metrics"]
+    lines = [f"Bunny, version {rep['qr']['version']}-{rep['qr']['ecc']}, 1.2 mm modules, "
+             f"at {BUNNY_V4_AT}, light {rep['light']['elevation_deg']:.1f}° (auto), "
+             f"{len(ok)} runs (median; individual module+carve+post: "
+             f"{', '.join(f'{t:.2f}' for t in opt)} s). D̄ = {m['mean_depth_mm']:.3f} mm, "
+             f"decoded: {m['decoded']}.", ""]
+    return lines + table(["modules (s)", "carve (s)", "post (s)", "modules+carve+post (s)",
+                          "shade (s)", "embed total (s)"],
+                         [[f"{med('modules'):.2f}", f"{med('carve'):.2f}", f"{med('post'):.2f}",
+                           f"{statistics.median(opt):.2f}", f"{med('shade'):.2f}",
+                           f"{med('total'):.2f}"]])
+
+
+# -- 3.-6. trade-off, convergence, stages, compensation ----------------------------------------
+
+
+def section_alpha_beta(runner: Runner, flags: list[str]) -> list[str]:
+    """D̄ and disparity for each (α, β) of eq. 5; the figure ``alpha_beta.png``."""
     cases = [("box", dict(version=4, light_elevation_deg=12.0), "box v4, 12°"),
              ("bunny", dict(version=3), "bunny v3, auto")]
     rows, maps = [], {}
@@ -400,101 +228,25 @@ def section_alpha_beta(runner: Runner, flags: list[str]):
                          + ", ".join(f"{k}: {v['visual_disparity']:.4f}" for k, v in got.items()))
         if depth != (0.0, 1.0):
             flags.append(f"α/β {label}: the lowest D̄ is at (α,β) = {depth}, not at (0, 1)")
-    figure_alpha_beta(cases, maps)
+    figure_alpha_beta(cases, ALPHA_BETA, maps, RESULTS / "alpha_beta.png")
     return lines
 
 
-def figure_alpha_beta(cases, maps):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(cases), 3, figsize=(13.5, 4.6 * len(cases)),
-                             constrained_layout=True)
-    for row, (_, _, label) in enumerate(cases):
-        found = [maps[k][0] for k in maps if k[0] == label]
-        vmax = _vmax(found)
-        im = None
-        for col, (a, b) in enumerate(ALPHA_BETA):
-            ax = axes[row, col]
-            if (label, a, b) not in maps:
-                ax.set_axis_off()
-                ax.set_title(f"{label}: α={a:g}, β={b:g} failed")
-                continue
-            d, m, rep = maps[(label, a, b)]
-            im = _depth_panel(ax, d, rep, vmax)
-            # The plan's layout and method: a plan that failed its check may come from another
-            # turn or a fallback (the panels then differ by more than the weights).
-            ax.set_title(f"{label}: α = {a:g}, β = {b:g}\nD̄ = {m['mean_depth_mm']:.3f} mm, "
-                         f"disparity = {m['visual_disparity']:.4f}\nmax in "
-                         f"{m['max_inward_mm']:.2f} / out {m['max_outward_mm']:.2f} mm; "
-                         f"mask {rep['qr']['mask']}, turn {rep['rotate_deg']:g}°"
-                         + ("" if m["method"] == "optimized" else f"\n{m['method']}"),
-                         fontsize=11)
-        if im is not None:
-            cb = fig.colorbar(im, ax=axes[row, :], shrink=0.9, extend="both")
-            cb.set_label(f"displacement along N [mm] (− = carved in)\n"
-                         f"colours clipped at ±{vmax:.2f} mm ({COLOR_PERCENTILE:g}th pct)")
-    fig.suptitle("Trade-off of eq. 5: α weights visual disparity, β the mean carving depth "
-                 "(cf. paper Fig. 15)", fontsize=13)
-    fig.savefig(RESULTS / "alpha_beta.png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
-
-
-def _vmax(maps) -> float:
-    """Symmetric colour limit: COLOR_PERCENTILE of |d| over the carved samples of ``maps``."""
-    values = np.concatenate([np.abs(d[np.abs(d) > 1e-9]).ravel() for d in maps]) if maps \
-        else np.zeros(0)
-    return float(np.percentile(values, COLOR_PERCENTILE)) if values.size else 1.0
-
-
-def _depth_panel(ax, d, rep, vmax):
-    half = 0.5 * rep["qr"]["region_size_mm"]
-    im = ax.imshow(d, cmap="RdBu_r", vmin=-vmax, vmax=vmax, interpolation="nearest",
-                   extent=(-half, half, half, -half))
-    ax.set_xlabel("u [mm]")
-    ax.set_ylabel("v [mm]")
-    return im
-
-
-def section_convergence(runner: Runner, flags: list[str]):
+def section_convergence(runner: Runner, flags: list[str]) -> list[str]:
+    """The history of the rate optimization, one line a case; the figure ``convergence.png``."""
     cases = [("bunny", dict(version=3), "bunny v3 (auto elevation)"),
              ("box", dict(version=4, light_elevation_deg=12.0), "box v4 (12°)")]
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, len(cases), figsize=(12, 8), constrained_layout=True)
-    lines = []
-    for col, (name, kw, label) in enumerate(cases):
+    lines, reports = [], []
+    for name, kw, label in cases:
         r = runner.run("convergence", name, **kw)
         if not r["ok"]:
             lines.append(f"- {label}: {r['error']}")
+            reports.append((label, None))
             continue
         rep = r["report"]
+        reports.append((label, rep))
         hist = rep["optimization"]["history"]
         st = rep["metrics"]["stages"]
-        it = [h["iteration"] for h in hist]
-        x_post = (max(it) if it else 0) + 1
-        for row, (key, ylabel) in enumerate((("mean_depth_mm", "mean carving depth D̄ [mm]"),
-                                            ("visual_disparity",
-                                             "visual disparity [RMS of Qa − U, intensity 0-1]"))):
-            ax = axes[row, col]
-            ax.plot(it, [h[key] for h in hist], "o-", color="#1f77b4", lw=2, ms=7,
-                    label="rate optimization (history)")
-            ax.plot([x_post], [st["post"][key]], "D", color="#d62728", ms=9,
-                    label="after post-processing (§5.4)")
-            ax.axhline(st["initial"][key], color="grey", ls="--", lw=1.2,
-                       label=f"initial carving (§4.1) = {st['initial'][key]:.3f}")
-            ax.axhline(st["modules"][key], color="#2ca02c", ls=":", lw=1.5,
-                       label=f"after module flips = {st['modules'][key]:.3f}")
-            ax.set_xticks(list(it) + [x_post])
-            ax.set_xticklabels([str(i) for i in it] + ["post"])
-            ax.set_xlabel("optimization iteration")
-            ax.set_ylabel(ylabel)
-            ax.set_title(f"{label}: {'D̄' if row == 0 else 'disparity'}", fontsize=11)
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=8.5, loc="best", framealpha=0.9)
         objective = [h["objective"] for h in hist]
         if len(objective) > 1 and objective[-1] > min(objective) + 1e-9:
             flags.append(f"convergence {label}: the final objective {objective[-1]:.4f} is above "
@@ -504,54 +256,33 @@ def section_convergence(runner: Runner, flags: list[str]):
             f"{h['visual_disparity']:.4f} / obj {h['objective']:.3f}" for h in hist)
             + f"; post: D̄ {st['post']['mean_depth_mm']:.3f} mm / disp "
               f"{st['post']['visual_disparity']:.4f}")
-    fig.suptitle("Convergence of the carving-rate optimization (cf. paper Fig. 16)", fontsize=13)
-    fig.savefig(RESULTS / "convergence.png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
+    figure_convergence(reports, RESULTS / "convergence.png")
     return lines
 
 
-def section_stages(runner: Runner):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _stage_rows(st: dict, prefix: str = "") -> list[list]:
+    return [[prefix + title, f3(st[k]["mean_depth_mm"]), f3(st[k]["max_inward_mm"]),
+             f3(st[k]["max_outward_mm"]), f"{st[k]['visual_disparity']:.4f}",
+             f"{st[k]['symbol_contrast']:.3f}"] for k, title in STAGES]
 
+
+def section_stages(runner: Runner) -> list[str]:
+    """The metrics after each stage (bunny v3, box v4 at 12°); the figure ``stages.png``."""
     r = runner.run("stages", "bunny", version=3)
     if not r["ok"]:
         return [f"bunny v3 failed: {r['error']}"]
     rep = r["report"]
-    st = rep["metrics"]["stages"]
-    names = [("initial", "(b) initial carving §4.1"), ("modules", "(c) after module flips"),
-             ("carve", "(c') after rate optimization"), ("post", "(d) after post-processing")]
-    maps = [r["images"][f"depth_{k}"] for k, _ in names]
-    vmax = _vmax(maps)
-    fig, axes = plt.subplots(2, 2, figsize=(12.5, 11.5), constrained_layout=True)
-    for ax, (key, title), d in zip(axes.ravel(), names, maps):
-        im = _depth_panel(ax, d, rep, vmax)
-        ax.set_title(f"{title}\nD̄ = {st[key]['mean_depth_mm']:.3f} mm, "
-                     f"disparity = {st[key]['visual_disparity']:.4f}, max in "
-                     f"{st[key]['max_inward_mm']:.2f} / out {st[key]['max_outward_mm']:.2f} mm",
-                     fontsize=11)
-    cb = fig.colorbar(im, ax=axes, shrink=0.7, extend="both")
-    cb.set_label(f"displacement along N [mm] (− = carved in); shared scale, clipped at "
-                 f"±{vmax:.2f} mm ({COLOR_PERCENTILE:g}th percentile)")
-    fig.suptitle(f"Bunny, QR version 3, 1.2 mm modules, light {rep['light']['elevation_deg']:.1f}°:"
-                 "\ndepth after each stage (cf. paper Fig. 2 b-d)", fontsize=13)
-    fig.savefig(RESULTS / "stages.png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
-    rows = [[title, f3(st[k]["mean_depth_mm"]), f3(st[k]["max_inward_mm"]),
-             f3(st[k]["max_outward_mm"]), f"{st[k]['visual_disparity']:.4f}",
-             f"{st[k]['symbol_contrast']:.3f}"] for k, title in names]
+    figure_stages(rep, STAGES, [r["images"][f"depth_{k}"] for k, _ in STAGES],
+                  RESULTS / "stages.png")
+    rows = _stage_rows(rep["metrics"]["stages"])
     box = runner.run("stages", "box", version=4, light_elevation_deg=12.0)
     if box["ok"]:
-        sb = box["report"]["metrics"]["stages"]
-        rows += [[f"box v4 12°: {title}", f3(sb[k]["mean_depth_mm"]), f3(sb[k]["max_inward_mm"]),
-                  f3(sb[k]["max_outward_mm"]), f"{sb[k]['visual_disparity']:.4f}",
-                  f"{sb[k]['symbol_contrast']:.3f}"] for k, title in names]
+        rows += _stage_rows(box["report"]["metrics"]["stages"], "box v4 12°: ")
     return table(["stage (bunny v3 unless named)", "D̄ (mm)", "max in (mm)", "max out (mm)",
                   "disparity", "contrast"], rows)
 
 
-def section_compensation(runner: Runner):
+def section_compensation(runner: Runner) -> list[str]:
     """Brightness compensation (§5.4) where it has work: the bunny spot with little light
     margin (the default 7° leaves every white module bright enough)."""
     rows = []
@@ -570,110 +301,40 @@ def section_compensation(runner: Runner):
                   "white modules reading black after post", "decoded"], rows)
 
 
+# -- main --------------------------------------------------------------------------------------
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    load = os.getloadavg()[0]
+    load = load_average()
     t0 = time.perf_counter()
     runner = Runner()
     flags: list[str] = []
-
-    # Timing first, in a fresh process: timed after section 1 (many embeds and physically
-    # based renders in the same process) the same runs once took up to 1.7x longer.
+    # Timing first, in a fresh process: after many embeds and physically based renders in the
+    # same process the same runs are markedly slower.
     timing = section_timing(runner)
     methods, skipped = section_methods(runner, flags)
-    alpha_beta = section_alpha_beta(runner, flags)
-    convergence = section_convergence(runner, flags)
-    stages = section_stages(runner)
-    compensation = section_compensation(runner)
+    sections = {"timing": timing, "methods": methods,
+                "alpha_beta": section_alpha_beta(runner, flags),
+                "convergence": section_convergence(runner, flags),
+                "stages": section_stages(runner), "compensation": section_compensation(runner)}
     wall = time.perf_counter() - t0
-    computed = sum(1 for r in runner.rows if not r["shared_run"])
     optimized = [r for r in runner.rows
                  if r["ok"] and str(r.get("method", "")).startswith("optimized")]
     if optimized and not any(r["compensated_modules"] for r in optimized):
         flags.append(f"brightness compensation (§5.4) changed no module in any of the "
                      f"{len(optimized)} optimized runs: the 'post' stage equals 'carve'")
-
-    lines = [
-        "# Optimization benchmark (`python -m benchmarks.bench_optimize`)",
-        "",
-        f"Payload {TEXT!r}, ECC M, seed 0. Models: " + "; ".join(
-            f"{k}: {v[3]} at ({', '.join(f'{c:g}' for c in v[1])})" for k, v in MODELS.items())
-        + ".",
-        "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (1-minute load average {load:.1f}"
-        f" at the start), Python {platform.python_version()}, {platform.system()} "
-        f"{platform.release()}. {computed} embed runs, {wall:.0f} s wall in all.",
-        "",
-        "## 1. Initial (§4.1) vs optimized (§5) carving",
-        "",
-        "D̄ = mean |displacement| over carved samples (report); **D̄ mesh** = the same measured on "
-        "the output mesh: both meshes ray-cast along −N at the region's sample centres "
-        "(module/5 spacing, quiet zone included), mean |Δh| where |Δh| > 1e-6 mm; **@report-carved** = mean |Δh| over the "
-        "samples the report counts as carved (the CSV also has the mean over |Δh| > 10 µm and "
-        "the largest |Δh| where the report says uncarved). "
-        "'elev.' = requested → used light elevation above the tangent plane. ⚠ marks "
-        "D̄_opt/D̄_init > 0.5 or a disparity that did not drop. 'mask' is the QR mask carved "
-        "(segno's for initial; the optimized method chooses its own). **PBR** = the independent "
-        "physically based check (`shadowqr.cli.verify.verify_result`: Mitsuba 3 render, phone-"
-        "camera emulation, zxing-cpp or OpenCV must return the payload) of every optimized mesh "
-        "at the design elevation −2.5°, +0 and +2.5°.",
-        "",
-        *methods,
-        "",
-        "Not run / raised a UserError:",
-        "",
-        *(f"- {s}" for s in skipped),
-        "",
-        "## 2. Timing of the optimization",
-        "",
-        "modules = module flipping (§5.2); carve = every carving evaluation before post-processing"
-        " (including the initial one) + the rate optimization (§5.3); post = brightness "
-        "compensation (§5.4); all from `report.timings_s`. Note: `pipeline.embed` times the "
-        "post-processing re-carve inside `timer.stage('post')` nested in another "
-        "`timer.stage('post')`, so that re-carve counts twice in `post` (and its shading is "
-        "counted in both `post` and `shade`); the stage times can add up to more than the total. "
-        "Other work on the machine makes single timings noisy.",
-        "",
-        *timing,
-        "",
-        "## 3. α/β trade-off (eq. 5, paper Fig. 15) — `alpha_beta.png`",
-        "",
-        *alpha_beta,
-        "",
-        "## 4. Convergence (paper Fig. 16) — `convergence.png`",
-        "",
-        *convergence,
-        "",
-        "## 5. Depth after each stage (paper Fig. 2 b-d) — `stages.png`",
-        "",
-        *stages,
-        "",
-        "## 6. Brightness compensation (§5.4)",
-        "",
-        "Bunny v3, 1.2 mm modules at the spot above, with less light margin than the default "
-        "7° (`--light-margin`): white modules the carving leaves darker than the decoder's "
-        "threshold (simulated, design light), how many compensation tilts, and how many still "
-        "read black afterwards (stage metric `white_below_threshold`).",
-        "",
-        *compensation,
-        "",
-        "## Flags",
-        "",
-        *(f"- {f}" for f in flags or ["none"]),
-    ]
-    text = "\n".join(lines) + "\n"
+    text = render("optimize.md", {
+        **sections, "text": repr(TEXT), "machine": machine(load), "wall": f"{wall:.0f}",
+        "models": "; ".join(f"{k}: {v.label} at {spot_text(v.at)}" for k, v in MODELS.items()),
+        "computed": sum(1 for r in runner.rows if not r["shared_run"]),
+        "skipped": [f"- {s}" for s in skipped], "flags": [f"- {f}" for f in flags or ["none"]]})
     print(text)
-    (RESULTS / "optimize.md").write_text(text, encoding="utf-8")
-    fields: list[str] = []
-    for row in runner.rows:
-        fields += [k for k in row if k not in fields]
-    with open(RESULTS / "optimize.csv", "w", newline="", encoding="utf-8") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(runner.rows)
-    print(f"wrote {RESULTS / 'optimize.md'}, optimize.csv, alpha_beta.png, convergence.png, "
+    path = write_result("optimize.md", text)
+    write_csv("optimize.csv", runner.rows)
+    print(f"wrote {path}, optimize.csv, alpha_beta.png, convergence.png, "
           f"stages.png ({wall:.0f} s)")
     return 0
 

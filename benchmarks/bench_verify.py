@@ -13,18 +13,20 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
-from pathlib import Path
 
 import trimesh
 
+from benchmarks.common import load_average, machine, render, table, write_result
 from shadowqr.cli.demo import DEMO_TEXT
-from shadowqr.cli.verify import DEFAULT_SPP, verify_result
+from shadowqr.verify import DEFAULT_SPP, verify_result
 from shadowqr.pipeline import embed
 
-RESULTS = Path(__file__).parent / "results" / "verify.md"
 BOX_MM = (80.0, 80.0, 20.0)
+HEADER = ["run", "Mitsuba variant", "spp", "image", "faces", "setup s", "render s", "capture s",
+          "decode s", "total s", "passed"]
+SWEEP_HEADER = ["sweep", "renders", "trials", "render s", "decode s (CPU)", "total s",
+                "decode window"]
 
 
 def carved_box():
@@ -32,66 +34,56 @@ def carved_box():
                  module_size_mm=1.5)
 
 
+def verify_rows(result, repeat: int) -> list[list]:
+    """``verify_result`` ``repeat`` times: its stage times and verdict, one row a run."""
+    rows = []
+    for run in range(1, repeat + 1):
+        t = time.perf_counter()
+        verdict = verify_result(result, seed=0)
+        wall = time.perf_counter() - t
+        times = verdict["timings_s"]
+        render_info = verdict["render"]
+        rows.append([f"verify #{run}", render_info["variant"], render_info["spp"],
+                     f"{render_info['resolution_px']}²", render_info["faces"],
+                     f"{times['setup']:.2f}", f"{times['render']:.2f}",
+                     f"{times['capture']:.2f}", f"{times['decode']:.2f}", f"{wall:.2f}",
+                     "yes" if verdict["passed"] else "NO"])
+    return rows
+
+
+def sweep_section(result) -> str:
+    """The default robustness sweep, timed (two decoding workers at most)."""
+    from shadowqr.verify.sweep import describe_window, sweep
+
+    t = time.perf_counter()
+    swept = sweep(result.mesh, result.report, workers=min(2, os.cpu_count() or 1))
+    wall = time.perf_counter() - t
+    times = swept["timings_s"]
+    row = ["default", swept["render"]["renders"], swept["trials"], f"{times['render']:.1f}",
+           f"{times['decode']:.1f}", f"{wall:.1f}", describe_window(swept["decode_window"])]
+    return render("verify_sweep.md", {"table": table(SWEEP_HEADER, [row])})
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="verify runs (default 3)")
     parser.add_argument("--sweep", action="store_true", help="also time the default sweep")
     args = parser.parse_args(argv)
-    load = os.getloadavg()[0]  # other work on the machine slows every number below
-
+    load = load_average()
     t = time.perf_counter()
     result = carved_box()
     embed_s = time.perf_counter() - t
     qr = result.report["qr"]
-    rows = []
-    for run in range(1, args.repeat + 1):
-        t = time.perf_counter()
-        verdict = verify_result(result, seed=0)
-        wall = time.perf_counter() - t
-        times = verdict["timings_s"]
-        render = verdict["render"]
-        rows.append(f"| verify #{run} | {render['variant']} | {render['spp']} | "
-                    f"{render['resolution_px']}² | {render['faces']} | {times['setup']:.2f} | "
-                    f"{times['render']:.2f} | {times['capture']:.2f} | {times['decode']:.2f} | "
-                    f"{wall:.2f} | {'yes' if verdict['passed'] else 'NO'} |")
-    lines = [
-        "# Verify benchmark",
-        "",
-        f"Box {BOX_MM[0]:g} x {BOX_MM[1]:g} x {BOX_MM[2]:g} mm, QR version {qr['version']}-"
-        f"{qr['ecc']}, {qr['module_size_mm']} mm modules, payload {DEMO_TEXT!r}; "
-        f"`shadowqr verify` defaults: {DEFAULT_SPP} spp, light elevations design -2.5/0/+2.5°, "
-        "ambient-only check, no original. "
-        f"Embedding took {embed_s:.1f} s (not counted).",
-        "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs (1-minute load average "
-        f"{load:.1f} at the start), Python {platform.python_version()}, "
-        f"{platform.system()} {platform.release()}.",
-        "",
-        "| run | Mitsuba variant | spp | image | faces | setup s | render s | capture s | "
-        "decode s | total s | passed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-        *rows,
-    ]
+    text = render("verify.md", {
+        "box": " x ".join(f"{c:g}" for c in BOX_MM), "version": qr["version"], "ecc": qr["ecc"],
+        "module": qr["module_size_mm"], "text": repr(DEMO_TEXT), "spp": DEFAULT_SPP,
+        "embed_s": f"{embed_s:.1f}", "machine": machine(load),
+        "table": table(HEADER, verify_rows(result, args.repeat))})
     if args.sweep:
-        from shadowqr.verify.sweep import describe_window, sweep
-
-        t = time.perf_counter()
-        swept = sweep(result.mesh, result.report, workers=min(2, os.cpu_count() or 1))
-        wall = time.perf_counter() - t
-        times = swept["timings_s"]
-        window = swept["decode_window"]
-        lines += ["", "Default robustness sweep (`shadowqr sweep`, 2 decoding workers); "
-                      "'<=' / '>=' mark a decode window reaching the end of the swept +-6°.", "",
-                  "| sweep | renders | trials | render s | decode s (CPU) | total s | "
-                      "decode window |", "|---|---|---|---|---|---|---|",
-                  f"| default | {swept['render']['renders']} | {swept['trials']} | "
-                  f"{times['render']:.1f} | {times['decode']:.1f} | {wall:.1f} | "
-                  f"{describe_window(window)} |"]
-    text = "\n".join(lines) + "\n"
+        text += sweep_section(result)
     print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text, encoding="utf-8")
-    print(f"wrote {RESULTS}")
+    path = write_result("verify.md", text)
+    print(f"wrote {path}")
     return 0
 
 
