@@ -4,8 +4,8 @@ import pytest
 import trimesh
 
 import shadowqr
-from shadowqr.carving import optimize
-from shadowqr import pipeline
+from shadowqr.carving import optimize, rates
+from shadowqr.carving.layouts import choose_layouts, choose_symbol
 from shadowqr.io import previews
 from shadowqr.code import qr
 from shadowqr.carving.carve import canonical, subregions
@@ -57,6 +57,7 @@ def box_pair():
             shadowqr.embed(*args, at=(0, 0, 10), version=4, rotate_deg=0))
 
 
+@pytest.mark.slow
 def test_optimized_is_shallower_and_less_visible(box_pair):
     initial, optimized = box_pair
     mi, mo = initial.report["metrics"], optimized.report["metrics"]
@@ -73,6 +74,7 @@ def test_optimized_is_shallower_and_less_visible(box_pair):
     assert all(b["objective"] <= a["objective"] + 1e-9 for a, b in zip(history, history[1:]))
 
 
+@pytest.mark.slow
 def test_flat_face_meets_the_depth_target(box_pair):
     """The issue's target: D̄ <= 0.25 mm for 1.5 mm modules at 12° on a flat face (measured
     from the carved heights, mean over the carved samples as eq. 6)."""
@@ -90,7 +92,7 @@ def test_flat_face_meets_the_depth_target(box_pair):
 
 def test_mask_and_turn_are_chosen_for_the_carving():
     options = Options(version=4)
-    grid, rotate = pipeline.choose_symbol(TEXT, options)
+    grid, rotate = choose_symbol(TEXT, options)
     turn = int(rotate // 90)
 
     def cost(g, k):
@@ -104,30 +106,31 @@ def test_mask_and_turn_are_chosen_for_the_carving():
     assert chosen <= min(cost(qr.encode(TEXT, version=4, mask=m), turn) for m in range(8)) + 1e-9
     assert (grid.version, grid.ecc) == (segno_grid.version, segno_grid.ecc)
     # What the user fixes stays fixed; the baselines carve the standard (ISO-chosen) symbol.
-    assert pipeline.choose_symbol(TEXT, Options(version=4, mask=5))[0].mask == 5
-    assert pipeline.choose_symbol(TEXT, Options(version=4, rotate_deg=270.0))[1] == 270.0
+    assert choose_symbol(TEXT, Options(version=4, mask=5))[0].mask == 5
+    assert choose_symbol(TEXT, Options(version=4, rotate_deg=270.0))[1] == 270.0
     for method in ("initial", "engrave", "pit"):
-        assert pipeline.choose_symbol(TEXT, Options(version=4, method=method))[0].mask == \
+        assert choose_symbol(TEXT, Options(version=4, method=method))[0].mask == \
             segno_grid.mask
 
 
 def test_other_turns_are_listed_after_the_choice():
     """The layouts embed falls back to: the choice first, then one symbol for each other quarter
     turn, cheapest first; none when the user fixes the turn or for the other methods."""
-    layouts = pipeline.choose_layouts(TEXT, Options(version=4))
-    assert layouts[0][0].mask == pipeline.choose_symbol(TEXT, Options(version=4))[0].mask
-    turns = [int(rotate // 90) for _, rotate in layouts]
+    candidates = choose_layouts(TEXT, Options(version=4))
+    assert candidates[0][0].mask == choose_symbol(TEXT, Options(version=4))[0].mask
+    turns = [int(rotate // 90) for _, rotate in candidates]
     assert sorted(turns) == [0, 1, 2, 3]
 
     def cost(g, k):
         return optimize.run_cost(optimize.optimize_modules(g, k, 0.5).dark, k)
 
-    costs = [cost(g, k) for (g, _), k in zip(layouts, turns)]
+    costs = [cost(g, k) for (g, _), k in zip(candidates, turns)]
     assert costs[1:] == sorted(costs[1:]) and costs[0] <= min(costs)
-    assert len(pipeline.choose_layouts(TEXT, Options(version=4, rotate_deg=90.0))) == 1
-    assert len(pipeline.choose_layouts(TEXT, Options(version=4, method="initial"))) == 1
+    assert len(choose_layouts(TEXT, Options(version=4, rotate_deg=90.0))) == 1
+    assert len(choose_layouts(TEXT, Options(version=4, method="initial"))) == 1
 
 
+@pytest.mark.slow
 def test_beta_trades_disparity_for_depth():
     """The α/β weights of eq. 5 do what they say: all weight on the depth gives a shallower
     carving than all weight on the visual disparity, and vice versa."""
@@ -143,6 +146,7 @@ def test_beta_trades_disparity_for_depth():
         assert history[-1]["objective"] < history[0]["objective"]
 
 
+@pytest.mark.slow
 def test_brightness_compensation_lifts_white_modules_that_read_dark():
     """§5.4 on a scanned surface with little light margin: some white modules of the carved
     code read darker than the threshold; compensation tilts them and fewer remain, which the
@@ -164,6 +168,7 @@ def test_brightness_compensation_lifts_white_modules_that_read_dark():
     assert {"depth_post.png", "profile.png", "convergence.png"} <= set(files)
 
 
+@pytest.mark.slow
 def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
     """The quiet zone is never carved inward; only its ring next to the symbol, on the light's
     side of a black run, may be raised (outward carving of a quiet-zone occluder), so the
@@ -206,7 +211,7 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
         calls.append(1)
         return "forced failure" if len(calls) <= failures else real(readable)
 
-    monkeypatch.setattr(check, "failure_reason", first_fail)
+    monkeypatch.setattr(readability, "failure_reason", first_fail)
     box = trimesh.creation.box((120, 120, 20))
     # The turn fixed: with an automatic one the other turns' full plans are tried first.
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, rotate_deg=90.0)
@@ -226,6 +231,7 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
         assert metrics["flipped_modules"] == len(flips) > 0
 
 
+@pytest.mark.slow
 def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypatch):
     """With the turn automatic, an optimized plan that fails its check is first replaced by the
     full optimized plan of the next turn (its finder patterns sit on other ground), with a
@@ -242,25 +248,25 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
         def fail(readable):
             calls.append(1)
             return "forced failure" if len(calls) <= count else real(readable)
-        monkeypatch.setattr(check, "failure_reason", fail)
+        monkeypatch.setattr(readability, "failure_reason", fail)
 
     box = trimesh.creation.box((120, 120, 20))
-    layouts = pipeline.choose_layouts(TEXT, Options(version=3))
+    candidates = choose_layouts(TEXT, Options(version=3))
     failing(1)
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
     metrics = result.report["metrics"]
     assert metrics["method"] == "optimized" and metrics["decoded"]
-    second_grid, second_turn = layouts[1]
+    second_grid, second_turn = candidates[1]
     assert result.report["rotate_deg"] == second_turn
     assert result.report["qr"]["mask"] == second_grid.mask
     assert any("forced failure" in w and f"turned the code {second_turn:g}°" in w
                for w in result.report["warnings"])
     # Every turn's full plan fails: each layout's first rung reads; the shallowest is used.
-    failing(len(layouts))
+    failing(len(candidates))
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
     assert result.report["metrics"]["method"] == "optimized (no lit steps)"
     depths = {}
-    for grid, rotate in layouts:
+    for grid, rotate in candidates:
         failing(1)
         alone = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, mask=grid.mask,
                                rotate_deg=rotate).report["metrics"]
@@ -269,7 +275,7 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
     best = min(depths, key=depths.get)
     assert (result.report["qr"]["mask"], result.report["rotate_deg"]) == best
     assert result.report["metrics"]["mean_depth_mm"] == depths[best]
-    if best != (layouts[0][0].mask, layouts[0][1]):
+    if best != (candidates[0][0].mask, candidates[0][1]):
         assert any("every other turn's" in w for w in result.report["warnings"])
 
 
@@ -288,10 +294,58 @@ def test_front_step_caps_only_bound_occluders_with_a_black_module_in_front():
     for axis in range(4):
         plan = CarvePlan(dark=uncanonical(dark_c, axis), rates=np.zeros((n, n)),
                          light_axis=axis, shadow_margin_mm=0.01)
-        ids, occluder = optimize.subregion_ids(plan.dark, axis)
+        ids, occluder = rates.subregion_ids(plan.dark, axis)
         count = int(ids.max()) + 1
-        caps = optimize.front_step_caps(plan, ids, occluder, count, s)
+        caps = rates.front_step_caps(plan, ids, occluder, count, s)
         ids_c = canonical(ids, axis)
         assert caps[ids_c[2, 4]] == pytest.approx(MAX_RAMP_SLOPE * (1 - 0.5 / s) / 3)
         assert caps[ids_c[0, 4]] == 1.0      # occluder of the single black at row 1
         assert caps[ids_c[3, 6]] == 1.0
+
+
+def _flat_field(total: int, module: float = 1.5, s: int = 5, wall: float = 0.02):
+    """A Heightfield built directly on the plane h = 0."""
+    from shadowqr.datatypes import Heightfield
+    from shadowqr.surface import sampling
+
+    xs = sampling.sample_centres(total, module, s)
+    vx = sampling.lattice_coordinates(total, module, s + 1, 0.5 * wall)
+    return Heightfield(module_size_mm=module, samples_per_module=s, total_modules=total,
+                       sample_x_mm=xs, sample_y_mm=xs.copy(),
+                       heights_mm=np.zeros((len(xs), len(xs))),
+                       vertex_x_mm=vx, vertex_y_mm=vx.copy(),
+                       vertex_heights_mm=np.zeros((len(vx), len(vx))),
+                       wall_mm=wall, patch_faces=np.zeros(0, dtype=np.int64))
+
+
+def test_rate_solvers_lower_the_objective_within_the_caps():
+    """The rate optimization on its own: every accepted step lowers eq. 5 (1.0 for the initial
+    carving), only occluders get a rate, the lower light's cap and the front-step caps hold,
+    and a plan without a black module has no subregion."""
+    from dataclasses import replace
+
+    from shadowqr.datatypes import CarvePlan
+    from shadowqr.simulate import shade
+
+    grid = qr.encode(TEXT, version=2, ecc="M")
+    field = _flat_field(grid.total_modules)
+    shader = shade.Shader(field.sample_spacing_mm, field.samples_per_module)
+    n = grid.total_modules
+    plan = CarvePlan(dark=grid.padded_dark(), rates=np.zeros((n, n)), light_axis=1,
+                     shadow_margin_mm=0.02)
+    tan_e, tan_low = np.tan(np.radians(20.0)), np.tan(np.radians(16.0))
+    result = optimize.optimize_rates(field, plan, tan_e, shader, 0.5, 0.5, tan_low=tan_low)
+    history = result.history
+    assert history[0]["objective"] == 1.0 and history[-1]["objective"] < 1.0
+    assert all(b["objective"] <= a["objective"] + 1e-9 for a, b in zip(history, history[1:]))
+    ids, occluder = rates.subregion_ids(plan.dark, plan.light_axis)
+    count = int(ids.max()) + 1
+    assert result.subregions == count
+    assert not result.rates[~occluder].any() and result.rates.max() > 0
+    assert result.rates.max() <= tan_low / tan_e - 0.05 + 1e-12
+    stepless = optimize.optimize_rates(field, plan, tan_e, shader, 0.5, 0.5, no_front_steps=True)
+    caps = rates.front_step_caps(plan, ids, occluder, count, field.samples_per_module)
+    assert np.all(stepless.rates[occluder] <= caps[ids[occluder]] + 1e-12)
+    empty = optimize.optimize_rates(field, replace(plan, dark=np.zeros((n, n), bool)), tan_e,
+                                    shader, 0.5, 0.5)
+    assert empty.subregions == 0 and empty.history == [] and not empty.rates.any()

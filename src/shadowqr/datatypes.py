@@ -115,9 +115,21 @@ class Light:
     """Angle between the light and the frame's tangent plane."""
     azimuth_deg: float
     """In-plane angle, counter-clockwise as seen from outside, 0 = along the reference right
-    axis, 90 = along the reference up axis (see ``place.reference_axes``)."""
+    axis, 90 = along the reference up axis (see ``orient.reference_axes``)."""
     min_elevation_deg: float = float("nan")
     """Smallest elevation at which every white module of the uncarved region is lit."""
+    candidates: tuple = ()
+    """(azimuth, minimal elevation) pairs the azimuth search judged (empty when given)."""
+
+    @property
+    def margin_deg(self) -> float:
+        """How far the design elevation lies above the minimal one."""
+        return float(self.elevation_deg - self.min_elevation_deg)
+
+    def in_frame(self, frame: Frame) -> np.ndarray:
+        """(3,) the direction in ``frame``'s coordinates (u, v, normal)."""
+        d = self.direction
+        return np.array([d @ frame.u, d @ frame.v, d @ frame.normal])
 
 
 @dataclass(frozen=True)
@@ -276,3 +288,6 @@ class EmbedResult:
     """The report, as written to report.json."""
     images: dict = field(default_factory=dict)
     """name -> (H, W) float64 array: 'U', 'Qa', 'Qad', 'depth' (displacement in mm)."""
+    model: object = None
+    """The prepared Model of the input (``shadowqr.surface.model.Model``): what was carved
+    into, for verification and previews without loading the file again."""

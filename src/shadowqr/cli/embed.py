@@ -254,13 +254,11 @@ def _verifier_missing() -> str | None:
 
 def _verify_into(result, args) -> bool:
     """Run the physically based check on ``result`` and put its verdict into the report."""
-    from ..io.meshes import load_mesh
-    from .verify import verify_result
+    from ..verify import verify_result
 
     with stage_progress("verifying") as progress:
         progress("rendering")
-        verdict = verify_result(result, seed=args.seed,
-                                original_mesh=load_mesh(args.input, scale=args.scale))
+        verdict = verify_result(result, seed=args.seed, original_mesh=result.model.mesh)
     result.report["verification"] = verdict
     if not verdict["passed"]:
         result.report.setdefault("warnings", []).append(

@@ -105,7 +105,8 @@ def table(spots: list[dict]) -> str:
 
 
 def run(args) -> int:
-    from ..placement.search import find_spots, largest_module_size, preview_spots
+    from ..placement import find_spots, largest_module_size, preview_spots
+    from ..surface.model import prepare
 
     if args.count < 1:
         raise OptionError(f"--count must be at least 1, got {args.count}")
@@ -124,14 +125,15 @@ def run(args) -> int:
     check_outputs([p for p in (preview, json_path) if p is not None], inputs=[args.input],
                   overwrite=args.overwrite)
     started = time.perf_counter()
-    spots = find_spots(args.input, args.text, options=options, prefer_side=args.prefer_side,
+    model = prepare(args.input, args.scale)
+    spots = find_spots(model, args.text, options=options, prefer_side=args.prefer_side,
                        avoid=args.avoid or None, count=args.count, seed=args.seed,
                        candidates=args.candidates)
     print(table(spots))
     best = spots[0]
     chosen = options.module_size_mm
     if size is None:
-        chosen, info = largest_module_size(args.input, args.text, best["at"], options)
+        chosen, info = largest_module_size(model, args.text, best["at"], options)
         print(f"\nmodule size auto: {chosen:g} mm fits the best spot (a "
               f"{info['spot']['region_size_mm']:.1f} mm code needing "
               f"{info['spot']['min_elevation_deg']:.1f}° of light elevation); larger: "
@@ -149,7 +151,7 @@ def run(args) -> int:
           "of the initial carving (the optimized one is typically about half); wall: material "
           "behind the region", file=sys.stderr)
     if preview is not None:
-        preview_spots(args.input, spots, preview, scale=args.scale)
+        preview_spots(model, spots, preview, scale=args.scale)
         print(f"wrote {preview}", file=sys.stderr)
     if json_path is not None:
         atomic_write_bytes(json_path, (json.dumps(spots, indent=2) + "\n").encode())

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..carving.carve import canonical
+from ..errors import PlacementError
 
 
 def minimal_elevation_deg(heights_mm: np.ndarray, white: np.ndarray, spacing_mm: float,
@@ -48,3 +49,33 @@ def minimal_elevation_deg(heights_mm: np.ndarray, white: np.ndarray, spacing_mm:
     if not np.isfinite(best):
         return 0.0
     return float(np.degrees(np.arctan(max(best, 0.0))))
+
+
+def lit_targets(dark: np.ndarray, s: int) -> np.ndarray:
+    """(N*s, N*s) bool: the central samples (middle third) of white modules, where a decoder
+    reads them; these must see the light."""
+    lo = s // 3
+    centre = np.zeros(s, dtype=bool)
+    centre[lo:s - lo] = True
+    within = np.tile(centre, dark.shape[0])
+    white = np.repeat(np.repeat(~dark, s, axis=0), s, axis=1)
+    return white & within[:, None] & within[None, :]
+
+
+def design_elevation(min_elevation: float, options) -> float:
+    """The elevation the code is designed for: ``options.light_elevation_deg`` (at least the
+    spot's ``min_elevation``), or automatic: the minimum plus the margin, at least the floor."""
+    if options.light_elevation_deg is None:
+        elevation = max(min_elevation + options.elevation_margin_deg, options.elevation_floor_deg)
+        if elevation >= 89.0:
+            raise PlacementError(
+                f"this spot is too curved for the code: a light would need {min_elevation:.0f}° "
+                "elevation to reach every white module; choose a flatter spot or a smaller code "
+                "(--module-size, --version)")
+        return float(elevation)
+    elevation = float(options.light_elevation_deg)
+    if elevation < min_elevation and not options.write_unreadable:
+        raise PlacementError(
+            f"at --light-elevation {elevation:g}° some white modules would be in shadow: this "
+            f"spot needs at least {min_elevation:.1f}°; use a higher elevation or 'auto'")
+    return elevation

@@ -144,6 +144,14 @@ def region_normal(mesh: trimesh.Trimesh, origin: np.ndarray, seed_face: int, rad
     return normal
 
 
+def area_weighted_normal(mesh, faces: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """The mean normal of ``faces`` weighted by area, over those facing ``current`` (§4.1:
+    the region's own normal, once the region is known)."""
+    faces = faces[mesh.face_normals[faces] @ current > FACING_FOR_NORMAL]
+    weighted = (mesh.face_normals[faces] * mesh.area_faces[faces, None]).sum(axis=0)
+    return weighted / np.linalg.norm(weighted)
+
+
 def connected_faces(mesh: trimesh.Trimesh, candidate: np.ndarray, seed_face: int) -> np.ndarray:
     """Indices of the faces in ``candidate`` (bool mask) connected to ``seed_face`` through
     edges shared by candidate faces."""

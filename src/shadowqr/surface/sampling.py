@@ -359,6 +359,25 @@ def sample(patch: SurfacePatch, total_modules: int, module_size_mm: float,
         wall_mm=float(wall_mm), patch_faces=patch.faces.copy())
 
 
+def sample_grid(patch: SurfacePatch, total_modules: int, module_size_mm: float,
+                samples_per_module: int) -> Heightfield:
+    """The region's heights on the shading grid only (judging a spot needs no lattice)."""
+    xs = sample_centres(total_modules, module_size_mm, samples_per_module)
+    return grid_field(module_size_mm, samples_per_module, total_modules, xs,
+                      patch.grid_heights(xs, xs))
+
+
+def grid_field(module_size_mm: float, samples_per_module: int, total_modules: int,
+               xs: np.ndarray, heights: np.ndarray, patch_faces=None) -> Heightfield:
+    """A Heightfield whose lattice is its sample grid (carving the samples needs no more)."""
+    faces = np.zeros(0, dtype=np.int64) if patch_faces is None else np.asarray(patch_faces)
+    return Heightfield(module_size_mm=float(module_size_mm),
+                       samples_per_module=int(samples_per_module),
+                       total_modules=int(total_modules), sample_x_mm=xs, sample_y_mm=xs.copy(),
+                       heights_mm=heights, vertex_x_mm=xs, vertex_y_mm=xs.copy(),
+                       vertex_heights_mm=heights, wall_mm=0.02, patch_faces=faces)
+
+
 # -- geometry helpers ---------------------------------------------------------------------------
 
 

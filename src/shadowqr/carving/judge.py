@@ -1,0 +1,181 @@
+"""Judging carving plans for one located code: carve a plan, shade it, read it (simulated).
+
+A ``Judge`` is built once per spot, light and symbol; every plan the methods and the fallback
+ladder try goes through it, so each is carved, shaded and judged the same way.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Callable
+
+import numpy as np
+
+from ..datatypes import CarvePlan, Light, ModuleGrid
+from ..simulate import readability, shade
+from ..surface import orient, shell
+from . import carve, optimize
+
+#: A carving is kept only if the simulated code also reads with the light this much lower and
+#: higher (the physically based verification's ±2.5°) ...
+ROBUST_OFFSETS_DEG = (-2.5, 2.5)
+#: ... with this share of every Reed-Solomon block's correction capacity still unused there
+#: (the simulator is a little brighter than a photo; a camera adds its own errors).
+ROBUST_ECC_RESERVE = 0.25
+#: The decode window the simulator predicts (report: light.predicted_window_deg) is found in
+#: steps of this many degrees, at most this far from the design elevation.
+WINDOW_STEP_DEG = 0.5
+WINDOW_REACH_DEG = 15.0
+
+
+class Judge:
+    """Carves, shades and judges plans at one spot under one light (``stages`` and ``depths``
+    keep each labelled plan's numbers and displacement for the report)."""
+
+    def __init__(self, spot, lamp: Light, grid: ModuleGrid, options, timer,
+                 inward_limit: np.ndarray):
+        self.spot, self.lamp, self.grid, self.options, self.timer = \
+            spot, lamp, grid, options, timer
+        self.field, self.frame = spot.field, spot.frame
+        self.inward_limit = inward_limit
+        elevation = lamp.elevation_deg
+        # The shadow lines are cut for a light a little steeper than designed, so black modules
+        # stay dark when the user's lamp is a few degrees off (§4.1 with a tolerance).
+        self.tan_e = np.tan(np.radians(min(elevation + options.elevation_tolerance_deg, 89.0)))
+        self.tan_low = np.tan(np.radians(max(elevation - options.low_light_tolerance_deg, 0.5)))
+        self.light_frame = lamp.in_frame(spot.frame)
+        self.shader = shade.Shader(self.field.sample_spacing_mm, options.samples_per_module,
+                                   options.shade)
+        self.stages: dict[str, dict] = {}
+        self.depths: dict[str, np.ndarray] = {}
+
+    def initial_plan(self) -> CarvePlan:
+        """The §4.1 plan: the symbol's own colours, no carving rates."""
+        dark = self.grid.padded_dark()
+        return CarvePlan(dark=dark, rates=np.zeros(dark.shape),
+                         light_axis=self.spot.region.light_axis,
+                         shadow_margin_mm=self.options.shadow_margin_mm)
+
+    def evaluate(self, trial: CarvePlan, label: str):
+        """Carve and shade ``trial``; its numbers are kept under ``label``."""
+        # Each stage's own timer (modules, carve, post) wraps its optimization; carving and
+        # shading a finished plan are timed as 'initial_carve' / 'shade'.
+        with self.timer.stage("initial_carve" if label == "initial" else f"{label}_eval"):
+            result = carve.carve(self.field, self.spot.patch, trial, self.tan_e)
+        with self.timer.stage("shade"):
+            lit = self.shader.images(self.field.heights_mm, result.sample_heights_mm,
+                                     self.light_frame)
+        self.record(label, result, lit, trial.dark)
+        return result, lit
+
+    def record(self, label: str, carving, lit, dark=None) -> None:
+        """Keep the depth metrics (and, given the plan's colours, the dim white modules)."""
+        d = carving.displacement(self.field)
+        phi, psi = readability.contrast_and_threshold(lit.Qad)
+        self.stages[label] = depth_metrics(d, lit, phi)
+        if dark is not None:
+            # White modules a decoder would read as black (what brightness compensation lifts).
+            self.stages[label]["white_below_threshold"] = int(optimize.dim_white_modules(
+                dark, lit.Qad, self.options.samples_per_module, psi, self.grid.quiet_zone,
+                margin=0.0).sum())
+        self.depths[label] = d
+
+    def readable(self, trial: CarvePlan, lit):
+        """The simulated decode of ``lit`` (the lit image) for the colours ``trial`` carves."""
+        q = self.grid.quiet_zone
+        with self.timer.stage("check"):
+            return readability.readability(lit.Qad, self.grid, self.options.samples_per_module,
+                                           intended_dark=trial.dark[q:-q, q:-q])
+
+    def failure_at(self, trial: CarvePlan, carved, elevation: float,
+                   reserve: float = 0.0) -> str | None:
+        """Why the simulated code of ``carved`` would not read with the light at
+        ``elevation``° (or would use more than ``1 - reserve`` of a block's capacity)."""
+        frame = self.frame
+        d = orient.light_vector(frame.normal, self.lamp.azimuth_deg, elevation)
+        lit = self.shader.images(self.field.heights_mm, carved.sample_heights_mm,
+                                 np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
+        readable_e = self.readable(trial, lit)
+        return readability.failure_reason(readable_e) or \
+            readability.reserve_problem(readable_e, self.grid.block_capacity, reserve)
+
+    def robustness_problem(self, trial: CarvePlan, carved) -> str | None:
+        """Why the simulated code would not read (with ``ROBUST_ECC_RESERVE`` to spare) with
+        the light ``ROBUST_OFFSETS_DEG`` off."""
+        for offset in ROBUST_OFFSETS_DEG:
+            with self.timer.stage("robustness"):
+                elevation = float(np.clip(self.lamp.elevation_deg + offset, 0.5, 89.0))
+                why = self.failure_at(trial, carved, elevation, ROBUST_ECC_RESERVE)
+            if why is not None:
+                return f"{why} with the light {offset:+g}°"
+        return None
+
+    def decode_window(self, trial: CarvePlan, carved) -> list[float]:
+        """The light elevations around the design one at which the simulated code reads."""
+        return decode_window(lambda e: self.failure_at(trial, carved, e) is None,
+                             self.lamp.elevation_deg)
+
+    def wall_problem(self, carving) -> str | None:
+        """A message when the carving cuts into the wall reserve (samples or mesh lattice)."""
+        field, limit, min_wall = self.field, self.inward_limit, self.options.min_wall_mm
+        message = shell.check_inward(carving.displacement(field), limit, self.frame, field,
+                                     min_wall)
+        if message is None:
+            message = shell.check_inward(carving.vertex_heights_mm - field.vertex_heights_mm,
+                                         shell.limit_on_lattice(limit, field), self.frame,
+                                         field, min_wall)
+        return message
+
+    def problem(self, trial: CarvePlan, carved, readable_now) -> str | None:
+        """Why a plan is not good enough: it does not read, cuts into the wall, or does not
+        read with the light a little off."""
+        return readability.failure_reason(readable_now) or self.wall_problem(carved) or \
+            self.robustness_problem(trial, carved)
+
+    def post_process(self, trial: CarvePlan, carved, lit, label: str):
+        """Brightness compensation (§5.4, eq. 10), twice: a tilt changes the neighbours'
+        ambient occlusion."""
+        with self.timer.stage("post"):
+            for _ in range(2):
+                _, psi = readability.contrast_and_threshold(lit.Qad)
+                tilts, count = optimize.compensate_brightness(
+                    self.field, trial, lit, psi, self.light_frame, self.options.shade,
+                    self.grid.quiet_zone)
+                if count == 0:
+                    break
+                trial = replace(trial, tilts=tilts)
+                carved, lit = self.evaluate(trial, label)
+        return trial, carved, lit
+
+    def inward_limit_or_none(self):
+        """The wall's inward limit for the rate optimizer (None on an open mesh)."""
+        limit = self.inward_limit
+        return limit if np.isfinite(limit).any() else None
+
+
+def decode_window(decodes_at: Callable[[float], bool], elevation: float,
+                   step: float = WINDOW_STEP_DEG, reach: float = WINDOW_REACH_DEG) -> list[float]:
+    """[low, high]: the light elevations (degrees, ``step`` apart, at most ``reach`` from the
+    design ``elevation``, which decodes) around the design elevation at which ``decodes_at``
+    still holds, walking outward until the first failure each way."""
+    bounds = []
+    for sign in (-1.0, 1.0):
+        last = elevation
+        for k in range(1, int(round(reach / step)) + 1):
+            e = elevation + sign * k * step
+            if not 0.5 <= e <= 89.0 or not decodes_at(e):
+                break
+            last = e
+        bounds.append(round(float(last), 4))
+    return bounds
+
+
+def depth_metrics(displacement: np.ndarray, images, contrast: float) -> dict:
+    """A plan's depths (mean over the carved samples, the paper's D̄), visual disparity and
+    symbol contrast."""
+    carved = np.abs(displacement) > 1e-9
+    return {"mean_depth_mm": round(float(np.abs(displacement[carved]).mean()) if carved.any()
+                                   else 0.0, 5),
+            "max_inward_mm": round(float(max(0.0, -displacement.min())), 5),
+            "max_outward_mm": round(float(max(0.0, displacement.max())), 5),
+            "visual_disparity": round(float(np.sqrt(np.mean((images.Qa - images.U) ** 2))), 5),
+            "symbol_contrast": round(float(contrast), 5)}

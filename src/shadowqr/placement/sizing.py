@@ -1,0 +1,162 @@
+"""``--module-size auto``: the largest module size whose code still fits at a spot, and the
+spot and size chosen together for ``--at auto --module-size auto``."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..config import AUTO_MIN_MODULE_MM, Options
+from ..errors import OptionError, PlacementError
+from ..surface.model import prepare
+from .find import resolve_auto_at
+from .search import make_search
+
+#: ``--module-size auto`` (``largest_module_size``): the sizes tried, the resolution, and the
+#: paper's recommendation for the minimal light elevation a region may need.
+AUTO_MAX_MODULE_MM = 4.0
+AUTO_STEP_MM = 0.1
+AUTO_MAX_ELEVATION_DEG = 20.0
+
+
+def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
+                        max_module_size_mm: float = AUTO_MAX_MODULE_MM,
+                        max_elevation_deg: float = AUTO_MAX_ELEVATION_DEG) -> tuple[float, dict]:
+    """``--module-size auto``: the largest module size (at least ``AUTO_MIN_MODULE_MM``, in
+    ``AUTO_STEP_MM`` steps, at most ``max_module_size_mm``) whose code still fits at ``at``.
+
+    A size fits when the exact tier (``check_spots``: the pipeline's place and sample stages,
+    the azimuth search, the edge margin and the wall) accepts the spot and its minimal light
+    elevation stays at most ``max_elevation_deg`` (the paper recommends regions needing at most
+    20°) or, where even the smallest code needs more, at most what the smallest needs: a larger
+    code never asks for a steeper light than the smallest one would. The code's version is
+    ``options.version`` or the smallest holding ``text``, whatever the size. The search gallops
+    up from the smallest size (which must fit) by 1, 2, 4, ... steps to the first refusal, then
+    bisects below it: the size returned was checked, the next one up was refused (or is the cap).
+
+    Returns
+    -------
+    module_size_mm : float
+    info : dict
+        ``module_size_mm``, ``limit`` (``'cap'``, or why the next size up was refused: the
+        pipeline's refusal or the elevation it would need), ``max_elevation_deg`` (the limit
+        applied), ``tried`` ([size, min elevation or None] in the order tried) and ``spot``
+        (``check_spots``' entry at the chosen size).
+
+    Raises
+    ------
+    PlacementError
+        Not even the smallest size fits at ``at``.
+    """
+    options = (options or Options()).validate()
+    model = prepare(mesh, options.scale)
+    at = np.asarray(at, dtype=np.float64)
+    base = replace(options, module_size_mm=AUTO_MIN_MODULE_MM)
+    step = AUTO_STEP_MM
+    lo_index, hi_index = 0, int(round((max_module_size_mm - AUTO_MIN_MODULE_MM) / step))
+    if hi_index < 0:
+        raise OptionError(f"the largest module size must be at least {AUTO_MIN_MODULE_MM} mm, "
+                          f"got {max_module_size_mm}")
+    tried: list[list] = []
+    refusals: dict[int, str] = {}
+
+    search = make_search(model, text, base, None, None, anywhere=False)
+
+    def attempt(index: int, limit_deg: float | None):
+        size = round(AUTO_MIN_MODULE_MM + index * step, 4)
+        try:
+            spot = search.resized(size).check(at, 0)
+        except PlacementError as exc:
+            tried.append([size, None])
+            refusals[index] = str(exc)
+            return None
+        tried.append([size, spot["min_elevation_deg"]])
+        if limit_deg is not None and spot["min_elevation_deg"] > limit_deg:
+            refusals[index] = (f"{size:g} mm modules would need {spot['min_elevation_deg']:.1f}° "
+                               f"of light elevation, above {limit_deg:.1f}°")
+            return None
+        return spot
+
+    best = attempt(0, None)
+    if best is None:
+        raise PlacementError(f"even {AUTO_MIN_MODULE_MM} mm modules do not fit at "
+                             f"{tuple(round(float(c), 2) for c in at)}: {refusals[0]}; choose "
+                             "another --at (or --at auto)")
+    limit_deg = max(float(max_elevation_deg), best["min_elevation_deg"])
+    # Galloping: 1, 2, 4, ... steps up until a size is refused (most spots stop within a few
+    # steps, and refused sizes are the expensive ones), then bisection below it.
+    refused, probe = None, 1
+    while probe <= hi_index:
+        spot = attempt(probe, limit_deg)
+        if spot is None:
+            refused = probe
+            break
+        lo_index, best = probe, spot
+        probe = hi_index + 1 if probe == hi_index else min(2 * probe, hi_index)
+    if refused is None:
+        limit = "cap"
+    else:
+        while refused - lo_index > 1:
+            middle = (lo_index + refused) // 2
+            spot = attempt(middle, limit_deg)
+            if spot is None:
+                refused = middle
+            else:
+                lo_index, best = middle, spot
+        limit = refusals[refused]
+    size = round(AUTO_MIN_MODULE_MM + lo_index * step, 4)
+    return size, {"module_size_mm": size, "limit": limit,
+                  "max_elevation_deg": round(limit_deg, 3), "tried": tried, "spot": best}
+
+
+def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
+                 module_size_auto: bool = False, prefer_side=None, avoid=None):
+    """``--at auto`` and ``--module-size auto``, together or apart: the spot and module size
+    for ``embed(mesh, text, at, options)``.
+
+    ``at=None`` searches the surface (``resolve_auto_at``); ``module_size_auto`` grows the code
+    at the spot (``largest_module_size``). With both, the search runs again at the size found
+    (a spot chosen for a small code may sit too near an edge for a larger one) and the size
+    grows again, as long as that gives a larger size (three searches at most).
+
+    Returns
+    -------
+    at : tuple of 3 float
+    options : Options
+        ``options`` with the chosen ``module_size_mm`` (its ``scale`` unchanged).
+    spot : dict or None
+        ``resolve_auto_at``'s entry at the returned spot and size (when ``at`` was None).
+    size : dict or None
+        ``largest_module_size``'s info, its spot left out (when ``module_size_auto``).
+    """
+    options = (options or Options()).validate()
+    model = prepare(mesh, options.scale)
+    chosen = options
+    if module_size_auto:
+        chosen = replace(chosen, module_size_mm=AUTO_MIN_MODULE_MM).validate()
+    spot = info = None
+    for _ in range(3 if at is None and module_size_auto else 1):
+        if at is None or spot is not None:
+            try:
+                here, here_spot = resolve_auto_at(model, text, chosen,
+                                                  prefer_side=prefer_side, avoid=avoid)
+            except PlacementError:
+                if spot is None:
+                    raise
+                break       # no spot for the larger code: keep the last one
+        else:
+            here, here_spot = at, None
+        if not module_size_auto:
+            at, spot = here, here_spot
+            break
+        size, here_info = largest_module_size(model, text, here, chosen)
+        if info is not None and size <= info["module_size_mm"]:
+            break
+        at, spot, info = here, here_spot, here_info
+        chosen = replace(chosen, module_size_mm=size).validate()
+    if info is not None:
+        if spot is not None:
+            # The spot as embed will see it at the chosen size.
+            spot = {**spot, **{k: v for k, v in info["spot"].items() if k != "rank"}}
+        info = {k: v for k, v in info.items() if k != "spot"}
+    return tuple(float(c) for c in at), chosen, spot, info
