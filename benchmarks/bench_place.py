@@ -21,8 +21,8 @@ from benchmarks.common import (BUNNY, RESULTS, TEXT, load_average, machine, rend
 from shadowqr.config import Options
 from shadowqr.io.meshes import load_mesh
 from shadowqr.pipeline import embed
-from shadowqr.placement.search import (find_spots, largest_module_size, preview_spots,
-                                       resolve_auto, resolve_auto_at)
+from shadowqr.placement import (find_spots, largest_module_size, preview_spots,
+                                resolve_auto, resolve_auto_at)
 
 CONFIGS = [(2, 1.2), (2, 1.5), (3, 1.2), (3, 1.5)]
 PREVIEW = (2, 1.2)

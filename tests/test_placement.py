@@ -27,10 +27,10 @@ from shadowqr.cli import main
 from shadowqr.config import Options
 from shadowqr.errors import OptionError, PlacementError
 from shadowqr.io.meshes import load_mesh
-from shadowqr.cli.verify import verify_result
-from shadowqr.placement.search import (AUTO_MAX_ELEVATION_DEG, check_spots, find_spots,
-                                       largest_module_size, parse_box, parse_side, preview_spots,
-                                       resolve_auto, resolve_auto_at)
+from shadowqr.verify import verify_result
+from shadowqr.placement import (check_spots, find_spots, largest_module_size, parse_box,
+                                parse_side, preview_spots, resolve_auto, resolve_auto_at)
+from shadowqr.placement.sizing import AUTO_MAX_ELEVATION_DEG
 from conftest import DATA, bunny_path, smooth_sphere
 
 TEXT = "https://example.com/p/42"
@@ -52,11 +52,6 @@ def _vase():
     vase = trimesh.load(DATA / "vase_solid_gcf.off")
     vase.apply_scale(150.0)
     return vase
-
-
-@pytest.fixture(scope="module")
-def bunny():
-    return load_mesh(bunny_path())
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +86,7 @@ def _random_valid_spots(mesh, wanted: int, tries: int, seed: int = 1, chunk: int
 # -- the search -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_bunny_best_spot_decodes_and_beats_random_spots(bunny, bunny_best):
     spots, report = bunny_best
     best = spots[0]
@@ -132,6 +128,7 @@ def test_spots_are_ranked_spread_and_complete(bunny_best):
                 assert np.linalg.norm(np.subtract(a["at"], b["at"])) >= 0.5 * region
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["sphere", "cylinder"])
 def test_best_spot_embeds_and_decodes(name):
     mesh, kw = {"sphere": (smooth_sphere(40.0), {"module_size_mm": 1.0}),
@@ -146,6 +143,7 @@ def test_best_spot_embeds_and_decodes(name):
         assert abs(best["normal"][2]) > 0.999 and best["min_elevation_deg"] < 0.5
 
 
+@pytest.mark.slow
 def test_resolve_auto_at_on_the_vase_matches_embed():
     mesh = _vase()
     options = Options(version=2, module_size_mm=1.5)
@@ -168,6 +166,7 @@ AUTO_SCENES = {"bunny": (lambda: load_mesh(bunny_path()), 1.2),
                "vase": (_vase, 1.5)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(AUTO_SCENES))
 def test_auto_spot_embeds_and_passes_the_independent_verification(name):
     """Issue 7's acceptance: ``--at auto`` (default method) embeds, and the physically based
@@ -191,6 +190,7 @@ def _box():
     return trimesh.creation.box((80.0, 80.0, 20.0))
 
 
+@pytest.mark.slow
 def test_largest_module_size_on_a_box_face_stops_at_the_edge():
     # A version-2 code is 33 modules with its quiet zone, plus a module of margin each side:
     # 35 x 2.2 = 77 mm fits the 80 mm face, 35 x 2.3 = 80.5 mm does not.
@@ -208,6 +208,7 @@ def test_largest_module_size_on_a_box_face_stops_at_the_edge():
     assert result.report["metrics"]["decoded"] is True
 
 
+@pytest.mark.slow
 def test_largest_module_size_on_a_sphere_stops_at_the_elevation_limit():
     mesh = smooth_sphere(150.0)
     size, info = largest_module_size(mesh, TEXT, (0, 0, 150), Options(version=2))
@@ -225,6 +226,7 @@ def test_largest_module_size_refuses_a_spot_nothing_fits():
         largest_module_size(small, TEXT, (0, 0, 10), Options(version=4))
 
 
+@pytest.mark.slow
 def test_cli_module_size_auto_light_margin_and_window(tmp_path, capsys):
     mesh = tmp_path / "box.stl"
     _box().export(mesh)
@@ -251,6 +253,7 @@ def test_cli_module_size_auto_light_margin_and_window(tmp_path, capsys):
     assert "--module-size must be millimetres or 'auto'" in err and "--light-margin" in err
 
 
+@pytest.mark.slow
 def test_at_and_size_auto_together_grow_the_code(tmp_path):
     """Both automatic: a spot, then the largest code there (the search reruns at that size)."""
     at, options, spot, info = resolve_auto(_box(), TEXT, Options(version=2),
@@ -332,6 +335,7 @@ def test_parse_box():
 # -- CLI and preview ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_prefer_underside_on_bunny(tmp_path, capsys):
     preview = tmp_path / "spots.png"
     listing = tmp_path / "spots.json"
@@ -384,6 +388,7 @@ def test_preview_marks_each_spot(tmp_path, bunny, bunny_best):
         assert np.count_nonzero(np.all(np.abs(pixels - colour) <= 2, axis=1)) > 50
 
 
+@pytest.mark.slow
 def test_cli_at_auto_with_scale(tmp_path, capsys):
     """--at auto on a model drawn in cm: the spot is found on the scaled model, once."""
     mesh = tmp_path / "box_cm.stl"

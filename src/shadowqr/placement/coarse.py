@@ -130,5 +130,5 @@ def fill_features(h: np.ndarray, slope: np.ndarray, step: float) -> np.ndarray:
     # value first (they stay NaN in the result).
     index = ndimage.distance_transform_edt(~surface, return_distances=False, return_indices=True)
     values = h[tuple(index)]
-    values[unknown] = sampling._harmonic_fill(np.where(unknown, 0.0, values), unknown)
+    values[unknown] = sampling.harmonic_fill(np.where(unknown, 0.0, values), unknown)
     return np.where(finite, values, np.nan), surface

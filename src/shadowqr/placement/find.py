@@ -81,7 +81,7 @@ def resolve_auto_at(mesh, text: str, options: Options | None = None, *, prefer_s
     PlacementError
         No spot on the model can hold this code.
     """
-    options = (options or Options()).validate()
+    options = options or Options()
     search = make_search(mesh, text, options, prefer_side, avoid)
     spots = search.run(3, int(options.seed), _positive("candidates", candidates), refine=True,
                        keep_internal=True)
@@ -105,7 +105,7 @@ def check_spots(mesh, text: str, points, options: Options | None = None) -> list
     azimuth searched as ``embed`` searches it, run on the faces near the point), or None where
     the pipeline (or this module's extra checks: an edge within a module of the region, a thin
     wall) refuses the point. Scores are comparable with ``find_spots``'s; ``rank`` is 0."""
-    options = (options or Options()).validate()
+    options = options or Options()
     search = make_search(mesh, text, options, None, None, anywhere=False)
     out = []
     for i, point in enumerate(np.asarray(points, dtype=np.float64).reshape(-1, 3)):

@@ -151,7 +151,7 @@ class SpotSearch:
     def resized(self, module_size_mm: float) -> "SpotSearch":
         """This search for modules of another size (the model's preparation is shared)."""
         other = copy.copy(self)
-        other.options = replace(self.options, module_size_mm=module_size_mm).validate()
+        other.options = replace(self.options, module_size_mm=module_size_mm)
         other.m = other.options.module_size_mm
         other.half = 0.5 * other.total * other.m
         return other

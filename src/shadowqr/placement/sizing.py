@@ -48,65 +48,83 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
     PlacementError
         Not even the smallest size fits at ``at``.
     """
-    options = (options or Options()).validate()
-    model = prepare(mesh, options.scale)
+    options = options or Options()
     at = np.asarray(at, dtype=np.float64)
-    base = replace(options, module_size_mm=AUTO_MIN_MODULE_MM)
-    step = AUTO_STEP_MM
-    lo_index, hi_index = 0, int(round((max_module_size_mm - AUTO_MIN_MODULE_MM) / step))
+    hi_index = int(round((max_module_size_mm - AUTO_MIN_MODULE_MM) / AUTO_STEP_MM))
     if hi_index < 0:
         raise OptionError(f"the largest module size must be at least {AUTO_MIN_MODULE_MM} mm, "
                           f"got {max_module_size_mm}")
-    tried: list[list] = []
-    refusals: dict[int, str] = {}
+    base = replace(options, module_size_mm=AUTO_MIN_MODULE_MM)
+    trials = _SizeTrials(make_search(prepare(mesh, options.scale), text, base, None, None,
+                                     anywhere=False), at)
+    best = trials.attempt(0)
+    if best is None:
+        raise PlacementError(f"even {AUTO_MIN_MODULE_MM} mm modules do not fit at "
+                             f"{tuple(round(float(c), 2) for c in at)}: {trials.refusals[0]}; "
+                             "choose another --at (or --at auto)")
+    trials.limit_deg = max(float(max_elevation_deg), best["min_elevation_deg"])
+    lo_index, best, refused = _largest_accepted(trials.attempt, best, hi_index)
+    size = _size(lo_index)
+    return size, {"module_size_mm": size,
+                  "limit": "cap" if refused is None else trials.refusals[refused],
+                  "max_elevation_deg": round(trials.limit_deg, 3), "tried": trials.tried,
+                  "spot": best}
 
-    search = make_search(model, text, base, None, None, anywhere=False)
 
-    def attempt(index: int, limit_deg: float | None):
-        size = round(AUTO_MIN_MODULE_MM + index * step, 4)
+def _size(index: int) -> float:
+    return round(AUTO_MIN_MODULE_MM + index * AUTO_STEP_MM, 4)
+
+
+class _SizeTrials:
+    """The exact tier at one point for one module size after another, remembering each
+    size's minimal elevation (``tried``) and why a size was refused (``refusals``)."""
+
+    def __init__(self, search, at):
+        self.search, self.at = search, at
+        self.limit_deg: float | None = None
+        self.tried: list[list] = []
+        self.refusals: dict[int, str] = {}
+
+    def attempt(self, index: int) -> dict | None:
+        """The spot at size ``index``, or None (refused, or needing more than
+        ``limit_deg`` of light elevation)."""
+        size = _size(index)
         try:
-            spot = search.resized(size).check(at, 0)
+            spot = self.search.resized(size).check(self.at, 0)
         except PlacementError as exc:
-            tried.append([size, None])
-            refusals[index] = str(exc)
+            self.tried.append([size, None])
+            self.refusals[index] = str(exc)
             return None
-        tried.append([size, spot["min_elevation_deg"]])
-        if limit_deg is not None and spot["min_elevation_deg"] > limit_deg:
-            refusals[index] = (f"{size:g} mm modules would need {spot['min_elevation_deg']:.1f}° "
-                               f"of light elevation, above {limit_deg:.1f}°")
+        elevation = spot["min_elevation_deg"]
+        self.tried.append([size, elevation])
+        if self.limit_deg is not None and elevation > self.limit_deg:
+            self.refusals[index] = (f"{size:g} mm modules would need {elevation:.1f}° "
+                                    f"of light elevation, above {self.limit_deg:.1f}°")
             return None
         return spot
 
-    best = attempt(0, None)
-    if best is None:
-        raise PlacementError(f"even {AUTO_MIN_MODULE_MM} mm modules do not fit at "
-                             f"{tuple(round(float(c), 2) for c in at)}: {refusals[0]}; choose "
-                             "another --at (or --at auto)")
-    limit_deg = max(float(max_elevation_deg), best["min_elevation_deg"])
-    # Galloping: 1, 2, 4, ... steps up until a size is refused (most spots stop within a few
-    # steps, and refused sizes are the expensive ones), then bisection below it.
-    refused, probe = None, 1
+
+def _largest_accepted(attempt, best, hi_index: int):
+    """Gallop up from index 0 (accepted: ``best``) by 1, 2, 4, ... steps to the first
+    refusal, then bisect below it: ``(largest accepted index, its result, the refused index
+    above it or None when the cap was accepted)``. Most spots stop within a few steps, and
+    refused sizes are the expensive ones."""
+    lo_index, refused, probe = 0, None, 1
     while probe <= hi_index:
-        spot = attempt(probe, limit_deg)
-        if spot is None:
+        found = attempt(probe)
+        if found is None:
             refused = probe
             break
-        lo_index, best = probe, spot
+        lo_index, best = probe, found
         probe = hi_index + 1 if probe == hi_index else min(2 * probe, hi_index)
-    if refused is None:
-        limit = "cap"
-    else:
-        while refused - lo_index > 1:
-            middle = (lo_index + refused) // 2
-            spot = attempt(middle, limit_deg)
-            if spot is None:
-                refused = middle
-            else:
-                lo_index, best = middle, spot
-        limit = refusals[refused]
-    size = round(AUTO_MIN_MODULE_MM + lo_index * step, 4)
-    return size, {"module_size_mm": size, "limit": limit,
-                  "max_elevation_deg": round(limit_deg, 3), "tried": tried, "spot": best}
+    while refused is not None and refused - lo_index > 1:
+        middle = (lo_index + refused) // 2
+        found = attempt(middle)
+        if found is None:
+            refused = middle
+        else:
+            lo_index, best = middle, found
+    return lo_index, best, refused
 
 
 def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
@@ -129,11 +147,11 @@ def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
     size : dict or None
         ``largest_module_size``'s info, its spot left out (when ``module_size_auto``).
     """
-    options = (options or Options()).validate()
+    options = options or Options()
     model = prepare(mesh, options.scale)
     chosen = options
     if module_size_auto:
-        chosen = replace(chosen, module_size_mm=AUTO_MIN_MODULE_MM).validate()
+        chosen = replace(chosen, module_size_mm=AUTO_MIN_MODULE_MM)
     spot = info = None
     for _ in range(3 if at is None and module_size_auto else 1):
         if at is None or spot is not None:
@@ -153,7 +171,7 @@ def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
         if info is not None and size <= info["module_size_mm"]:
             break
         at, spot, info = here, here_spot, here_info
-        chosen = replace(chosen, module_size_mm=size).validate()
+        chosen = replace(chosen, module_size_mm=size)
     if info is not None:
         if spot is not None:
             # The spot as embed will see it at the chosen size.
