@@ -195,7 +195,7 @@ class SurfacePatch:
                          allow_missing=True).reshape(gx.shape)
         unknown = np.isnan(raw)
         if unknown.any():
-            raw[unknown] = _harmonic_fill(raw, unknown)
+            raw[unknown] = harmonic_fill(raw, unknown)
         from scipy.interpolate import RegularGridInterpolator
         self._fill = (RegularGridInterpolator((coords, coords), raw, method="linear"),
                       outer_tri)
@@ -441,7 +441,7 @@ def _candidate_pairs(tri2: np.ndarray, x: np.ndarray, y: np.ndarray, eps: float)
     return face_of2, point
 
 
-def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+def harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
     """Solve Laplace's equation for the ``unknown`` cells of a grid, the known cells fixed."""
     import scipy.sparse
     import scipy.sparse.linalg
