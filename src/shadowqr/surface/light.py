@@ -30,22 +30,16 @@ def minimal_elevation_deg(heights_mm: np.ndarray, white: np.ndarray, spacing_mm:
     """
     h = canonical(np.asarray(heights_mm, dtype=np.float64), light_axis)
     w = canonical(np.asarray(white, dtype=bool), light_axis)
-    rows = h.shape[0]
     best = -np.inf
-    # Row distance matrix (q above p only): d[p, q] = (p - q) * spacing for q < p.
-    idx = np.arange(rows)
-    dist = (idx[:, None] - idx[None, :]) * spacing_mm
-    upstream = dist > 0
-    inv = np.where(upstream, 1.0 / np.where(upstream, dist, 1.0), 0.0)
-    chunk = max(1, 4_000_000 // (rows * rows))
-    for c0 in range(0, h.shape[1], chunk):
-        block = h[:, c0:c0 + chunk]                               # (H, C)
-        rise = block[None, :, :] - block[:, None, :]               # [p, q, c] = h_q - h_p
-        slope = np.where(upstream[:, :, None], rise * inv[:, :, None], -np.inf)
-        worst = slope.max(axis=1)                                 # (H, C) per sample p
-        mask = w[:, c0:c0 + chunk]
-        if mask.any():
-            best = max(best, float(worst[mask].max()))
+    # Row q lies upstream of row p = q + d (toward the light): the light must clear the slope
+    # (h_q - h_p) / (d * spacing) for every d. Rounding is monotonic, so scaling the largest
+    # rise gives the largest slope exactly.
+    for d in range(1, h.shape[0]):
+        lit = w[d:]
+        if not lit.any():
+            continue
+        rise = np.max(h[:-d] - h[d:], where=lit, initial=-np.inf)
+        best = max(best, float(rise * (1.0 / (d * spacing_mm))))
     if not np.isfinite(best):
         return 0.0
     return float(np.degrees(np.arctan(max(best, 0.0))))
