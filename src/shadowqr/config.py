@@ -74,8 +74,7 @@ class Options:
     """... but never below this, so white modules are bright enough to read."""
     elevation_tolerance_deg: float = 2.75
     """Black modules stay in shadow for lights up to this much above the design elevation
-    (the verification's +2.5° and a quarter degree more: cut for exactly +2.5°, the simulated
-    40 mm sphere v4 no longer read at +2.5°)."""
+    (the verification's +2.5° and a quarter degree to spare)."""
     low_light_tolerance_deg: float = 3.0
     """Outward carving never shadows the next module's centre for lights this much below the
     design elevation."""

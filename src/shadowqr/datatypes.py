@@ -291,3 +291,13 @@ class EmbedResult:
     model: object = None
     """The prepared Model of the input (``shadowqr.surface.model.Model``): what was carved
     into, for verification and previews without loading the file again."""
+
+
+def canonical(array: np.ndarray, light_axis: int) -> np.ndarray:
+    """Rotate a (row, col) array so that the light comes from row 0 (``CarvePlan.light_axis``)."""
+    return np.rot90(array, light_axis)
+
+
+def uncanonical(array: np.ndarray, light_axis: int) -> np.ndarray:
+    """Inverse of ``canonical``."""
+    return np.rot90(array, -light_axis)

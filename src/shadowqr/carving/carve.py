@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..surface.sampling import SurfacePatch
-from ..datatypes import Carving, CarvePlan, Heightfield
+from ..datatypes import Carving, CarvePlan, Heightfield, canonical, uncanonical
 
 
 @dataclass(frozen=True)
@@ -34,16 +34,6 @@ class Subregions:
 #: ramp costs less than a level step of the same height, and a steeper one outshines the other
 #: white modules (the choice is discussed in docs/method/optimization.md).
 MAX_RAMP_SLOPE = 0.6
-
-
-def canonical(array: np.ndarray, light_axis: int) -> np.ndarray:
-    """Rotate a (row, col) array so that the light comes from row 0."""
-    return np.rot90(array, light_axis)
-
-
-def uncanonical(array: np.ndarray, light_axis: int) -> np.ndarray:
-    """Inverse of ``canonical``."""
-    return np.rot90(array, -light_axis)
 
 
 def subregions(dark_canonical: np.ndarray) -> Subregions:

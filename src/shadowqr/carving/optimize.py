@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .carve import canonical, subregions, uncanonical
+from ..datatypes import CarvePlan, Heightfield, ModuleGrid, canonical, uncanonical
+from .carve import subregions
 from .rates import RateObjective, TrialCarving, descend_on_grid, refine_by_golden_section
-from ..datatypes import CarvePlan, Heightfield, ModuleGrid
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import carve as carving_stage
-from .carve import canonical, subregions, uncanonical
-from ..datatypes import CarvePlan, Heightfield
+from ..datatypes import CarvePlan, Heightfield, canonical, uncanonical
+from .carve import subregions
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 #: Weight of carving past a thin wall's reserve (per module of excess) in the rate objective:

@@ -35,10 +35,10 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
     seed : int
         Seed of the candidate sampling; the result is deterministic for a seed.
     candidates : int
-        Surface points considered (about one per 330 mm² of a 200 mm bunny with 300).
+        Surface points considered.
     refine : bool
-        Run the local search around the best spot (step 4 of the module docstring; about
-        half of the search time on the bunny, worth 1-3° of minimal elevation there).
+        Run the local search around the best spot (``placement.refine``; see
+        ``docs/placement.md`` for what it costs and gains).
 
     Returns
     -------

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..carving.carve import canonical
+from ..datatypes import canonical
 from ..errors import PlacementError
 
 

@@ -1,15 +1,6 @@
-"""Thin shells (issue 6): how deep the carving may go inward before the wall behind it gets
-thinner than a minimum.
-
-* ``inward_limit_mm``: for every shading sample of the region, the wall thickness behind it
-  along ``-N`` (to the next surface of the mesh, the inner wall of a shell) minus the minimum
-  wall, i.e. the deepest the carving may cut inward there.
-* ``limit_on_lattice``: the same limit on the vertex (mesh) lattice, conservatively.
-* ``check_inward``: a one-line message naming the worst spot when a carving cuts deeper than
-  allowed, None when it does not.
-
-All lengths are millimetres.
-"""
+"""Thin shells: how deep the carving may go inward before the wall behind it (along -N, to
+the next surface of the mesh) gets thinner than a minimum; ``check_inward`` names the worst
+spot when a carving cuts deeper than allowed."""
 from __future__ import annotations
 
 import numpy as np
