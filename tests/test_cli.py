@@ -15,9 +15,9 @@ CONTRACT = {"tool", "input", "payload", "qr", "frame", "light", "metrics", "timi
 
 
 @pytest.fixture(scope="module")
-def box_file(tmp_path_factory):
+def box_file(tmp_path_factory, flat_box):
     path = tmp_path_factory.mktemp("in") / "box.stl"
-    trimesh.creation.box((80, 80, 20)).export(path)
+    flat_box.export(path)
     return path
 
 
@@ -53,7 +53,8 @@ def test_embed_writes_mesh_report_previews(embedded):
     assert np.allclose(np.linalg.norm(report["light"]["direction"]), 1.0)
 
 
-@pytest.mark.parametrize("ext", ["3mf", "obj", "ply"])
+@pytest.mark.parametrize("ext", ["3mf", pytest.param("obj", marks=pytest.mark.slow),
+                                 pytest.param("ply", marks=pytest.mark.slow)])
 def test_output_formats(box_file, tmp_path, ext):
     target = tmp_path / f"out.{ext}"
     assert main(["embed", str(box_file), "-o", str(target), "--text", "x", "--at", "0,0,10",
@@ -73,6 +74,7 @@ def test_user_error_is_one_line_and_writes_nothing(box_file, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_demo(tmp_path):
     assert main(["demo", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
@@ -84,6 +86,7 @@ def test_demo(tmp_path):
     assert decode.decode_zxing(lit) == report["payload"]
 
 
+@pytest.mark.slow
 def test_embed_at_auto(tmp_path):
     """--at auto searches the surface and carves the best spot it found."""
     source = tmp_path / "cylinder.stl"

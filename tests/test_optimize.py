@@ -194,7 +194,7 @@ def test_quiet_zone_is_only_raised_next_to_the_symbol(box_pair):
 @pytest.mark.parametrize("failures,method,note", [
     (1, "optimized (no lit steps)", "no lit steps"),
     (2, "optimized (rates x0.75)", "scaled by 0.75"),
-    (8, "optimized (no flips)", "without module flips")])
+    pytest.param(8, "optimized (no flips)", "without module flips", marks=pytest.mark.slow)])
 def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failures, method,
                                                               note):
     """When the optimized carving would not decode, the shallowest plan that does is used:

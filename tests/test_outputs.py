@@ -40,6 +40,7 @@ def test_output_that_is_the_input_through_a_link_is_refused(box, tmp_path, capsy
     assert box.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_existing_outputs_need_overwrite(box, tmp_path, capsys):
     out = tmp_path / "part.stl"
     assert main(["embed", str(box), "-o", str(out), *EMBED]) == 0
@@ -65,6 +66,7 @@ def test_existing_previews_need_overwrite(box, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.stl", "previews"]
 
 
+@pytest.mark.slow
 def test_stl_and_3mf_outputs_keep_their_own_reports(box, tmp_path):
     for ext in (".stl", ".3mf"):
         assert main(["embed", str(box), "-o", str(tmp_path / f"part{ext}"), *EMBED]) == 0
@@ -77,9 +79,10 @@ def _listing(folder):
     return sorted(p.name for p in folder.iterdir())
 
 
-@pytest.mark.parametrize("code, words", [(errno.ENOSPC, "the disk is full"),
-                                         (errno.EDQUOT, "quota"),
-                                         (errno.EACCES, "permission denied")])
+@pytest.mark.parametrize("code, words", [
+    (errno.ENOSPC, "the disk is full"),
+    pytest.param(errno.EDQUOT, "quota", marks=pytest.mark.slow),
+    pytest.param(errno.EACCES, "permission denied", marks=pytest.mark.slow)])
 def test_a_failing_write_leaves_nothing_partial(box, tmp_path, capsys, monkeypatch, code,
                                                 words):
     out = tmp_path / "part.stl"
@@ -109,6 +112,7 @@ def _small_tmpfs(path):
     return done.returncode == 0
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_one_line(box, tmp_path):
     """A real full file system (a 96 kB tmpfs; needs root and mount): the mesh does not fit."""
     disk = tmp_path / "disk"

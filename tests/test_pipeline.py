@@ -41,7 +41,18 @@ def _bunny(version):
 
 
 SCENES = {"cube": _cube, "vase": _vase, "sphere": _sphere}
-CASES = [(name, v) for name in ("cube", "vase", "sphere", "bunny") for v in (2, 3, 4)]
+#: The embeds that take several seconds each: run with the slow tests only.
+SLOW_CASES = {("cube", 3), ("cube", 4), ("vase", 3), ("vase", 4), ("sphere", 4), ("bunny", 3),
+              ("bunny", 4)}
+
+
+def case(name, version):
+    """The parameter (name, version), marked slow when it is one of SLOW_CASES."""
+    marks = [pytest.mark.slow] if (name, version) in SLOW_CASES else []
+    return pytest.param(name, version, marks=marks)
+
+
+CASES = [case(name, v) for name in ("cube", "vase", "sphere", "bunny") for v in (2, 3, 4)]
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +94,7 @@ def test_decodes_and_is_watertight(results, name, version):
     assert len(np.unique(np.sort(out.faces, axis=1), axis=0)) == len(out.faces)
 
 
-@pytest.mark.parametrize("name,version", [("sphere", 2), ("bunny", 2), ("vase", 3)])
+@pytest.mark.parametrize("name,version", [case("sphere", 2), case("bunny", 2), case("vase", 3)])
 def test_untouched_outside_region(results, name, version):
     mesh, result = results(name, version)
     frame = result.report["frame"]
@@ -172,7 +183,7 @@ def test_payload_too_long_for_version():
         embed(mesh, "x" * 200, at, version=2, **kw)
 
 
-@pytest.mark.parametrize("name,version", [("bunny", 2), ("vase", 3), ("sphere", 4)])
+@pytest.mark.parametrize("name,version", [case("bunny", 2), case("vase", 3), case("sphere", 4)])
 def test_report_gives_the_margin_and_the_predicted_decode_window(results, name, version):
     _, result = results(name, version)
     light = result.report["light"]
@@ -186,14 +197,14 @@ def test_report_gives_the_margin_and_the_predicted_decode_window(results, name, 
 
 
 def test_decode_window_walks_out_to_the_first_failure():
-    from shadowqr.pipeline import _decode_window
+    from shadowqr.carving.judge import decode_window
     seen = []
 
     def decodes(e):
         seen.append(e)
         return 17.2 <= e <= 23.9
-    assert _decode_window(decodes, 20.0, step=1.0) == [18.0, 23.0]
+    assert decode_window(decodes, 20.0, step=1.0) == [18.0, 23.0]
     assert 17.0 in seen and 24.0 in seen and 16.0 not in seen
-    assert _decode_window(decodes, 20.0, step=0.5) == [17.5, 23.5]
-    assert _decode_window(lambda e: True, 10.0, step=1.0, reach=15.0) == [1.0, 25.0]
-    assert _decode_window(lambda e: False, 30.0) == [30.0, 30.0]
+    assert decode_window(decodes, 20.0, step=0.5) == [17.5, 23.5]
+    assert decode_window(lambda e: True, 10.0, step=1.0, reach=15.0) == [1.0, 25.0]
+    assert decode_window(lambda e: False, 30.0) == [30.0, 30.0]

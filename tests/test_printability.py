@@ -108,6 +108,7 @@ def test_unmerged_vertices_still_count_as_shared():
     assert result["duplicate_faces"] == 0
 
 
+@pytest.mark.slow
 def test_large_mesh_is_checked():
     """A 327,680-face sphere is checked clean (its speed is a benchmark matter, not a test's)."""
     sphere = trimesh.creation.icosphere(subdivisions=7, radius=40.0)
@@ -272,6 +273,7 @@ def test_wall_thickness_of_a_solid_box():
 # -- embed outputs are printable --------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mesh, at, overrides", [
     (box_mesh(), (0, 0, 10), dict(version=2)),
     (box_mesh(), (5, -3, 10), dict(version=3, ecc="H", module_size_mm=1.2, rotate_deg=90.0)),
@@ -294,6 +296,7 @@ def test_embed_on_open_mesh_passes_check_mesh():
     assert check_mesh(result.mesh, input_watertight=False)["ok"] is True
 
 
+@pytest.mark.slow
 def test_embed_on_thin_wall_refuses_clearly(vase):
     """Where the wall cannot hold the carving, embed refuses naming the spot and the fix."""
     at = (35.0 * np.cos(0.01), 35.0 * np.sin(0.01), 20.0)
@@ -305,7 +308,8 @@ def test_embed_on_thin_wall_refuses_clearly(vase):
     assert result.report["metrics"]["max_inward_mm"] <= 2.0 - 0.8 + 0.05
 
 
-@pytest.mark.parametrize("version,module", [(1, 0.8), (2, 1.0)])
+@pytest.mark.parametrize("version,module", [(1, 0.8),
+                                            pytest.param(2, 1.0, marks=pytest.mark.slow)])
 def test_thin_shell_keeps_min_wall_measured_on_output(version, module):
     """A 2 mm shell (open-top cylinder, generated): the code is carved, the output is a valid
     solid, and the wall left behind every carved point, measured on the OUTPUT mesh, is at least
@@ -378,6 +382,7 @@ def _without_timings(report: dict) -> dict:
     return {k: v for k, v in report.items() if k != "timings_s"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ext", FORMATS)
 def test_cli_output_is_byte_identical(cli_runs, ext):
     _, runs = cli_runs
@@ -407,6 +412,7 @@ def test_report_is_byte_identical_with_source_date_epoch(tmp_path, monkeypatch):
     assert all(v is None for v in json.loads(outputs[0][1])["timings_s"].values())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ext", FORMATS)
 def test_cli_output_reads_back_as_a_clean_solid(cli_runs, ext):
     _, runs = cli_runs
@@ -417,6 +423,7 @@ def test_cli_output_reads_back_as_a_clean_solid(cli_runs, ext):
     assert len(loaded.faces) > 10000
 
 
+@pytest.mark.slow
 def test_report_records_tool_options_and_input_hash(cli_runs):
     source, runs = cli_runs
     report = json.loads(runs[".stl"][0][1].read_text())

@@ -1,0 +1,121 @@
+"""Wall time of whole commands, this checkout against an earlier commit.
+
+    python -m benchmarks.bench_speed [--before REV] [--runs N]
+
+Each case runs as a fresh process (``python -c`` calling the CLI, or the library for an
+in-memory mesh), alternating before and after, ``--runs`` times each; the table gives the
+median and the range. ``--before`` checks the commit out into a temporary git worktree and puts
+its ``src`` first on ``PYTHONPATH``, so both sides use this checkout's installed packages.
+Writes ``benchmarks/results/speed.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks.common import BUNNY, ROOT, load_average, machine, table, write_result
+
+TEXT = "https://example.com/p/42"
+#: (name, what it does, Python run in a fresh process; {out} is a scratch folder).
+CASES = (
+    ("bunny --at auto --module-size auto",
+     "`shadowqr embed bunny.ply --at auto --module-size auto` (CLI, whole process)",
+     "from shadowqr.cli import main; import sys; sys.exit(main(['embed', {bunny!r}, '-o', "
+     "'{out}/a.stl', '--text', {text!r}, '--at', 'auto', '--module-size', 'auto', "
+     "'--overwrite']))"),
+    ("sphere 1.3M faces at a point",
+     "icosphere (8 subdivisions, 1,310,720 faces) r = 100 mm, version 3, 1.5 mm modules, "
+     "at (0, 0, 100): the suite's largest scaling case",
+     "import trimesh, shadowqr; m = trimesh.creation.icosphere(subdivisions=8, radius=100.0); "
+     "shadowqr.embed(m, {text!r}, at=(0, 0, 100.0), version=3, module_size_mm=1.5)"),
+)
+
+
+def run_once(code: str, src: Path, out: Path) -> float:
+    """Seconds of wall time for one fresh process running ``code`` with ``src`` on the path."""
+    env = {"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin", "HOME": str(out)}
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=out,
+                          capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"{code[:60]}...: exit {proc.returncode}: {tail}")
+    return wall
+
+
+def worktree(rev: str, where: Path) -> Path:
+    subprocess.run(["git", "worktree", "add", "--detach", "-f", str(where), rev], cwd=ROOT,
+                   check=True, capture_output=True)
+    return where
+
+
+def measure(sides: dict[str, Path], runs: int, out: Path) -> dict:
+    """{case: {side: [seconds, ...]}}, the sides alternating run by run."""
+    times: dict = {name: {side: [] for side in sides} for name, _, _ in CASES}
+    for name, _, template in CASES:
+        code = template.format(bunny=str(BUNNY), text=TEXT, out=out)
+        for _ in range(runs):
+            for side, src in sides.items():
+                times[name][side].append(run_once(code, src, out))
+                print(f"{name} [{side}]: {times[name][side][-1]:.1f} s", flush=True)
+    return times
+
+
+def spread(values: list[float]) -> str:
+    return f"{statistics.median(values):.1f} ({min(values):.1f}–{max(values):.1f})"
+
+
+def report(times: dict, sides: dict, runs: int, before: str | None, load: tuple) -> str:
+    head = ["case"] + [f"{side} median (min–max), s" for side in sides]
+    if before:
+        head.append("after / before")
+    rows = []
+    for name, _, _ in CASES:
+        row = [name] + [spread(times[name][side]) for side in sides]
+        if before:
+            ratio = statistics.median(times[name]["after"]) / \
+                statistics.median(times[name]["before"])
+            row.append(f"{ratio:.2f}")
+        rows.append(row)
+    cases = "\n".join(f"- **{name}**: {what}" for name, what, _ in CASES)
+    compared = f"`{before}` (before) against this checkout (after)" if before else \
+        "this checkout"
+    return (f"# Speed of whole commands\n\n{compared}, {runs} runs each, alternating, each a "
+            f"fresh process (Python start-up, imports and mesh loading included). "
+            f"{machine(load[0])}; load average {load[1]:.1f} at the end.\n\n{cases}\n\n" + "\n".join(table(head, rows)) +
+            "\n\nRun: `python -m benchmarks.bench_speed" +
+            (f" --before {before}" if before else "") + f" --runs {runs}`.\n")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--before", metavar="REV", help="also time this git revision")
+    parser.add_argument("--runs", type=int, default=3)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        (tmp / "out").mkdir()
+        sides = {"after": ROOT / "src"}
+        if args.before:
+            sides = {"before": worktree(args.before, tmp / "before") / "src", **sides}
+        try:
+            start = load_average()
+            times = measure(sides, args.runs, tmp / "out")
+            text = report(times, sides, args.runs, args.before, (start, load_average()))
+        finally:
+            if args.before:
+                subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "before")],
+                               cwd=ROOT, capture_output=True)
+    write_result("speed.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
