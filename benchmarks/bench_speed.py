@@ -1,11 +1,12 @@
 """Wall time of whole commands, this checkout against an earlier commit.
 
-    python -m benchmarks.bench_speed [--before REV] [--runs N]
+    python -m benchmarks.bench_speed [--before REV ...] [--runs N]
 
 Each case runs as a fresh process (``python -c`` calling the CLI, or the library for an
 in-memory mesh), alternating before and after, ``--runs`` times each; the table gives the
-median and the range. ``--before`` checks the commit out into a temporary git worktree and puts
-its ``src`` first on ``PYTHONPATH``, so both sides use this checkout's installed packages.
+median and the range. Each ``--before`` commit is checked out into a temporary git worktree
+whose ``src`` goes first on ``PYTHONPATH``, so every side uses this checkout's installed
+packages.
 Writes ``benchmarks/results/speed.md``.
 """
 from __future__ import annotations
@@ -71,46 +72,44 @@ def spread(values: list[float]) -> str:
     return f"{statistics.median(values):.1f} ({min(values):.1f}–{max(values):.1f})"
 
 
-def report(times: dict, sides: dict, runs: int, before: str | None, load: tuple) -> str:
+def report(times: dict, sides: dict, runs: int, before: list[str], load: tuple) -> str:
     head = ["case"] + [f"{side} median (min–max), s" for side in sides]
-    if before:
-        head.append("after / before")
+    head += [f"after / {rev}" for rev in before]
     rows = []
     for name, _, _ in CASES:
         row = [name] + [spread(times[name][side]) for side in sides]
-        if before:
-            ratio = statistics.median(times[name]["after"]) / \
-                statistics.median(times[name]["before"])
-            row.append(f"{ratio:.2f}")
+        after = statistics.median(times[name]["after"])
+        row += [f"{after / statistics.median(times[name][rev]):.2f}" for rev in before]
         rows.append(row)
     cases = "\n".join(f"- **{name}**: {what}" for name, what, _ in CASES)
-    compared = f"`{before}` (before) against this checkout (after)" if before else \
-        "this checkout"
+    compared = (", ".join(f"`{rev}`" for rev in before) + " against this checkout (after)") \
+        if before else "this checkout"
     return (f"# Speed of whole commands\n\n{compared}, {runs} runs each, alternating, each a "
             f"fresh process (Python start-up, imports and mesh loading included). "
             f"{machine(load[0])}; load average {load[1]:.1f} at the end.\n\n{cases}\n\n" + "\n".join(table(head, rows)) +
             "\n\nRun: `python -m benchmarks.bench_speed" +
-            (f" --before {before}" if before else "") + f" --runs {runs}`.\n")
+            "".join(f" --before {rev}" for rev in before) + f" --runs {runs}`.\n")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--before", metavar="REV", help="also time this git revision")
+    parser.add_argument("--before", metavar="REV", action="append", default=[],
+                        help="also time this git revision (repeatable)")
     parser.add_argument("--runs", type=int, default=3)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "out").mkdir()
-        sides = {"after": ROOT / "src"}
-        if args.before:
-            sides = {"before": worktree(args.before, tmp / "before") / "src", **sides}
+        sides = {rev: worktree(rev, tmp / f"before{i}") / "src"
+                 for i, rev in enumerate(args.before)}
+        sides["after"] = ROOT / "src"
         try:
             start = load_average()
             times = measure(sides, args.runs, tmp / "out")
             text = report(times, sides, args.runs, args.before, (start, load_average()))
         finally:
-            if args.before:
-                subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "before")],
+            for i, _ in enumerate(args.before):
+                subprocess.run(["git", "worktree", "remove", "--force", str(tmp / f"before{i}")],
                                cwd=ROOT, capture_output=True)
     write_result("speed.md", text)
     print(text)

@@ -8,7 +8,7 @@ from typing import Callable, Generator
 
 import numpy as np
 
-from . import report
+from . import placement, report
 from .carving import build, methods, printability
 from .carving.layouts import choose_layouts
 from .carving.judge import Judge
@@ -19,6 +19,7 @@ from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError,
 from .simulate import readability
 from .surface import fit, orient, sampling, shell, spot
 from .surface.model import Model, prepare
+
 
 class _Timer:
     def __init__(self, progress: Callable[[str], None] | None):
@@ -51,8 +52,8 @@ def embed(mesh, text: str, at, options: Options | None = None,
 
     Parameters
     ----------
-    mesh : str, os.PathLike or trimesh.Trimesh
-        The model, in millimetres after ``scale``.
+    mesh : str, os.PathLike, trimesh.Trimesh or Model
+        The model, in millimetres after ``scale`` (a prepared ``Model`` is used as it is).
     text : str
         The payload (a URL, a serial number...).
     at : (3,) float or 'auto'
@@ -70,8 +71,9 @@ def embed(mesh, text: str, at, options: Options | None = None,
     Returns
     -------
     EmbedResult
-        ``mesh`` (carved trimesh.Trimesh), ``report`` (dict, the report.json contract) and
-        ``images`` ('U', 'Qa', 'Qad', 'depth' arrays over the region's sample grid).
+        ``mesh`` (carved trimesh.Trimesh), ``report`` (dict, the report.json contract),
+        ``images`` ('U', 'Qa', 'Qad', 'depth' arrays over the region's sample grid) and
+        ``model`` (the prepared input).
 
     Raises
     ------
@@ -105,7 +107,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
         with timer.stage("search"):
             at, options, auto = _resolve_auto(model, text, at, options)
     with timer.stage("place"):
-        # What every layout shares: the spot on the surface and the mesh's adjacency.
+        # What every layout shares: the point on the surface, and room for the code there.
         snapped = orient.snap_to_surface(model.mesh, _point(at),
                                          max_distance_mm=options.module_size_mm)
         code = fit.Code(first.version, first.ecc, options.module_size_mm, first.quiet_zone)
@@ -158,8 +160,6 @@ def _point(at) -> np.ndarray:
 def _resolve_auto(model: Model, text: str, at, options: Options):
     """``at='auto'`` and/or ``module_size_mm='auto'``: the spot and size the placement search
     chooses."""
-    from . import placement
-
     point = None if is_auto(at) else tuple(_point(at))
     at, chosen, found, size = placement.resolve_auto(
         model, text, options, point, module_size_auto=options.module_size_auto)
@@ -171,7 +171,7 @@ def _rough_normal(model: Model, origin, seed_face: int, code: "fit.Code") -> np.
     a too-large region may not have a common facing at all)."""
     radius = min(0.5 * code.side_mm, 10.0 * code.module_size_mm)
     try:
-        return orient.region_normal(model.mesh, origin, seed_face, radius_mm=radius)
+        return model.region_normal(origin, seed_face, radius)
     except PlacementError:
         return np.asarray(model.mesh.face_normals[seed_face], dtype=np.float64)
 
@@ -248,7 +248,7 @@ def _embed_layout(model: Model, snapped, options: Options, timer: _Timer, grid: 
     origin, seed_face = snapped
     with timer.stage("place"):
         region = spot.orient_region(model.mesh, model.topology, origin, seed_face, grid, rotate,
-                                    options)
+                                    options, model=model)
     with timer.stage("sample"):
         located, lamp = spot.light_region(region, grid, options)
         spot.check_visibility(model, located, region.patch.faces, lamp.direction, options)
@@ -302,7 +302,7 @@ def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Op
     watertight_in = model.watertight
     mesh_check = printability.check_mesh(
         carved, watertight_in,
-        crossing_faces=sampling.faces_near(carved.triangles, frame.origin, reach))
+        crossing_faces=_faces_near_edit(model, carved, field, frame.origin, reach))
     warnings = []
     if mesh_check["self_intersections"]:
         # Scanned models may cross themselves there already: only added crossings count.
@@ -318,6 +318,17 @@ def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Op
                             f"({_check_summary(mesh_check)}); nothing was written; please "
                             "report this model and --at")
     return carved, mesh_check, warnings
+
+
+def _faces_near_edit(model: Model, carved, field, origin, reach: float) -> np.ndarray:
+    """The carved mesh's faces that may come within ``reach`` of ``origin``. ``build`` keeps
+    the untouched faces first, in order and in place, so their bounds are the model's."""
+    keep = np.ones(len(model.mesh.faces), dtype=bool)
+    keep[field.patch_faces] = False
+    kept = int(np.count_nonzero(keep))
+    old = np.flatnonzero(model.topology.faces_near(origin, reach)[keep])
+    new = sampling.faces_near(np.asarray(carved.triangles)[kept:], origin, reach)
+    return np.concatenate([old, kept + new])
 
 
 def _check_summary(result: dict) -> str:

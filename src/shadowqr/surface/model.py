@@ -16,6 +16,7 @@ import trimesh
 
 from ..errors import OptionError
 from ..io.meshes import load_mesh
+from . import orient
 from .sampling import MeshTopology
 
 #: Random surface samples (uniform by area) behind the placement search's neighbourhood
@@ -84,11 +85,20 @@ class Model:
         return bool(self.mesh.is_watertight)
 
     def near(self, point, radius_mm: float) -> "LocalMesh":
-        """The faces that may come within ``radius_mm`` of ``point``, as a small mesh."""
+        """The faces that may come within ``radius_mm`` of ``point``, as a small mesh (through
+        the KD-tree: for many queries)."""
         reach = radius_mm + float(self.topology.radii.max())
         faces = np.sort(np.asarray(self.face_tree.query_ball_point(point, r=reach),
                                    dtype=np.int64))
         return LocalMesh(self.arrays, self.topology, faces)
+
+    def region_normal(self, origin, seed_face: int, radius_mm: float) -> np.ndarray:
+        """``orient.region_normal`` on the faces near ``origin`` only (it looks no farther
+        than sqrt(5) radii; the whole-mesh graph search costs seconds on a million faces)."""
+        faces = np.flatnonzero(self.topology.faces_near(origin, 2.5 * radius_mm))
+        local = LocalMesh(self.arrays, self.topology, faces)
+        seed = int(np.searchsorted(faces, seed_face))
+        return orient.region_normal(local.mesh, origin, seed, radius_mm=radius_mm)
 
 
 def prepare(source, scale: float = 1.0) -> Model:

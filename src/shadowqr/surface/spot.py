@@ -78,10 +78,12 @@ def locate(model, origin, seed_face: int, grid: ModuleGrid, rotate: float, optio
     ``check_region`` may refuse the region before it is lit; ``visible`` checks that the rest
     of the model neither hides nor shadows it. Raises PlacementError where any step refuses.
     """
-    mesh = model.mesh if mesh is None else mesh
+    whole = mesh is None
+    mesh = model.mesh if whole else mesh
     topology = model.topology if topology is None else topology
     region = orient_region(mesh, topology, origin, seed_face, grid, rotate, options,
-                           azimuth=azimuth, refine_normal=refine_normal)
+                           azimuth=azimuth, refine_normal=refine_normal,
+                           model=model if whole else None)
     if check_region is not None:
         check_region(region)
     spot, lamp = light_region(region, grid, options, samples=samples, lattice=lattice)
@@ -92,13 +94,17 @@ def locate(model, origin, seed_face: int, grid: ModuleGrid, rotate: float, optio
 
 
 def orient_region(mesh, topology, origin, seed_face: int, grid: ModuleGrid, rotate: float,
-                  options, *, azimuth: float | None = None,
-                  refine_normal: bool = True) -> Region:
+                  options, *, azimuth: float | None = None, refine_normal: bool = True,
+                  model=None) -> Region:
     """The region's normal, light azimuth, frame and patch (§4.1: the mean normal of the
-    region, refined once the region's faces are known)."""
+    region, refined once the region's faces are known). ``model`` given (``mesh`` is then
+    its whole mesh), the first normal is found on the faces near the spot only."""
     half = 0.5 * grid.total_modules * options.module_size_mm
     margin = patch_margin_mm(options)
-    normal = orient.region_normal(mesh, origin, seed_face, radius_mm=half)
+    if model is None:
+        normal = orient.region_normal(mesh, origin, seed_face, radius_mm=half)
+    else:
+        normal = model.region_normal(origin, seed_face, half)
     candidates: tuple = ()
     if azimuth is None:
         azimuth, candidates = choose_azimuth(mesh, topology, origin, normal, seed_face, grid,
