@@ -22,13 +22,13 @@ from pathlib import Path
 from benchmarks.common import BUNNY, ROOT, load_average, machine, table, write_result
 
 TEXT = "https://example.com/p/42"
-#: (name, what it does, Python run in a fresh process; {out} is a scratch folder).
+#: (name, what it does, Python run in a fresh process; {out} is a scratch folder, {n} the run's
+#: number: each run writes a new file, so no side needs an overwrite flag).
 CASES = (
     ("bunny --at auto --module-size auto",
      "`shadowqr embed bunny.ply --at auto --module-size auto` (CLI, whole process)",
      "from shadowqr.cli import main; import sys; sys.exit(main(['embed', {bunny!r}, '-o', "
-     "'{out}/a.stl', '--text', {text!r}, '--at', 'auto', '--module-size', 'auto', "
-     "'--overwrite']))"),
+     "'{out}/{n}.stl', '--text', {text!r}, '--at', 'auto', '--module-size', 'auto']))"),
     ("sphere 1.3M faces at a point",
      "icosphere (8 subdivisions, 1,310,720 faces) r = 100 mm, version 3, 1.5 mm modules, "
      "at (0, 0, 100): the suite's largest scaling case",
@@ -59,10 +59,12 @@ def worktree(rev: str, where: Path) -> Path:
 def measure(sides: dict[str, Path], runs: int, out: Path) -> dict:
     """{case: {side: [seconds, ...]}}, the sides alternating run by run."""
     times: dict = {name: {side: [] for side in sides} for name, _, _ in CASES}
+    n = 0
     for name, _, template in CASES:
-        code = template.format(bunny=str(BUNNY), text=TEXT, out=out)
         for _ in range(runs):
             for side, src in sides.items():
+                n += 1
+                code = template.format(bunny=str(BUNNY), text=TEXT, out=out, n=n)
                 times[name][side].append(run_once(code, src, out))
                 print(f"{name} [{side}]: {times[name][side][-1]:.1f} s", flush=True)
     return times
