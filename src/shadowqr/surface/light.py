@@ -31,15 +31,22 @@ def minimal_elevation_deg(heights_mm: np.ndarray, white: np.ndarray, spacing_mm:
     h = canonical(np.asarray(heights_mm, dtype=np.float64), light_axis)
     w = canonical(np.asarray(white, dtype=bool), light_axis)
     best = -np.inf
+    if not w.any():
+        return 0.0
+    # No rise exceeds the highest sample over the lowest white one: once that rise over the
+    # distance cannot beat the best slope, no farther row can (exact, rounding is monotonic).
+    reach = float(h.max() - h[w].min())
     # Row q lies upstream of row p = q + d (toward the light): the light must clear the slope
-    # (h_q - h_p) / (d * spacing) for every d. Rounding is monotonic, so scaling the largest
-    # rise gives the largest slope exactly.
+    # (h_q - h_p) / (d * spacing) for every d. Scaling the largest rise gives the largest slope.
     for d in range(1, h.shape[0]):
+        inv = 1.0 / (d * spacing_mm)
+        if best > 0.0 and reach * inv <= best:
+            break
         lit = w[d:]
         if not lit.any():
             continue
         rise = np.max(h[:-d] - h[d:], where=lit, initial=-np.inf)
-        best = max(best, float(rise * (1.0 / (d * spacing_mm))))
+        best = max(best, float(rise * inv))
     if not np.isfinite(best):
         return 0.0
     return float(np.degrees(np.arctan(max(best, 0.0))))
