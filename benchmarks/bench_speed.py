@@ -22,6 +22,9 @@ from pathlib import Path
 from benchmarks.common import BUNNY, ROOT, load_average, machine, table, write_result
 
 TEXT = "https://example.com/p/42"
+#: What ``results/speed.md`` compares against when no ``--before`` is given: the manifold3d 4
+#: fix on the old layout, and the install issue's end (before the redesign).
+DEFAULT_BEFORE = ("41343c3", "540e546")
 #: (name, what it does, Python run in a fresh process; {out} is a scratch folder, {n} the run's
 #: number: each run writes a new file, so no side needs an overwrite flag).
 CASES = (
@@ -95,10 +98,12 @@ def report(times: dict, sides: dict, runs: int, before: list[str], load: tuple) 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--before", metavar="REV", action="append", default=[],
-                        help="also time this git revision (repeatable)")
+    parser.add_argument("--before", metavar="REV", action="append",
+                        help="also time this git revision (repeatable; default: "
+                             f"{' '.join(DEFAULT_BEFORE)})")
     parser.add_argument("--runs", type=int, default=3)
     args = parser.parse_args(argv)
+    args.before = args.before or list(DEFAULT_BEFORE)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "out").mkdir()
