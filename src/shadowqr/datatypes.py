@@ -98,6 +98,11 @@ class Frame:
         d = np.asarray(points, dtype=np.float64) - self.origin
         return np.stack([d @ self.u, d @ self.v, d @ self.normal], axis=-1)
 
+    def direction_in_frame(self, direction: np.ndarray) -> np.ndarray:
+        """(3,) mesh-coordinate direction -> (3,) its (u, v, normal) components."""
+        d = np.asarray(direction, dtype=np.float64)
+        return np.array([d @ self.u, d @ self.v, d @ self.normal])
+
     def to_mesh(self, xyh: np.ndarray) -> np.ndarray:
         """(k, 3) frame coordinates (x, y, h) -> (k, 3) mesh coordinates."""
         xyh = np.asarray(xyh, dtype=np.float64)
@@ -128,8 +133,7 @@ class Light:
 
     def in_frame(self, frame: Frame) -> np.ndarray:
         """(3,) the direction in ``frame``'s coordinates (u, v, normal)."""
-        d = self.direction
-        return np.array([d @ frame.u, d @ frame.v, d @ frame.normal])
+        return frame.direction_in_frame(self.direction)
 
 
 @dataclass(frozen=True)

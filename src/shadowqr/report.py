@@ -9,7 +9,7 @@ import numpy as np
 
 from . import __version__
 from .carving import carve, printability
-from .carving.judge import ROBUST_OFFSETS_DEG
+from .carving.judge import ROBUST_OFFSETS_DEG, depth_metrics
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,10 +73,8 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
     model, grid, options, lamp = result.model, result.grid, result.options, result.lamp
     frame, outcome = result.spot.frame, result.outcome
     displacement = outcome.carving.displacement(result.spot.field)
-    images, readable, ambient = outcome.images, outcome.readable, result.ambient
-    carved_mask = np.abs(displacement) > 1e-9
-    mean_depth = float(np.abs(displacement[carved_mask]).mean()) if carved_mask.any() else 0.0
-    disparity = float(np.sqrt(np.mean((images.Qa - images.U) ** 2)))
+    readable, ambient = outcome.readable, result.ambient
+    depth = depth_metrics(displacement, outcome.images, readable.symbol_contrast)
     return {
         "tool": {"name": "shadowqr", "version": __version__},
         "input": {"mesh": model.name, "sha256": model.sha256, "scale": options.scale,
@@ -99,12 +97,12 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
                                          for a, t in lamp.candidates]},
         "metrics": {
             "method": options.method,
-            "mean_depth_mm": round(mean_depth, 5),
-            "max_inward_mm": round(float(max(0.0, -displacement.min())), 5),
-            "max_outward_mm": round(float(max(0.0, displacement.max())), 5),
-            "carved_fraction": round(float(carved_mask.mean()), 5),
-            "visual_disparity": round(disparity, 5),
-            "symbol_contrast": round(readable.symbol_contrast, 5),
+            "mean_depth_mm": depth["mean_depth_mm"],
+            "max_inward_mm": depth["max_inward_mm"],
+            "max_outward_mm": depth["max_outward_mm"],
+            "carved_fraction": round(float((np.abs(displacement) > 1e-9).mean()), 5),
+            "visual_disparity": depth["visual_disparity"],
+            "symbol_contrast": depth["symbol_contrast"],
             "threshold": round(readable.threshold, 5),
             "module_errors": readable.module_errors,
             "finder_errors": readable.finder_errors,

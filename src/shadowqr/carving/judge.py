@@ -93,7 +93,7 @@ class Judge:
         frame = self.frame
         d = orient.light_vector(frame.normal, self.lamp.azimuth_deg, elevation)
         lit = self.shader.images(self.field.heights_mm, carved.sample_heights_mm,
-                                 np.array([d @ frame.u, d @ frame.v, d @ frame.normal]))
+                                 frame.direction_in_frame(d))
         readable_e = self.readable(trial, lit)
         return readability.failure_reason(readable_e) or \
             readability.reserve_problem(readable_e, self.grid.block_capacity, reserve)

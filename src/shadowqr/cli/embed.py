@@ -116,14 +116,7 @@ def parse_point(text: str) -> tuple[float, float, float]:
 
 def parse_module_size(text) -> float | None:
     """``--module-size``: millimetres, or None for 'auto'."""
-    if isinstance(text, (int, float)):
-        return float(text)
-    if text.strip().lower() == "auto":
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise OptionError(f"--module-size must be millimetres or 'auto', got {text!r}") from None
+    return _number_or_auto(text, "--module-size", "millimetres")
 
 
 def _number_or_auto(text, flag: str, what: str = "degrees"):
