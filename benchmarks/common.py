@@ -11,13 +11,13 @@ import string
 import sys
 import time
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Callable
 
 import trimesh
 
 from benchmarks.mesh_depth import mesh_mean_depth
+from shadowqr.cli.demo import bundled_model
 from shadowqr.errors import UserError
 from shadowqr.io.meshes import load_mesh
 from shadowqr.pipeline import embed
@@ -29,7 +29,7 @@ TEMPLATES = Path(__file__).parent / "templates"
 #: The benchmark meshes (see ``data/SOURCES.md``) and the bunny bundled with the package.
 DATA = ROOT / "data"
 VASE = DATA / "vase_solid_gcf.off"
-BUNNY = Path(str(resources.files("shadowqr") / "data" / "bunny.ply"))
+BUNNY = bundled_model()
 #: The payload of the end-to-end tests (fits version 2 at ECC M).
 TEXT = "https://example.com/p/42"
 

@@ -20,7 +20,7 @@ from ..config import Options
 from ..datatypes import CarvePlan
 from ..errors import OptionError, PlacementError
 from ..surface import fit, light, orient, sampling, shell, spot as locating
-from ..surface.model import prepare
+from ..surface.model import LocalMesh, prepare
 from .coarse import FramePatch, GridSurface
 from .filters import SIDE_LIMIT_DEG, box_distance, parse_box, parse_side
 from .refine import rank_key, refine as refine_best
@@ -305,10 +305,10 @@ class SpotSearch:
     # Tier 2 ------------------------------------------------------------------------------------
 
     def exact(self, item: dict, full: bool = False, search_azimuth: bool = False,
-               fine: bool = False, local: "LocalMesh | None" = None) -> dict:
-        """The pipeline's place and sample stages at the spot, as ``embed`` runs them with
-        ``light_azimuth_deg`` set to the coarse azimuth (with ``search_azimuth``: with the
-        pipeline's own azimuth search, about three times the work).
+              fine: bool = False, local: "LocalMesh | None" = None) -> dict:
+        """The spot-and-light stage (``surface.spot.locate``) at the spot, as ``embed`` runs
+        it with ``light_azimuth_deg`` set to the coarse azimuth (with ``search_azimuth``: with
+        its own azimuth search, about three times the work).
 
         With ``full`` on the whole mesh; otherwise on the faces near the spot (``LocalMesh``:
         the same answers without trimesh's re-hashing and the whole-mesh graph searches).
