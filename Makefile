@@ -6,7 +6,7 @@ PY       := $(VENV)/bin/python
 LOCK     := requirements/all.lock
 CORELOCK := requirements/core.lock
 # The extras of the tested set: the lock holds them all, check-latest installs them all.
-EXTRAS   := test verify
+EXTRAS   := test verify dask web
 # The tool that writes the locks, itself pinned.
 UV       := uv==0.13.15
 INSTALL  = $(1)/bin/python -m pip install --quiet --disable-pip-version-check
