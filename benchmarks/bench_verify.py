@@ -5,8 +5,10 @@ Run from the repository root::
 
     python -m benchmarks.bench_verify [--repeat 3] [--sweep]
 
-Prints a Markdown table and writes it to ``benchmarks/results/verify.md``. The first run pays
-for Mitsuba's start-up and JIT compilation; later runs show the steady state. ``--sweep`` also
+Prints Markdown tables and writes them to ``benchmarks/results/verify.md``: ``verify_result``
+as ``embed --verify`` runs it, then with the extra conditions ``shadowqr verify`` adds by
+default (the lamp turned by the azimuth tolerance, the phone tilted). The first run pays for
+Mitsuba's start-up and JIT compilation; later runs show the steady state. ``--sweep`` also
 times the full default robustness sweep (``shadowqr sweep``, 50 trials).
 """
 from __future__ import annotations
@@ -25,6 +27,8 @@ from shadowqr.pipeline import embed
 BOX_MM = (80.0, 80.0, 20.0)
 HEADER = ["run", "Mitsuba variant", "spp", "image", "faces", "setup s", "render s", "capture s",
           "decode s", "total s", "passed"]
+CLI_HEADER = ["run", "renders", "render s", "total s", "azimuth offsets read", "tilts read",
+              "passed"]
 SWEEP_HEADER = ["sweep", "renders", "trials", "render s", "decode s (CPU)", "total s",
                 "decode window"]
 
@@ -47,6 +51,30 @@ def verify_rows(result, repeat: int) -> list[list]:
                      f"{render_info['resolution_px']}²", render_info["faces"],
                      f"{times['setup']:.2f}", f"{times['render']:.2f}",
                      f"{times['capture']:.2f}", f"{times['decode']:.2f}", f"{wall:.2f}",
+                     "yes" if verdict["passed"] else "NO"])
+    return rows
+
+
+def cli_default_rows(result, repeat: int) -> list[list]:
+    """``verify_result`` with ``shadowqr verify``'s default azimuth offsets and camera tilts,
+    ``repeat`` times: renders, times and which of the extra conditions read."""
+    from shadowqr.cli.verify import default_azimuth_offsets
+    from shadowqr.verify.tilt import DEFAULT_TILTS_DEG
+
+    azimuths = default_azimuth_offsets(result.report)
+    rows = []
+    for run in range(1, repeat + 1):
+        t = time.perf_counter()
+        verdict = verify_result(result, seed=0, azimuth_offsets_deg=azimuths,
+                                tilts_deg=DEFAULT_TILTS_DEG)
+        wall = time.perf_counter() - t
+        renders = 1 + len(verdict["conditions"]) + 2 * len(verdict["tilts"])
+        read = verdict["window"]["azimuth_offsets_read"]
+        tilts = [t["tilt_deg"] for t in verdict["tilts"] if t["ok"]]
+        rows.append([f"verify + extras #{run}", renders,
+                     f"{verdict['timings_s']['render']:.2f}", f"{wall:.2f}",
+                     ", ".join(f"{a:+g}°" for a in read) or "none",
+                     ", ".join(f"{t:+g}°" for t in tilts) or "none",
                      "yes" if verdict["passed"] else "NO"])
     return rows
 
@@ -78,7 +106,8 @@ def main(argv=None) -> int:
         "box": " x ".join(f"{c:g}" for c in BOX_MM), "version": qr["version"], "ecc": qr["ecc"],
         "module": qr["module_size_mm"], "text": repr(DEMO_TEXT), "spp": DEFAULT_SPP,
         "embed_s": f"{embed_s:.1f}", "machine": machine(load),
-        "table": table(HEADER, verify_rows(result, args.repeat))})
+        "table": table(HEADER, verify_rows(result, args.repeat)),
+        "cli_table": table(CLI_HEADER, cli_default_rows(result, args.repeat))})
     if args.sweep:
         text += sweep_section(result)
     print(text)

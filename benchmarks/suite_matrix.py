@@ -24,7 +24,7 @@ METHODS = (
 )
 METHOD_NAMES = [m for m, _ in METHODS]
 #: Methods given to the independent verifier (version 4 of every model, auto elevation).
-VERIFIED = ("optimized", "initial", "pit")
+VERIFIED = ("optimized", "initial", "pit", "engrave 1.0")
 VERIFY_VERSION = 4
 #: Runs whose images go into suite_ambient_lit.png: (model, version).
 FIGURE_CASES = (("bunny", 3), ("box", 4))
@@ -197,9 +197,11 @@ def verify_record(result, spp: int) -> dict:
              if float(c.get("azimuth_offset_deg", 0.0)) == 0.0}
     ambient = verdict.get("ambient") or {}
     readers = [n for n, x in (ambient.get("decoded") or {}).items() if x == payload]
+    grade = verdict["grade"] or {"overall": None, "weakest": None}
     return {"verify_passed": bool(verdict["passed"]), "verify_conditions": conds,
             "verify_ambient_read": bool(readers), "verify_ambient_readers": readers,
-            "verify_reason": verdict["reason"], "verify_s": wall, "verify_cpu_s": cpu}
+            "verify_reason": verdict["reason"], "verify_grade": grade["overall"],
+            "verify_grade_weakest": grade["weakest"], "verify_s": wall, "verify_cpu_s": cpu}
 
 
 #: The worker process's Suite (meshes are loaded once a process).

@@ -13,7 +13,7 @@ METHOD_HEADER = ["v", "elev. req → used (°)", "method", "ModT (s)", "CavT (s)
                  "decoded", "ambient decoded", "notes"]
 VERIFY_HEADER = ["model", "method", "design elev. (°)", "verifier decodes at −2.5 / 0 / +2.5°",
                  "verifier: ambient alone reads", "own check: lit decoded",
-                 "own check: ambient decoded", "verdict", "verifier's reason"]
+                 "own check: ambient decoded", "grade (weakest)", "verdict", "verifier's reason"]
 COMPARE_HEADER = ["model", "v", "elev. → used (°)", "D̄ opt (mm)", "opt decoded (lit)",
                   "D̄ pit (mm)", "pit decoded (ambient)", "D̄ opt / pit", "≤ 0.5?",
                   "disparity opt", "disparity engrave 1.0", "opt / engr. 1.0",
@@ -103,6 +103,13 @@ def _failure_lines(suite: Suite, failures: list[tuple]) -> list[str]:
 # -- the independent verifier ------------------------------------------------------------------
 
 
+def grade_cell(r: dict) -> str:
+    """'overall (weakest parameter)' of the verifier's grade, '—' without one."""
+    if r.get("verify_grade") is None:
+        return "—"
+    return f"{r['verify_grade']} ({r['verify_grade_weakest'].replace('_', ' ')})"
+
+
 def verify_table(suite: Suite) -> list[str]:
     """The verifier's verdict next to the pipeline's own checks, per model and method."""
     rows = []
@@ -115,7 +122,7 @@ def verify_table(suite: Suite) -> list[str]:
                 continue
             r = recs[0]
             if not r["ok"] or "verify_passed" not in r:
-                rows.append([name, method, "—", "—", "—", "—", "—", "—",
+                rows.append([name, method, "—", "—", "—", "—", "—", "—", "—",
                              "not verified: " + short_error(r.get("error", "no result"))])
                 continue
             c = r["verify_conditions"]
@@ -123,6 +130,7 @@ def verify_table(suite: Suite) -> list[str]:
             rows.append([name, method, f"{r['elevation_used']:.1f}", cell,
                          "yes" if r["verify_ambient_read"] else "no",
                          yes_no(r["decoded"]), yes_no(r["ambient_decoded"]),
+                         grade_cell(r),
                          "PASSED" if r["verify_passed"] else "failed",
                          short_error(r["verify_reason"])])
     return table(VERIFY_HEADER, rows)

@@ -10,6 +10,8 @@ from shadowqr.io.meshes import mesh_bytes
 
 PAYLOAD = "hello"
 FAST = ["--spp", "16"]
+#: Only the conditions that decide (a failing verdict's reason is the test).
+NO_EXTRAS = ["--azimuth-offsets", "none", "--tilts", "none"]
 
 
 @pytest.fixture(scope="module")
@@ -41,18 +43,43 @@ def test_verify_passes_and_measures_unobtrusiveness(carved, tmp_path, capsys):
                  "--original", str(folder / "box.stl"), *FAST])
     stdout = capsys.readouterr().out
     assert code == 0, stdout
-    assert stdout.startswith("verify: PASSED") and stdout.count("\n") == 1
+    assert stdout.startswith("verify: PASSED")
+    assert stdout.splitlines()[1].startswith("verify: print-quality grade ")
     verdict = json.loads((out / "verdict.json").read_text())
-    assert {"passed", "reason", "payload", "conditions", "ambient", "unobtrusiveness", "render",
-            "timings_s", "images", "mesh", "report", "seed",
-            "elevation_offsets_deg"} <= set(verdict)
+    assert {"passed", "reason", "payload", "conditions", "ambient", "grade", "unobtrusiveness",
+            "render", "timings_s", "images", "mesh", "report", "seed", "elevation_offsets_deg",
+            "azimuth_offsets_deg", "tilts_deg", "window", "tilts"} <= set(verdict)
     assert verdict["passed"] is True
     assert verdict["elevation_offsets_deg"] == [-2.5, 0.0, 2.5]
+    # -T, 0, +T with T the azimuth tolerance the box was carved for (else 10).
+    tolerance = carved[1].report.get("options", {}).get("azimuth_tolerance_deg", 10.0)
+    assert verdict["azimuth_offsets_deg"] == [-tolerance, 0.0, tolerance]
+    assert verdict["tilts_deg"] == [0.0, 15.0, 30.0]
     design = verdict["conditions"][0]
     assert design["elevation_offset_deg"] == 0.0 and design["azimuth_offset_deg"] == 0.0
     assert PAYLOAD in design["decoded"].values()
     assert all(text in (None, PAYLOAD) for text in design["decoded"].values())
-    assert len(verdict["conditions"]) == 3
+    offsets = [(c["elevation_offset_deg"], c["azimuth_offset_deg"])
+               for c in verdict["conditions"]]
+    assert offsets == [(0.0, 0.0), (-2.5, 0.0), (2.5, 0.0), (0.0, -tolerance),
+                       (0.0, tolerance)]
+    window = verdict["window"]
+    assert window["all_read"] == all(c["ok"] for c in verdict["conditions"])
+    assert window["azimuth_offsets_read"] == sorted(
+        c["azimuth_offset_deg"] for c in verdict["conditions"]
+        if c["ok"] and c["elevation_offset_deg"] == 0.0)
+    assert [t["tilt_deg"] for t in verdict["tilts"]] == verdict["tilts_deg"]
+    # One line per light condition, the window, and the tilts, each naming who read it.
+    lines = stdout.splitlines()
+    light = [line for line in lines if line.startswith("verify: light elevation")]
+    assert len(light) == 5
+    assert light[0] == (f"verify: light elevation {design['elevation_deg']:.1f}° (+0°), azimuth "
+                        f"+0° (design, decides): {', '.join(design['decoded_by'])}")
+    assert any(line.startswith("verify: light window: elevation offsets read") for line in lines)
+    tilt_line = [line for line in lines if line.startswith("verify: phone at ")]
+    assert len(tilt_line) == 1 and "(+ toward the lamp)" in tilt_line[0]
+    assert ("reads at " + ", ".join(f"{t['tilt_deg']:+g}°" for t in verdict["tilts"]
+                                    if t["ok"])) in tilt_line[0]
     # Unobtrusive: ambient light alone reads nothing, and the carved and original surfaces
     # differ by a measured (non-zero, bounded) amount.
     assert verdict["ambient"]["ok"] is True
@@ -70,10 +97,23 @@ def test_verify_default_output_folder(carved, tmp_path, capsys):
     mesh = tmp_path / "part.stl"
     mesh.write_bytes((folder / "box_qr.stl").read_bytes())
     code = main(["verify", str(mesh), "--report", str(folder / "box_qr.report.json"),
-                 "--elevation-offsets", "-1,0", *FAST])
+                 "--elevation-offsets", "-1,0", *NO_EXTRAS, *FAST])
     assert code == 0, capsys.readouterr()
     verdict = json.loads((tmp_path / "part.stl.verify" / "verdict.json").read_text())
     assert verdict["elevation_offsets_deg"] == [-1.0, 0.0]
+    assert verdict["azimuth_offsets_deg"] == [] and verdict["tilts"] == []
+    assert len(verdict["conditions"]) == 2
+
+
+@pytest.mark.parametrize("report, expected", [
+    ({"options": {"azimuth_tolerance_deg": 5.0}}, (-5.0, 0.0, 5.0)),
+    ({"light": {"azimuth_tolerance_deg": 15.0}}, (-15.0, 0.0, 15.0)),
+    ({"options": {"azimuth_tolerance_deg": 0.0}}, (0.0,)),
+    ({}, (-10.0, 0.0, 10.0))])
+def test_default_azimuth_offsets_follow_the_report(report, expected):
+    from shadowqr.cli.verify import default_azimuth_offsets
+
+    assert default_azimuth_offsets(report) == expected
 
 
 @pytest.mark.slow
@@ -89,7 +129,7 @@ def test_verify_fails_when_the_light_comes_from_the_other_side(carved, tmp_path,
     report = _report(folder, tmp_path / "flipped.json", flip)
     out = tmp_path / "out"
     code = main(["verify", str(folder / "box_qr.stl"), "--report", str(report), "--out",
-                 str(out), *FAST])
+                 str(out), *FAST, *NO_EXTRAS])
     stdout = capsys.readouterr().out
     assert code == 1
     assert stdout.startswith("verify: FAILED: no decoder read the code under the design light")
@@ -102,7 +142,8 @@ def test_verify_fails_when_the_light_comes_from_the_other_side(carved, tmp_path,
 def test_verify_fails_on_the_uncarved_box(carved, tmp_path, capsys):
     folder, _ = carved
     code = main(["verify", str(folder / "box.stl"), "--report",
-                 str(folder / "box_qr.report.json"), "--out", str(tmp_path / "out"), *FAST])
+                 str(folder / "box_qr.report.json"), "--out", str(tmp_path / "out"), *FAST,
+                 *NO_EXTRAS])
     stdout = capsys.readouterr().out
     assert code == 1
     assert "FAILED: no decoder read the code" in stdout
@@ -110,7 +151,7 @@ def test_verify_fails_on_the_uncarved_box(carved, tmp_path, capsys):
 
 @pytest.mark.parametrize("case", ["missing mesh", "missing report", "no frame", "no payload",
                                   "bad frame", "not json", "bad offsets", "bad spp",
-                                  "bad seed"])
+                                  "bad seed", "bad azimuths", "bad tilts"])
 def test_verify_user_errors(carved, tmp_path, capsys, case):
     folder, _ = carved
     mesh = str(folder / "box_qr.stl")
@@ -136,6 +177,10 @@ def test_verify_user_errors(carved, tmp_path, capsys, case):
         extra = ["--spp", "0"]
     elif case == "bad seed":
         extra = ["--seed", "-1"]
+    elif case == "bad azimuths":
+        extra = ["--azimuth-offsets", "-200,0"]
+    elif case == "bad tilts":
+        extra = ["--tilts", "0,85"]
     out = tmp_path / "out"
     code = main(["verify", mesh, "--report", report, "--out", str(out), *extra])
     captured = capsys.readouterr()
@@ -149,7 +194,8 @@ def test_verify_user_errors(carved, tmp_path, capsys, case):
                 "no frame": "lacks 'frame'", "no payload": "lacks 'payload'",
                 "bad frame": "'frame.normal' must be three numbers", "not json": "not valid JSON",
                 "bad offsets": "--elevation-offsets", "bad spp": "--spp",
-                "bad seed": "--seed"}[case]
+                "bad seed": "--seed", "bad azimuths": "--azimuth-offsets",
+                "bad tilts": "--tilts"}[case]
     assert expected in lines[0]
 
 
@@ -166,6 +212,13 @@ def test_verify_result_for_embed(carved, tmp_path):
     assert PAYLOAD in verdict["conditions"][0]["decoded"].values()
     written = json.loads((tmp_path / "v" / "verdict.json").read_text())
     assert written["seed"] == 3 and written["passed"] is True
+    # Azimuth offsets and camera tilts are steps too (one photo each).
+    calls.clear()
+    verdict = verify_result(result, 3, spp=8, elevation_offsets_deg=(0.0,),
+                            azimuth_offsets_deg=(10.0,), tilts_deg=(0.0,),
+                            progress=lambda what, done, total: calls.append((done, total)))
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert len(verdict["conditions"]) == 2 and len(verdict["tilts"]) == 1
 
 
 @pytest.mark.parametrize("terminal", [True, False])

@@ -10,7 +10,7 @@ from PIL import Image
 from shadowqr.verify.camera import PhoneCamera
 from shadowqr.cli import main
 from shadowqr.io.meshes import mesh_bytes
-from shadowqr.verify.plots import sweep_png
+from shadowqr.verify.plots import grid_png, sweep_png
 from shadowqr.code.qr import encode
 from shadowqr.verify.render import Renderer, RenderSettings
 from shadowqr.verify.sweep import (SweepPlan, decode_window, reference_code, reference_reflectance,
@@ -31,14 +31,15 @@ def carved(tmp_path_factory, carved_box):
 
 @pytest.fixture(scope="module")
 def quick_sweep(carved):
-    """(folder, exit code, stdout, sweep.json) of ``shadowqr sweep --quick``."""
+    """(folder, exit code, stdout, sweep.json) of ``shadowqr sweep --quick`` with the
+    elevation x azimuth grid."""
     folder, _ = carved
     out = folder / "quick"
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
         code = main(["sweep", str(folder / "box_qr.stl"), "--report",
                      str(folder / "box_qr.report.json"), "--quick", "--workers", "1",
-                     "--out", str(out)])
+                     "--azimuths", "-10,0,10", "--out", str(out)])
     return out, code, stdout.getvalue(), json.loads((out / "sweep.json").read_text())
 
 
@@ -89,8 +90,35 @@ def test_quick_sweep_plot(quick_sweep):
     image.verify()
     assert image.size[0] >= 1000 and image.size[1] >= 800
     assert b"Software" not in png and b"matplotlib" not in png
-    assert result["plots"] == ["sweep.png"]
+    assert result["plots"] == ["sweep.png", "sweep_grid.png"]
     assert sweep_png(result) == sweep_png(result)  # deterministic
+    grid = (out / "sweep_grid.png").read_bytes()
+    assert grid == grid_png(result) and b"matplotlib" not in grid
+    Image.open(io.BytesIO(grid)).verify()
+
+
+@pytest.mark.slow
+def test_quick_sweep_grid(quick_sweep):
+    """The elevation x azimuth grid: its azimuth-0 column is the elevation curve, its
+    elevation-0 row the azimuth curve (the same photos), and 'read' marks >= 90 %."""
+    _, _, stdout, result = quick_sweep
+    grid = result["grid"]
+    curves = result["curves"]
+    assert grid["azimuth_offsets_deg"] == [-10.0, 0.0, 10.0] == curves["azimuth"]["x"]
+    assert grid["elevation_offsets_deg"] == curves["elevation"]["offset_deg"]
+    assert grid["elevation_deg"] == curves["elevation"]["x"]
+    column = grid["azimuth_offsets_deg"].index(0.0)
+    row = grid["elevation_offsets_deg"].index(0.0)
+    for decoder in DECODERS:
+        rates = grid["rates"][decoder]
+        assert len(rates) == 3 and all(len(r) == 3 for r in rates)
+        assert [r[column] for r in rates] == curves["elevation"]["rates"][decoder]
+        assert rates[row] == curves["azimuth"]["rates"][decoder]
+    assert grid["read"] == [[rate >= 0.9 for rate in r] for r in grid["rates"]["any"]]
+    assert grid["read"][row][column]
+    assert grid["points_read"] == sum(map(sum, grid["read"]))
+    assert result["render"]["renders"] == 1 + 3 + 2 + 2 * 2 + 4
+    assert f"elevation x azimuth grid: {grid['points_read']} of 9 light directions" in stdout
 
 
 def test_decode_window():
@@ -150,6 +178,7 @@ def test_parallel_decoding_gives_the_same_rates(carved):
     parallel = sweep(result.mesh, result.report, plan=plan, trials=3, workers=2)
     assert serial["curves"] == parallel["curves"]
     assert serial["ambient_only"] == parallel["ambient_only"]
+    assert "grid" not in serial  # only asked for
 
 
 def test_sweep_user_errors(carved, tmp_path, capsys):

@@ -17,8 +17,8 @@ import trimesh
 
 from shadowqr.verify.camera import PhoneCamera
 from shadowqr.verify.decode import read_zxing
-from shadowqr.verify.render import (RenderSettings, Renderer, frame_from_report, render,
-                                    rotate_light, select_variant)
+from shadowqr.verify.render import (RenderSettings, Renderer, camera_axes, frame_from_report,
+                                    render, rotate_light, select_variant)
 from shadowqr.verify.run import run_verification, save_images, verify
 
 PAYLOAD = "https://example.com/p/42"
@@ -81,7 +81,7 @@ def carved_plate(payload=PAYLOAD, version=2, module_mm=1.5, elevation_deg=ELEVAT
     theta = math.radians(elevation_deg)
     report = {
         "payload": payload,
-        "qr": {"version": version, "ecc": "M", "modules": total - 2 * quiet,
+        "qr": {"version": version, "ecc": "M", "mask": qr.mask, "modules": total - 2 * quiet,
                "module_size_mm": module_mm, "quiet_zone_modules": quiet},
         "frame": {"origin": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0], "u": [1.0, 0.0, 0.0],
                   "v": [0.0, -1.0, 0.0]},
@@ -162,7 +162,7 @@ def test_frame_from_report_checks_the_axes(plate):
 
 @pytest.mark.parametrize("kwargs", [dict(projection="fisheye"), dict(spp=0),
                                     dict(max_depth=1), dict(tilt_deg=90.0),
-                                    dict(px_per_module=0)])
+                                    dict(px_per_module=0), dict(distance_mm=0.0)])
 def test_invalid_render_settings(kwargs):
     with pytest.raises(ValueError):
         RenderSettings(**kwargs)
@@ -277,6 +277,71 @@ def test_perspective_tilted_camera_still_reads(plate):
     assert verdict["render"]["projection"] == "perspective"
 
 
+def test_camera_axes_tilt_toward_the_heading(plate):
+    """The eye moves toward the heading by the tilt; the image axes stay orthonormal and
+    right-handed as the untilted camera's (right x down = -back); heading 90 = about u."""
+    _, report, _ = plate
+    view = frame_from_report(report)
+    right, down, back = camera_axes(view, RenderSettings(projection="perspective"))
+    assert np.allclose([right, down, back], [view.u, view.v, view.normal])
+    for heading in (0.0, 90.0, -135.0):
+        settings = RenderSettings(projection="perspective", tilt_deg=30.0,
+                                  tilt_heading_deg=heading)
+        right, down, back = camera_axes(view, settings)
+        toward = (math.cos(math.radians(heading)) * view.u
+                  + math.sin(math.radians(heading)) * view.v)
+        assert back @ view.normal == pytest.approx(math.cos(math.radians(30.0)))
+        assert back @ toward == pytest.approx(0.5)
+        assert np.allclose(np.cross(right, down), -back)
+    # Heading 90: a rotation about u, the camera moving toward +v (the sweep's tilt curve).
+    right, down, back = camera_axes(view, RenderSettings(projection="perspective",
+                                                         tilt_deg=20.0))
+    assert np.allclose(right, view.u)
+    assert back @ view.v == pytest.approx(math.sin(math.radians(20.0)))
+
+
+def test_phone_view_follows_the_scan_guide(plate):
+    """The tilted phone sits at the guide's recommended distance, at the preview frame's pixel
+    density there, and tilts in the light's plane: + toward the lamp."""
+    from shadowqr.guide.phone import FRAME_WIDTH_PX, horizontal_fov_deg, phone_distance_mm
+    from shadowqr.verify.tilt import lamp_heading_deg, phone_renderer, tilt_side
+
+    mesh, report, _ = plate
+    renderer = Renderer(mesh, report, FAST)
+    # The plate's light comes from the code's top edge (-v).
+    assert lamp_heading_deg(renderer) == pytest.approx(-90.0)
+    tilted = phone_renderer(renderer, report, 30.0)
+    _, distance, _ = phone_distance_mm(1.5, 33 * 1.5)
+    frame_mm = 2 * distance * math.tan(math.radians(horizontal_fov_deg() / 2))
+    assert tilted.distance_mm == distance
+    assert tilted.settings.px_per_module == pytest.approx(1.5 * FRAME_WIDTH_PX / frame_mm)
+    assert tilted.settings.projection == "perspective"
+    _, _, back = camera_axes(tilted.view, tilted.settings)
+    assert back @ renderer.view.light > renderer.view.normal @ renderer.view.light
+    assert [tilt_side(t) for t in (-15.0, 0.0, 15.0)] == [
+        "away from the lamp", "along the normal", "toward the lamp"]
+
+
+def test_verify_reports_camera_tilts(plate):
+    """Tilted phone views are extra conditions: reported with their geometry and readers and
+    photos, never deciding the verdict."""
+    mesh, report, _ = plate
+    result = run_verification(mesh, report, settings=FAST, spp=16, tilts_deg=(0.0, -30.0))
+    verdict = result.verdict
+    assert verdict["passed"], verdict["reason"]
+    straight, away = verdict["tilts"]
+    assert (straight["tilt_deg"], away["tilt_deg"]) == (0.0, -30.0)
+    assert away["side"] == "away from the lamp" and straight["side"] == "along the normal"
+    # Seen square-on and from the side away from the lamp, the flat plate's code reads.
+    assert straight["ok"] and "zxing" in straight["decoded_by"]
+    assert away["ok"] and away["decoded_by"] == [
+        n for n, t in away["decoded"].items() if t == PAYLOAD]
+    assert straight["distance_mm"] == away["distance_mm"] > 100.0
+    assert result.images["photo_tilt-30"].dtype == np.uint8
+    assert result.images["photo_tilt+0"].shape == (straight["resolution_px"],) * 2
+    json.dumps(verdict)
+
+
 # -- verdicts -------------------------------------------------------------------------------
 
 
@@ -292,6 +357,12 @@ def test_verify_passes_for_the_design_light(plate):
     assert verdict["ambient"]["decoded"] == {"zxing": None, "opencv": None}
     # The light from the opposite side: the floors are lit instead of shadowed.
     assert opposite["azimuth_offset_deg"] == 180.0 and not opposite["ok"]
+    assert design["decoded_by"] == [n for n, t in design["decoded"].items() if t == PAYLOAD]
+    assert opposite["decoded_by"] == []
+    # Only the design light decides; the window tells which offsets read.
+    assert verdict["window"] == {"elevation_offsets_read": [0.0], "azimuth_offsets_read": [0.0],
+                                 "all_read": False}
+    assert verdict["tilts"] == []
     assert verdict["reason"].startswith("decoded under the design light (elevation 15.0°)")
     json.dumps(verdict)  # JSON-ready
 

@@ -9,6 +9,8 @@ from .errors import OptionError
 from .datatypes import ShadeConfig
 
 METHODS = ("optimized", "initial", "engrave", "pit")
+#: Alignment marks ``--mark`` can carve beside the code (``carving.mark``).
+MARKS = ("none", "arrow")
 #: The value that asks shadowqr to choose a setting (module size, light, turn, spot).
 AUTO = "auto"
 #: The smallest module size ``module_size_mm='auto'`` tries (the paper's readability floor).
@@ -21,11 +23,13 @@ _FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-ele
           "elevation_margin_deg": "--light-margin", "min_feature_mm": "--min-feature",
           "min_wall_mm": "--min-wall", "depth_mm": "--depth", "alpha": "--alpha",
           "beta": "--beta", "ecc_budget": "--ecc-budget", "version": "--version",
+          "mark_depth_mm": "--mark-depth",
           "mask": "--mask", "seed": "--seed", "samples_per_module": "samples_per_module",
           "wall_mm": "wall_mm", "shadow_margin_mm": "shadow_margin_mm",
           "elevation_floor_deg": "elevation_floor_deg",
           "elevation_tolerance_deg": "elevation_tolerance_deg",
-          "low_light_tolerance_deg": "low_light_tolerance_deg"}
+          "low_light_tolerance_deg": "low_light_tolerance_deg",
+          "azimuth_tolerance_deg": "--azimuth-tolerance"}
 _INTEGERS = ("version", "mask", "seed", "samples_per_module")
 
 
@@ -78,6 +82,9 @@ class Options:
     low_light_tolerance_deg: float = 3.0
     """Outward carving never shadows the next module's centre for lights this much below the
     design elevation."""
+    azimuth_tolerance_deg: float = 10.0
+    """The code must also read with the lamp turned this far about the surface normal either
+    way (a hand-held lamp is rarely aimed better than 10°): carved for it and checked there."""
 
     min_feature_mm: float = 0.3
     """Smallest step, wall or ridge the printer makes (0.3 resin; about 0.8 for FDM)."""
@@ -88,6 +95,11 @@ class Options:
     (black modules sunk by depth_mm) or 'pit' (self-shadow pits, Peng et al. 2019)."""
     depth_mm: float = 1.0
     """Engraving depth of ``method='engrave'`` (every black module sunk this far)."""
+    mark: str = "none"
+    """'arrow' also carves a small, shallow arrow beside the code, outside its quiet zone,
+    pointing toward the lamp (``carving.mark``); 'none' carves the code only."""
+    mark_depth_mm: float = 0.3
+    """How deep the arrow of ``mark='arrow'`` is engraved."""
     alpha: float = 0.5
     """Weight of visual disparity in eq. 5."""
     beta: float = 0.5
@@ -149,11 +161,20 @@ class Options:
                               f"{self.light_azimuth_deg}")
         if not 0 < self.depth_mm <= 100:
             raise OptionError(f"--depth must be between 0 and 100 mm, got {self.depth_mm}")
+        if self.mark not in MARKS:
+            raise OptionError(f"--mark must be one of {', '.join(MARKS)}, got {self.mark!r}")
+        if not 0 < self.mark_depth_mm <= 5:
+            raise OptionError(f"--mark-depth must be between 0 and 5 mm, got "
+                              f"{self.mark_depth_mm}")
         if not self.min_wall_mm >= 0:
             raise OptionError(f"--min-wall must be zero or more mm, got {self.min_wall_mm}")
         if not 0 <= self.elevation_margin_deg <= 45:
             raise OptionError(f"--light-margin must be 0-45 degrees, got "
                               f"{self.elevation_margin_deg}")
+        if not 0 <= self.azimuth_tolerance_deg <= 30:
+            raise OptionError(f"--azimuth-tolerance is how far the lamp may be turned about the "
+                              f"surface normal, 0-30 degrees; got {self.azimuth_tolerance_deg:g}: "
+                              "use about 10 for a hand-held lamp")
         if not (0 < self.scale < math.inf):
             raise OptionError(f"--scale must be a positive number, got {self.scale}")
         return self

@@ -238,6 +238,14 @@ class CarvePlan:
     """(N, N) float64 or None: extra slope (mm per mm, along the light axis, rising away from
     the light, pivoting on the module's centre) given to white modules by the brightness
     compensation of §5.4."""
+    azimuth_tolerance_deg: float = 0.0
+    """Black samples of ``turned_light_modules`` also stay in shadow for lights turned this
+    far about the normal either way (a hand-held lamp's aim): they are carved below the rays of
+    the turned lights too."""
+    turned_light_modules: np.ndarray | None = None
+    """(N, N) bool or None (all): the modules carved for the turned lights. The finder
+    patterns must be (no error correction covers them); data modules are left to the error
+    correction, which the judge checks at the turned lights."""
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,10 @@ class PlacementError(UserError):
     """The code cannot be placed where asked (off the surface, fold, hole, too curved...)."""
 
 
+class WallError(PlacementError):
+    """The carving would cut into the wall reserve behind it (--min-wall)."""
+
+
 class PayloadError(UserError):
     """The payload does not fit the requested version / error-correction level."""
 

@@ -2,20 +2,22 @@
 report); the CLI only parses arguments and calls it."""
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Callable, Generator
 
 import numpy as np
 
 from . import placement, report
-from .carving import build, methods, printability
+from .carving import build, mark, methods, printability
 from .carving.layouts import choose_layouts
 from .carving.judge import Judge
 from .code import qr
 from .config import Options, is_auto
-from .datatypes import EmbedResult, ModuleGrid
-from .errors import OptionError, PlacementError, ShadowQRError, UnreadableError, UserError
+from .datatypes import EmbedResult, Heightfield, ModuleGrid
+from .errors import (OptionError, PlacementError, ShadowQRError, UnreadableError, UserError,
+                     WallError)
 from .simulate import readability
 from .surface import fit, orient, sampling, shell, spot
 from .surface.model import Model, prepare
@@ -93,8 +95,7 @@ def embed(mesh, text: str, at, options: Options | None = None,
     True
     """
     options = _options(options, overrides)
-    if not isinstance(text, str) or text == "":
-        raise OptionError("--text must be a non-empty string")
+    _check_text(text)
     timer = _Timer(progress)
     with timer.stage("qr"):
         first = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
@@ -107,20 +108,162 @@ def embed(mesh, text: str, at, options: Options | None = None,
         with timer.stage("search"):
             at, options, auto = _resolve_auto(model, text, at, options)
     with timer.stage("place"):
-        # What every layout shares: the point on the surface, and room for the code there.
-        snapped = orient.snap_to_surface(model.mesh, _point(at),
-                                         max_distance_mm=options.module_size_mm)
-        code = fit.Code(first.version, first.ecc, options.module_size_mm, first.quiet_zone)
-        fit.check_fits_at(model.mesh, snapped[0], _rough_normal(model, *snapped, code), code,
-                          text)
-    with timer.stage("qr"):
-        layouts = choose_layouts(text, options)
-    attempts = [_embed_layout(model, snapped, options, timer, grid, rotate)
-                for grid, rotate in layouts]
-    result = _first_that_reads(layouts, attempts)
+        carver = Embedder(model, at, options)
+    result = carver.carve(text, first, timer)
     if auto is not None:
         _note_auto(result.report, *auto)
     return result
+
+
+class Embedder:
+    """Carves payloads at one spot of one model, with the work that does not depend on the
+    payload done once: the prepared Model, the point snapped to the surface, the room check of
+    each QR version and, when the light azimuth is given, each symbol size and turn's oriented
+    region, sampled heights and inward limit (an automatic azimuth is searched on the white
+    modules, so it is the payload's own). ``shadowqr.embed`` is one call of it: a part carved
+    by a shared Embedder is the part ``embed`` makes with the same spot and options.
+
+    Parameters
+    ----------
+    mesh : str, os.PathLike, trimesh.Trimesh or Model
+    at : (3,) float
+        A surface point, in scaled mesh coordinates ('auto' is resolved by ``embed`` and
+        ``shadowqr.batch``, which then pass the point they chose).
+    options : Options, optional
+        With ``module_size_mm`` in mm; keyword ``overrides`` replace single fields.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> from shadowqr.pipeline import Embedder
+    >>> carver = Embedder(trimesh.creation.box((80, 80, 20)), (0, 0, 10), version=2,
+    ...                   light_azimuth_deg=90, rotate_deg=0)
+    >>> [carver.embed(text).report["metrics"]["decoded"] for text in ("A-1", "A-2")]
+    [True, True]
+    """
+
+    def __init__(self, mesh, at, options: Options | None = None, **overrides):
+        self.options = options = _options(options, overrides)
+        if options.module_size_auto or is_auto(at):
+            raise OptionError("an Embedder needs a surface point and a module size in mm; "
+                              "shadowqr.embed and shadowqr.batch resolve 'auto' first")
+        self.model = prepare(mesh, options.scale)
+        self.snapped = orient.snap_to_surface(self.model.mesh, _point(at),
+                                              max_distance_mm=options.module_size_mm)
+        self._fits: set = set()
+        self._shared: dict = {}
+
+    def embed(self, text: str, progress: Callable[[str], None] | None = None) -> EmbedResult:
+        """Carve ``text`` here: the result ``shadowqr.embed(model, text, at, options)`` gives."""
+        _check_text(text)
+        timer = _Timer(progress)
+        with timer.stage("qr"):
+            first = qr.encode(text, version=self.options.version, ecc=self.options.ecc,
+                              mask=self.options.mask)
+        return self.carve(text, first, timer)
+
+    def carve(self, text: str, first: ModuleGrid, timer: _Timer) -> EmbedResult:
+        """``embed`` after the payload's first encoding ``first`` (timed by ``timer``)."""
+        with timer.stage("place"):
+            self._check_fits(first, text)
+        with timer.stage("qr"):
+            layouts = choose_layouts(text, self.options)
+        attempts = [self._layout(timer, grid, rotate) for grid, rotate in layouts]
+        try:
+            return _first_that_reads(layouts, attempts)
+        except (WallError, UnreadableError) as exc:
+            if self.options.azimuth_tolerance_deg == 0:
+                raise
+            return self._untolerant(text, first, timer, exc)
+
+    def _untolerant(self, text: str, first: ModuleGrid, timer: _Timer,
+                    why: UserError) -> EmbedResult:
+        """``carve`` without the azimuth tolerance (where the wall or the error correction
+        cannot pay for the deeper finder patterns), with a warning saying so."""
+        twin = copy.copy(self)           # shares the caches: none depends on the tolerance
+        twin.options = replace(self.options, azimuth_tolerance_deg=0.0)
+        result = twin.carve(text, first, timer)
+        turn = self.options.azimuth_tolerance_deg
+        window = result.report["light"]["predicted_azimuth_window_deg"] or [0.0, 0.0]
+        result.report["warnings"].insert(
+            0, f"no carving here reads with the lamp turned ±{turn:g}° ({why}); carved for a "
+               f"lamp aimed along the design azimuth instead, which reads turned "
+               f"{window[0]:+g}° to {window[1]:+g}°")
+        return result
+
+    def _check_fits(self, first: ModuleGrid, text: str) -> None:
+        """Room for the code at the spot, checked once per symbol (the payload only words the
+        refusal's advice)."""
+        key = (first.version, first.ecc)
+        if key in self._fits:
+            return
+        model, (origin, seed_face) = self.model, self.snapped
+        code = fit.Code(first.version, first.ecc, self.options.module_size_mm, first.quiet_zone)
+        fit.check_fits_at(model.mesh, origin, _rough_normal(model, origin, seed_face, code),
+                          code, text)
+        self._fits.add(key)
+
+    def warm(self, text: str) -> None:
+        """Compute now what every later payload of ``text``'s symbol size shares (the room
+        check; with the azimuth given, the region, samples and inward limit of its first
+        layout's turn): a batch does it once before sending the Embedder to its workers."""
+        grid, rotate = choose_layouts(text, self.options)[0]
+        self._check_fits(grid, text)
+        self.share(grid, rotate)
+
+    def share(self, grid: ModuleGrid, rotate: float, timer: _Timer | None = None) -> "_Shared":
+        """The region of ``grid``'s size turned ``rotate``°, its samples and inward limit;
+        kept for every later payload when the light azimuth is given (an automatic one is
+        searched on ``grid``'s own white modules)."""
+        key = (grid.total_modules, float(rotate))
+        if key in self._shared:
+            return self._shared[key]
+        model, options = self.model, self.options
+        timer = timer or _Timer(None)
+        with timer.stage("place"):
+            region = spot.orient_region(model.mesh, model.topology, *self.snapped, grid,
+                                        rotate, options, model=model)
+        with timer.stage("sample"):
+            field = spot.sample_region(region, grid.total_modules, options)
+            inward_limit = shell.inward_limit_mm(model.mesh, region.frame, field,
+                                                 options.min_wall_mm)
+        inward_limit.flags.writeable = False       # shared: nothing may change it in place
+        shared = _Shared(region, field, inward_limit)
+        if options.light_azimuth_deg is not None:
+            self._shared[key] = shared
+        return shared
+
+    def _layout(self, timer: _Timer, grid: ModuleGrid,
+                rotate: float) -> Generator[str, None, EmbedResult]:
+        """``embed`` for one symbol and turn, as a generator returning the ``EmbedResult``: it
+        pauses, yielding why, when the full optimized plan fails its check, and carves the
+        fallback ladder's plan only when resumed (``embed`` tries the other turns in between)."""
+        model, options = self.model, self.options
+        shared = self.share(grid, rotate, timer)
+        with timer.stage("sample"):
+            located, lamp = spot.light_region(shared.region, grid, options, field=shared.field)
+            spot.check_visibility(model, located, shared.region.patch.faces, lamp.direction,
+                                  options)
+            if options.mark != "none":
+                # Refused now, not after the carving: the mark's room is the surface's.
+                mark.check_room(model.mesh, model.topology, located, lamp, options)
+        judge = Judge(located, lamp, grid, options, timer, shared.inward_limit)
+        outcome = yield from methods.carve_layout(judge)
+        return _finish(model, judge, outcome, rotate)
+
+
+@dataclass(frozen=True, eq=False)
+class _Shared:
+    """What every payload of one symbol size and turn shares at an Embedder's spot."""
+
+    region: spot.Region
+    field: Heightfield
+    inward_limit: np.ndarray
+
+
+def _check_text(text) -> None:
+    if not isinstance(text, str) or text == "":
+        raise OptionError("--text must be a non-empty string")
 
 
 def _note_auto(report_: dict, placement_info: dict | None, size_info: dict | None) -> None:
@@ -240,31 +383,12 @@ def _resume(attempt) -> EmbedResult:
     raise AssertionError("an embed attempt paused twice")
 
 
-def _embed_layout(model: Model, snapped, options: Options, timer: _Timer, grid: ModuleGrid,
-                  rotate: float) -> Generator[str, None, EmbedResult]:
-    """``embed`` for one symbol and turn, as a generator returning the ``EmbedResult``: it
-    pauses, yielding why, when the full optimized plan fails its check, and carves the
-    fallback ladder's plan only when resumed (``embed`` tries the other turns in between)."""
-    origin, seed_face = snapped
-    with timer.stage("place"):
-        region = spot.orient_region(model.mesh, model.topology, origin, seed_face, grid, rotate,
-                                    options, model=model)
-    with timer.stage("sample"):
-        located, lamp = spot.light_region(region, grid, options)
-        spot.check_visibility(model, located, region.patch.faces, lamp.direction, options)
-        inward_limit = shell.inward_limit_mm(model.mesh, located.frame, located.field,
-                                             options.min_wall_mm)
-    judge = Judge(located, lamp, grid, options, timer, inward_limit)
-    outcome = yield from methods.carve_layout(judge)
-    return _finish(model, judge, outcome, rotate)
-
-
 def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
     """Refuse what will not read or print; build the mesh; write the report."""
     options, grid, timer = judge.options, judge.grid, judge.timer
     wall = judge.wall_problem(outcome.carving)
     if wall is not None and not options.write_unreadable:
-        raise PlacementError(wall)
+        raise WallError(wall)
     with timer.stage("check"):
         ambient = readability.readability(outcome.images.Qa, grid, options.samples_per_module)
     reason = readability.failure_reason(outcome.readable)
@@ -272,37 +396,45 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
                               "--module-size, a flatter spot, or --write-unreadable to write "
                               "it anyway")
-    window = None
+    window = azimuth_window = None
     if options.method != "pit" and reason is None:
         with timer.stage("window"):
             window = judge.decode_window(outcome.plan, outcome.carving)
+            azimuth_window = judge.azimuth_window(outcome.plan, outcome.carving)
     with timer.stage("build"):
-        carved, mesh_check, warnings = _build_checked(model, judge.spot, outcome.carving,
-                                                      grid, options)
+        carved, mesh_check, warnings, marked = _build_checked(
+            model, judge.spot, outcome.carving, grid, options, judge.lamp)
     thinnest = float(np.min(judge.inward_limit)) + options.min_wall_mm
     result = report.LayoutResult(
         model=model, grid=grid, rotate=rotate, options=options, spot=judge.spot,
         lamp=judge.lamp, outcome=outcome, judge=judge, ambient=ambient, window=window,
+        azimuth_window=azimuth_window,
         carved=carved, mesh_check=mesh_check, warnings=warnings, thinnest_mm=thinnest)
-    return EmbedResult(mesh=carved, report=report.build(result, timer.times, timer.total()),
-                       images=report.images(result), model=model)
+    built = report.build(result, timer.times, timer.total())
+    if marked is not None:
+        built["mark"] = marked.report
+    return EmbedResult(mesh=carved, report=built, images=report.images(result), model=model)
 
 
-def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Options):
-    """The carved mesh and its printability check (and a warning when the input already
-    crossed itself there); an invalid mesh is an internal error: nothing is written."""
+def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Options, lamp):
+    """The carved mesh (with the alignment mark when asked: the ``mark.Mark``, else None),
+    its printability check (and a warning when the input already crossed itself there); an
+    invalid mesh is an internal error: nothing is written."""
     field, frame = located.field, located.frame
     m = options.module_size_mm
     carved = build.build(model.mesh, frame, field, carving.vertex_heights_mm,
                          located.patch.boundary_loop())
+    marked = None if options.mark == "none" else mark.carve_mark(carved, located, lamp, options)
     # Self-intersections can only come from the edit: test the faces around the region
     # (everything the carving could reach), not the whole model.
     half = 0.5 * grid.total_modules * m
     reach = np.sqrt(2.0) * half + float(np.abs(carving.displacement(field)).max()) + 2 * m
     watertight_in = model.watertight
-    mesh_check = printability.check_mesh(
-        carved, watertight_in,
-        crossing_faces=_faces_near_edit(model, carved, field, frame.origin, reach))
+    if marked is None:
+        crossing = _faces_near_edit(model, carved, field, frame.origin, reach)
+    else:
+        carved, crossing = marked.mesh, marked.faces_near_edits(frame.origin, reach)
+    mesh_check = printability.check_mesh(carved, watertight_in, crossing_faces=crossing)
     warnings = []
     if mesh_check["self_intersections"]:
         # Scanned models may cross themselves there already: only added crossings count.
@@ -317,7 +449,7 @@ def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Op
         raise ShadowQRError(f"internal error: the carved mesh failed its validity check "
                             f"({_check_summary(mesh_check)}); nothing was written; please "
                             "report this model and --at")
-    return carved, mesh_check, warnings
+    return carved, mesh_check, warnings, marked
 
 
 def _faces_near_edit(model: Model, carved, field, origin, reach: float) -> np.ndarray:

@@ -10,6 +10,7 @@ import numpy as np
 from . import __version__
 from .carving import carve, printability
 from .carving.judge import ROBUST_OFFSETS_DEG, depth_metrics
+from .guide.scan import scan_block
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,6 +31,9 @@ class LayoutResult:
     ambient: object
     """Readability under ambient light alone."""
     window: list | None
+    """[low, high] elevations (degrees) at which the simulated code reads."""
+    azimuth_window: list | None
+    """[low, high] turns of the lamp about the normal (degrees from the design azimuth)."""
     carved: object
     """The carved trimesh.Trimesh."""
     mesh_check: dict
@@ -45,6 +49,8 @@ def build(result: LayoutResult, times: dict, total_s: float) -> dict:
     report["light"]["margin_deg"] = round(lamp.margin_deg, 4) \
         if np.isfinite(lamp.min_elevation_deg) else None
     report["light"]["predicted_window_deg"] = result.window
+    report["light"]["predicted_azimuth_window_deg"] = result.azimuth_window
+    report["light"]["azimuth_tolerance_deg"] = options.azimuth_tolerance_deg
     warnings = general_warnings(result) + list(result.warnings)
     report["warnings"] = warnings
     metrics = report["metrics"]
@@ -66,6 +72,7 @@ def build(result: LayoutResult, times: dict, total_s: float) -> dict:
     if outcome.baseline_info is not None:
         report["baseline"] = jsonable(outcome.baseline_info)
     report["optimization"] = _optimization(result)
+    report["scan"] = scan_block(report)
     return report
 
 

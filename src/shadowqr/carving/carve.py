@@ -196,4 +196,76 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
         tilts = canonical(plan.tilts, k)[row_mod, col_mod]
         front = r_idx * m - half
         h = h + np.where(is_dark, 0.0, tilts * (y_grid - front))
+    if plan.azimuth_tolerance_deg > 0:
+        h = _cut_for_turned_lights(h, is_dark, plan, canonical_modules=(row_mod, col_mod),
+                                   coords=coords, tan_e=tan_e,
+                                   reach=(int(np.max(sub.run_end - sub.run_start)) + 3)
+                                   * per_module)
     return uncanonical(h, k)
+
+
+def _cut_for_turned_lights(h, is_dark, plan: CarvePlan, *, canonical_modules, coords, tan_e,
+                           reach: int) -> np.ndarray:
+    """``h`` (canonical) with the dark points of ``plan.turned_light_modules`` lowered below
+    the turned lights' rays."""
+    targets = is_dark
+    if plan.turned_light_modules is not None:
+        row_mod, col_mod = canonical_modules
+        targets = is_dark & canonical(plan.turned_light_modules, plan.light_axis)[row_mod, col_mod]
+    bound = turned_light_bound(h, is_dark, targets, coords, tan_e, plan.azimuth_tolerance_deg,
+                               reach)
+    return np.where(targets, np.minimum(h, bound - plan.shadow_margin_mm), h)
+
+
+#: The turned lights a carving with an azimuth tolerance is cut for, as shares of it.
+TURN_SHARES = (-1.0, 1.0)
+
+
+def turned_light_bound(h: np.ndarray, is_dark: np.ndarray, targets: np.ndarray,
+                       coords: np.ndarray, tan_e: float, tolerance_deg: float,
+                       reach: int) -> np.ndarray:
+    """(n, n) highest height each ``targets`` lattice point may have so that the light, turned by
+    each of ``TURN_SHARES`` x ``tolerance_deg`` about the normal, is blocked by a white cell on
+    its way in (+inf where no white cell lies within ``reach`` rows, and off ``targets``).
+
+    Canonical orientation (light from row 0). Each lattice point owns the cell between the
+    midpoints to its neighbours, flat at its height, as the image-space simulator sees it; a
+    ray walking toward row 0 crosses one row boundary per step and at most one column
+    boundary in between (turns below 45°). White cells occlude; dark ones never do (their own
+    depth is what is being bounded).
+    """
+    edges = np.concatenate([[coords[0] - 0.5 * (coords[1] - coords[0])],
+                            0.5 * (coords[1:] + coords[:-1]),
+                            [coords[-1] + 0.5 * (coords[-1] - coords[-2])]])
+    n = len(coords)
+    white = np.where(is_dark, -np.inf, h)
+    rows, cols = np.nonzero(targets)
+    turn = np.radians(tolerance_deg * np.asarray(TURN_SHARES))[:, None]
+    sin_t, cos_t = np.sin(turn), np.cos(turn)
+    x0, y0 = coords[cols][None, :], coords[rows][None, :]
+    bound = np.full((len(turn), len(rows)), -np.inf)
+    row = np.broadcast_to(rows, bound.shape).copy()
+    col = np.broadcast_to(cols, bound.shape).copy()
+    alive = np.ones(bound.shape, dtype=bool)
+    for _ in range(reach):
+        t_out = (y0 - edges[row]) / cos_t                 # leaves its row toward row 0
+        col_out = np.searchsorted(edges, x0 + t_out * sin_t) - 1
+        alive &= (col_out >= 0) & (col_out < n) & (row > 0)
+        if not alive.any():
+            break
+        col_out = np.clip(col_out, 0, n - 1)
+        # Crossing into the next column inside this row.
+        side = np.where(sin_t > 0, edges[np.minimum(col + 1, n)], edges[col])
+        t_side = (side - x0) / np.where(sin_t == 0, 1.0, sin_t)
+        crossed = alive & (col_out != col)
+        _raise(bound, crossed, white[row, col_out] - t_side * tan_e)
+        row = np.where(alive, row - 1, row)
+        _raise(bound, alive, white[row, col_out] - t_out * tan_e)
+        col = np.where(alive, col_out, col)
+    out = np.full(h.shape, np.inf)
+    out[rows, cols] = np.where(np.isfinite(bound), bound, np.inf).min(axis=0)
+    return out
+
+
+def _raise(bound: np.ndarray, where: np.ndarray, value: np.ndarray) -> None:
+    np.maximum(bound, np.where(where, value, -np.inf), out=bound)

@@ -21,10 +21,20 @@ ROBUST_OFFSETS_DEG = (-2.5, 2.5)
 #: ... with this share of every Reed-Solomon block's correction capacity still unused there
 #: (the simulator is a little brighter than a photo; a camera adds its own errors).
 ROBUST_ECC_RESERVE = 0.25
+#: With the lamp turned by the azimuth tolerance (the edge of what is promised) the code must
+#: read, with no capacity to spare: the carving cuts only the finder patterns for it.
+TURNED_ECC_RESERVE = 0.0
+#: The turns checked, as shares of the tolerance: the carving is cut for the two extremes only,
+#: so the half-way turns (where a raised occluder's shadow has swung only partly aside) are
+#: checked too.
+TURN_CHECKS = (-1.0, 1.0, -0.5, 0.5)
 #: The decode window the simulator predicts (report: light.predicted_window_deg) is found in
 #: steps of this many degrees, at most this far from the design elevation.
 WINDOW_STEP_DEG = 0.5
 WINDOW_REACH_DEG = 15.0
+#: The azimuth window (report: light.predicted_azimuth_window_deg) likewise.
+AZIMUTH_STEP_DEG = 2.0
+AZIMUTH_REACH_DEG = 20.0
 
 
 class Judge:
@@ -53,7 +63,9 @@ class Judge:
         dark = self.grid.padded_dark()
         return CarvePlan(dark=dark, rates=np.zeros(dark.shape),
                          light_axis=self.spot.region.light_axis,
-                         shadow_margin_mm=self.options.shadow_margin_mm)
+                         shadow_margin_mm=self.options.shadow_margin_mm,
+                         azimuth_tolerance_deg=self.options.azimuth_tolerance_deg,
+                         turned_light_modules=finder_modules(self.grid))
 
     def evaluate(self, trial: CarvePlan, label: str):
         """Carve and shade ``trial``; its numbers are kept under ``label``."""
@@ -79,40 +91,60 @@ class Judge:
                 margin=0.0).sum())
         self.depths[label] = d
 
-    def readable(self, trial: CarvePlan, lit):
-        """The simulated decode of ``lit`` (the lit image) for the colours ``trial`` carves."""
+    def readable(self, trial: CarvePlan, lit, always_decode: bool = True):
+        """The simulated decode of ``lit`` (the lit image) for the colours ``trial`` carves
+        (``always_decode`` False: the decoders only where the cheaper checks pass)."""
         q = self.grid.quiet_zone
         with self.timer.stage("check"):
             return readability.readability(lit.Qad, self.grid, self.options.samples_per_module,
-                                           intended_dark=trial.dark[q:-q, q:-q])
+                                           intended_dark=trial.dark[q:-q, q:-q],
+                                           always_decode=always_decode)
 
     def failure_at(self, trial: CarvePlan, carved, elevation: float,
-                   reserve: float = 0.0) -> str | None:
+                   reserve: float = 0.0, azimuth_offset: float = 0.0) -> str | None:
         """Why the simulated code of ``carved`` would not read with the light at
-        ``elevation``° (or would use more than ``1 - reserve`` of a block's capacity)."""
+        ``elevation``° and turned ``azimuth_offset``° about the normal (or would use more than
+        ``1 - reserve`` of a block's capacity)."""
         frame = self.frame
-        d = orient.light_vector(frame.normal, self.lamp.azimuth_deg, elevation)
+        d = orient.light_vector(frame.normal, self.lamp.azimuth_deg + azimuth_offset, elevation)
         lit = self.shader.images(self.field.heights_mm, carved.sample_heights_mm,
                                  frame.direction_in_frame(d))
-        readable_e = self.readable(trial, lit)
+        readable_e = self.readable(trial, lit, always_decode=False)
         return readability.failure_reason(readable_e) or \
             readability.reserve_problem(readable_e, self.grid.block_capacity, reserve)
 
     def robustness_problem(self, trial: CarvePlan, carved) -> str | None:
         """Why the simulated code would not read (with ``ROBUST_ECC_RESERVE`` to spare) with
-        the light ``ROBUST_OFFSETS_DEG`` off."""
-        for offset in ROBUST_OFFSETS_DEG:
+        the light ``ROBUST_OFFSETS_DEG`` lower or higher, or turned by the azimuth tolerance
+        either way."""
+        design = self.lamp.elevation_deg
+        turn = self.options.azimuth_tolerance_deg
+        checks = [(float(np.clip(design + offset, 0.5, 89.0)), 0.0, f"with the light {offset:+g}°")
+                  for offset in ROBUST_OFFSETS_DEG]
+        if turn > 0:
+            checks += [(design, share * turn, f"with the lamp turned {share * turn:+g}° about "
+                        "the normal") for share in TURN_CHECKS]
+        for elevation, azimuth, how in checks:
             with self.timer.stage("robustness"):
-                elevation = float(np.clip(self.lamp.elevation_deg + offset, 0.5, 89.0))
-                why = self.failure_at(trial, carved, elevation, ROBUST_ECC_RESERVE)
+                why = self.failure_at(trial, carved, elevation,
+                                      TURNED_ECC_RESERVE if azimuth else ROBUST_ECC_RESERVE,
+                                      azimuth)
             if why is not None:
-                return f"{why} with the light {offset:+g}°"
+                return f"{why} {how}"
         return None
 
     def decode_window(self, trial: CarvePlan, carved) -> list[float]:
         """The light elevations around the design one at which the simulated code reads."""
         return decode_window(lambda e: self.failure_at(trial, carved, e) is None,
                              self.lamp.elevation_deg)
+
+    def azimuth_window(self, trial: CarvePlan, carved) -> list[float]:
+        """The turns of the lamp about the normal (degrees from the design azimuth, at the
+        design elevation) at which the simulated code reads."""
+        elevation = self.lamp.elevation_deg
+        return decode_window(lambda a: self.failure_at(trial, carved, elevation, 0.0, a) is None,
+                             0.0, step=AZIMUTH_STEP_DEG, reach=AZIMUTH_REACH_DEG,
+                             limits=(-AZIMUTH_REACH_DEG, AZIMUTH_REACH_DEG))
 
     def wall_problem(self, carving) -> str | None:
         """A message when the carving cuts into the wall reserve (samples or mesh lattice)."""
@@ -152,17 +184,27 @@ class Judge:
         return limit if np.isfinite(limit).any() else None
 
 
+def finder_modules(grid: ModuleGrid) -> np.ndarray:
+    """(N, N) bool over the symbol with quiet zone: the three finder patterns' modules."""
+    q, n = grid.quiet_zone, grid.size
+    mask = np.zeros((grid.total_modules,) * 2, dtype=bool)
+    for r, c in ((0, 0), (0, n - 7), (n - 7, 0)):
+        mask[q + r:q + r + 7, q + c:q + c + 7] = True
+    return mask
+
+
 def decode_window(decodes_at: Callable[[float], bool], elevation: float,
-                   step: float = WINDOW_STEP_DEG, reach: float = WINDOW_REACH_DEG) -> list[float]:
-    """[low, high]: the light elevations (degrees, ``step`` apart, at most ``reach`` from the
-    design ``elevation``, which decodes) around the design elevation at which ``decodes_at``
+                  step: float = WINDOW_STEP_DEG, reach: float = WINDOW_REACH_DEG,
+                  limits: tuple[float, float] = (0.5, 89.0)) -> list[float]:
+    """[low, high]: the angles (degrees, ``step`` apart, at most ``reach`` from the design
+    ``elevation``, which decodes, and within ``limits``) around it at which ``decodes_at``
     still holds, walking outward until the first failure each way."""
     bounds = []
     for sign in (-1.0, 1.0):
         last = elevation
         for k in range(1, int(round(reach / step)) + 1):
             e = elevation + sign * k * step
-            if not 0.5 <= e <= 89.0 or not decodes_at(e):
+            if not limits[0] <= e <= limits[1] or not decodes_at(e):
                 break
             last = e
         bounds.append(round(float(last), 4))

@@ -10,9 +10,10 @@ import sys
 
 from .. import __version__
 from ..errors import ShadowQRError, UserError
-from . import demo, embed, place, sweep, verify
+from . import demo, embed, guide, place, sweep, verify
 
-COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place}
+COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place,
+            "guide": guide}
 
 
 class _Parser(argparse.ArgumentParser):

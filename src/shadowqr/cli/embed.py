@@ -6,12 +6,13 @@ import json
 import sys
 from pathlib import Path
 
-from ..config import AUTO, Options, is_auto
+from ..config import AUTO, MARKS, Options, is_auto
 from ..errors import MissingDependencyError, OptionError
 from ..io.meshes import check_output_path, mesh_bytes
 from ..io.outputs import check_outputs, write_files
 from ..pipeline import embed
-from ..io.previews import PREVIEW_NAMES, preview_files
+from ..io.previews import PREVIEW_NAMES, SCAN_GUIDE, preview_files
+from ..guide.figure import scan_guide_png
 from .progress import stage_progress
 
 HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
@@ -50,6 +51,11 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                         help="in-plane light direction, counter-clockwise from the reference right "
                              "(90 = from above); default: the direction needing the lowest "
                              "elevation")
+    parser.add_argument("--azimuth-tolerance", type=float,
+                        default=defaults.azimuth_tolerance_deg, metavar="DEG",
+                        help="the code must also read with the lamp turned this far about the "
+                             "surface normal either way (default %(default)s: a hand-held "
+                             "lamp); 0 carves shallowest")
     parser.add_argument("--rotate", default="auto", metavar="DEG|auto",
                         help="turn the code by a multiple of 90 degrees relative to the light "
                              "(0: light from the code's top); default auto: the turn that needs "
@@ -78,6 +84,13 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-wall", type=float, default=defaults.min_wall_mm, metavar="MM",
                         help="material the inward carving must leave behind it, for thin "
                              "shells (default %(default)s mm)")
+    parser.add_argument("--mark", default=defaults.mark, choices=list(MARKS),
+                        help="'arrow' also carves a small, shallow arrow beside the code, "
+                             "outside its quiet zone, pointing toward the lamp (default "
+                             "%(default)s)")
+    parser.add_argument("--mark-depth", type=float, default=defaults.mark_depth_mm,
+                        metavar="MM", help="engraving depth of --mark arrow (default "
+                        "%(default)s mm)")
     parser.add_argument("--report", default=None, metavar="FILE",
                         help="report JSON (default: OUTPUT's name + .report.json, e.g. "
                              "part.stl.report.json)")
@@ -143,6 +156,8 @@ def options_from(args) -> Options:
                    elevation_margin_deg=getattr(args, "light_margin",
                                                 defaults.elevation_margin_deg),
                    light_azimuth_deg=args.light_azimuth,
+                   azimuth_tolerance_deg=getattr(args, "azimuth_tolerance",
+                                                 defaults.azimuth_tolerance_deg),
                    rotate_deg=_number_or_auto(args.rotate, "--rotate",
                                               "degrees (a multiple of 90)"),
                    scale=args.scale, method=args.method,
@@ -152,7 +167,9 @@ def options_from(args) -> Options:
                    alpha=getattr(args, "alpha", defaults.alpha),
                    beta=getattr(args, "beta", defaults.beta),
                    ecc_budget=getattr(args, "ecc_budget", defaults.ecc_budget),
-                   min_feature_mm=getattr(args, "min_feature", defaults.min_feature_mm)
+                   min_feature_mm=getattr(args, "min_feature", defaults.min_feature_mm),
+                   mark=getattr(args, "mark", defaults.mark),
+                   mark_depth_mm=getattr(args, "mark_depth", defaults.mark_depth_mm)
                    ).validate()
 
 
@@ -183,6 +200,8 @@ def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | N
         previews = preview_files(result.images, opts["module_size_mm"],
                                  opts["samples_per_module"],
                                  report.get("optimization", {}).get("history"))
+        # The carved mesh, as printed: under the lamp the code shows in the guide's views.
+        previews[SCAN_GUIDE] = scan_guide_png(result.mesh, report)
         files.update({preview_dir / name: data for name, data in previews.items()})
         report["outputs"]["preview_dir"] = str(preview_dir)
         report["outputs"]["previews"] = list(previews)
@@ -200,7 +219,23 @@ def summary(report: dict) -> str:
             f"{light['elevation_deg']:.1f}° elevation, {light['azimuth_deg']:.0f}° azimuth; "
             f"mean depth {m['mean_depth_mm']:.3f} mm (max in {m['max_inward_mm']:.2f}, "
             f"out {m['max_outward_mm']:.2f}); contrast {m['symbol_contrast']:.2f}; "
-            f"decodes: {'yes' if m['decoded'] else 'NO'}")
+            f"decodes: {'yes' if m['decoded'] else 'NO'}" + _scan_lines(report.get("scan")))
+
+
+def _scan_lines(scan: dict | None) -> str:
+    """The scan guidance as two more lines (lamp; phone), or nothing for a report without it."""
+    if not scan:
+        return ""
+    windows = []
+    if scan.get("elevation_window_deg"):
+        low, high = scan["elevation_window_deg"]
+        windows.append(f"reads from {low:.1f}° to {high:.1f}° high")
+    if scan.get("azimuth_window_deg"):
+        low, high = scan["azimuth_window_deg"]
+        windows.append(f"turned {low:+.0f}° to {high:+.0f}°")
+    lamp = scan["lamp"]["words"] + (f" ({', '.join(windows)})" if windows else "")
+    return (f"\n  lamp: {lamp}; a separate lamp, not the phone's flash"
+            f"\n  phone: {scan['phone']['words']}")
 
 
 def run(args) -> int:

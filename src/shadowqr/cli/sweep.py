@@ -1,7 +1,8 @@
 """``shadowqr sweep``: decoding success rates while the light, the room and the phone change.
 
-Writes ``sweep.json`` (every curve, the decode window) and ``sweep.png``; the method is
-:func:`shadowqr.verify.sweep.sweep`.
+Writes ``sweep.json`` (every curve, the decode window) and ``sweep.png``, and with
+``--azimuths`` the elevation x azimuth grid in ``sweep.json`` and ``sweep_grid.png``; the method
+is :func:`shadowqr.verify.sweep.sweep`.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from ..errors import InputError, OptionError
 from ..io.meshes import load_mesh
 from ..io.outputs import check_outputs, write_files
 from ..verify.report_file import load_report
-from .verify import output_folder, step_bar
+from .verify import accept_negative_lists, output_folder, parse_offsets, step_bar
 
 HELP = ("measure decoding success rates over many noisy trials while light elevation, light "
         "azimuth, ambient level and scanning tilt vary (JSON + plots)")
@@ -37,6 +38,11 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="a few points, low spp and at most 8 trials (a first look, tests)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
                         help="decoding processes (default: min(2, CPU count); 1 = none)")
+    parser.add_argument("--azimuths", default=None, metavar="DEG,DEG,...",
+                        help="light azimuth offsets from the design one (counter-clockwise seen "
+                             "from outside): the azimuth curve's points, and also sweep every "
+                             "elevation x azimuth pair (sweep_grid.png)")
+    accept_negative_lists(parser)
 
 
 def summary(result: dict) -> str:
@@ -53,6 +59,10 @@ def summary(result: dict) -> str:
                 f"(>= {100 * window['threshold']:.0f} % of {result['trials']} trials, any decoder)")
     alone = result["ambient_only"]["rates"]["any"]
     tilt = result["curves"]["tilt"]
+    grid = result.get("grid")
+    if grid is not None:
+        text += (f"; elevation x azimuth grid: {grid['points_read']} of "
+                 f"{sum(map(len, grid['read']))} light directions read")
     return (f"{text}; ambient light alone decodes {100 * alone:.0f} %; at {tilt['x'][-1]:.0f}° "
             f"tilt {100 * tilt['rates']['any'][-1]:.0f} % (2D code "
             f"{100 * tilt['reference_2d']['any'][-1]:.0f} %); {result['timings_s']['total']:.0f} s")
@@ -64,7 +74,7 @@ def _design_index(result: dict) -> int:
 
 
 def run(args) -> int:
-    from ..verify.plots import sweep_png
+    from ..verify.plots import grid_png, sweep_png
     from ..verify.render import require_mitsuba
     from ..verify.sweep import reference_code, sweep
 
@@ -75,6 +85,8 @@ def run(args) -> int:
         raise OptionError(f"--seed must be 0 or more, got {args.seed}")
     if args.workers < 1:
         raise OptionError(f"--workers must be at least 1, got {args.workers}")
+    azimuths = (None if args.azimuths is None
+                else parse_offsets(args.azimuths, "--azimuths", limit=180.0))
     mesh_path = Path(args.mesh)
     report = load_report(args.report, sweep=True)
     try:
@@ -86,15 +98,19 @@ def run(args) -> int:
     folder = output_folder(args.out, mesh_path, ".sweep")
     inputs = [mesh_path, Path(args.report)]
     targets = [folder / "sweep.json", folder / "sweep.png"]
+    if azimuths is not None:
+        targets.append(folder / "sweep_grid.png")
     check_outputs(targets, inputs=inputs, overwrite=args.overwrite, creates=[folder])
     with step_bar("sweeping") as progress:
         result = sweep(mesh, report, trials=args.trials, seed=args.seed, quick=args.quick,
-                       progress=progress, workers=args.workers)
+                       progress=progress, workers=args.workers, azimuths_deg=azimuths)
     result["mesh"] = str(mesh_path)
     result["report"] = str(args.report)
-    png = sweep_png(result)
-    result["plots"] = ["sweep.png"]
-    write_files({targets[1]: png, targets[0]: (json.dumps(result, indent=2) + "\n").encode()},
-                overwrite=args.overwrite, inputs=inputs, creates=[folder])
-    print(f"sweep: {summary(result)} [{folder / 'sweep.json'}, {folder / 'sweep.png'}]")
+    files = {targets[1]: sweep_png(result)}
+    if azimuths is not None:
+        files[targets[2]] = grid_png(result)
+    result["plots"] = [path.name for path in files]
+    files[targets[0]] = (json.dumps(result, indent=2) + "\n").encode()
+    write_files(files, overwrite=args.overwrite, inputs=inputs, creates=[folder])
+    print(f"sweep: {summary(result)} [{', '.join(str(path) for path in targets)}]")
     return 0

@@ -16,6 +16,7 @@ from ..io.meshes import load_mesh
 from ..io.outputs import check_folder, check_outputs, folder_of
 from ..verify.report_file import load_report
 from ..verify.result import DEFAULT_SPP, verify_with_progress, write_verdict
+from ..verify.tilt import DEFAULT_TILTS_DEG
 from .progress import interactive
 
 HELP = ("check that a carved mesh scans: path-trace it under the report's light, photograph it "
@@ -23,6 +24,10 @@ HELP = ("check that a carved mesh scans: path-trace it under the report's light,
 
 #: Light elevations tried besides the design one, in degrees (the paper's +-2.5 degree window).
 DEFAULT_ELEVATION_OFFSETS = "-2.5,0,2.5"
+#: Light azimuth offset tried on each side when the report names no azimuth tolerance.
+DEFAULT_AZIMUTH_TOLERANCE_DEG = 10.0
+#: Phone camera tilts off the normal, in degrees, + toward the lamp (the paper's Figure 18 c).
+DEFAULT_TILTS = ",".join(f"{tilt:g}" for tilt in DEFAULT_TILTS_DEG)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +50,17 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         metavar="DEG,DEG,...",
                         help="light elevations to try relative to the design one (default "
                              f"{DEFAULT_ELEVATION_OFFSETS}; only the design light decides)")
+    parser.add_argument("--azimuth-offsets", default=None, metavar="DEG,DEG,...",
+                        help="light azimuths to try at the design elevation, relative to the "
+                             "design one, counter-clockwise seen from outside (default -T,0,+T "
+                             "with T the report's azimuth tolerance, else "
+                             f"{DEFAULT_AZIMUTH_TOLERANCE_DEG:g}; 'none' = no azimuth offsets; "
+                             "they do not decide)")
+    parser.add_argument("--tilts", default=DEFAULT_TILTS, metavar="DEG,DEG,...",
+                        help="phone camera tilts off the code's normal under the design light, "
+                             "+ toward the lamp, - away from it, at the scan guide's distance "
+                             f"(default {DEFAULT_TILTS}; 'none' = no tilted views; they do not "
+                             "decide)")
     accept_negative_lists(parser)
 
 
@@ -61,15 +77,34 @@ def accept_negative_lists(parser: argparse.ArgumentParser) -> None:
 # -- shared by verify and sweep -------------------------------------------------------------
 
 
-def parse_offsets(text: str, option: str = "--elevation-offsets") -> tuple[float, ...]:
-    """'-2.5,0,2.5' -> (-2.5, 0.0, 2.5); 0 is always included."""
+def parse_offsets(text: str, option: str = "--elevation-offsets",
+                  limit: float = 80.0) -> tuple[float, ...]:
+    """'-2.5,0,2.5' -> (-2.5, 0.0, 2.5); 0 is always included; each value within +-limit."""
     try:
         values = [float(part) for part in text.replace(" ", "").split(",") if part]
     except ValueError:
         values = None
-    if not values or not all(math.isfinite(v) and abs(v) < 80.0 for v in values):
-        raise OptionError(f"{option} must be comma-separated degrees within +-80, got {text!r}")
+    if not values or not all(math.isfinite(v) and abs(v) <= limit for v in values):
+        raise OptionError(f"{option} must be comma-separated degrees within +-{limit:g}, "
+                          f"got {text!r}")
     return tuple(sorted(set(values) | {0.0}))
+
+
+def _optional_offsets(text: str, option: str, limit: float) -> tuple[float, ...]:
+    """:func:`parse_offsets`, or () for 'none'."""
+    return () if text.strip().lower() == "none" else parse_offsets(text, option, limit)
+
+
+def default_azimuth_offsets(report: dict) -> tuple[float, ...]:
+    """(-T, 0, +T): T is the azimuth tolerance the report was carved for, else the default."""
+    tolerance = (report.get("options") or {}).get("azimuth_tolerance_deg")
+    if tolerance is None:
+        tolerance = (report.get("light") or {}).get("azimuth_tolerance_deg")
+    try:
+        tolerance = abs(float(DEFAULT_AZIMUTH_TOLERANCE_DEG if tolerance is None else tolerance))
+    except (TypeError, ValueError):
+        tolerance = DEFAULT_AZIMUTH_TOLERANCE_DEG
+    return tuple(sorted({-tolerance, 0.0, tolerance}))
 
 
 def output_folder(out, mesh_path: Path, suffix: str) -> Path:
@@ -110,6 +145,49 @@ def summary(verdict: dict) -> str:
     return line
 
 
+def _readers(entry: dict) -> str:
+    return ", ".join(entry["decoded_by"]) or "no decoder"
+
+
+def _degrees(values) -> str:
+    return ", ".join(f"{v:+g}°" for v in values) or "none"
+
+
+def condition_lines(verdict: dict) -> list[str]:
+    """One line per light condition (elevation and azimuth offset, who read it), the light
+    window at a glance, and one line for the phone tilts."""
+    lines = []
+    for i, c in enumerate(verdict["conditions"]):
+        lines.append(f"light elevation {c['elevation_deg']:.1f}° "
+                     f"({c['elevation_offset_deg']:+g}°), azimuth {c['azimuth_offset_deg']:+g}°"
+                     f"{' (design, decides)' if i == 0 else ''}: {_readers(c)}")
+    window = verdict["window"]
+    lines.append(f"light window: elevation offsets read "
+                 f"{_degrees(window['elevation_offsets_read'])}; azimuth offsets read "
+                 f"{_degrees(window['azimuth_offsets_read'])}; "
+                 + ("every condition reads" if window["all_read"] else "not every one reads"))
+    tilts = verdict.get("tilts") or []
+    if tilts:
+        read = [t["tilt_deg"] for t in tilts if t["ok"]]
+        unread = [t["tilt_deg"] for t in tilts if not t["ok"]]
+        lines.append(f"phone at {tilts[0]['distance_mm']:.0f} mm tilted in the light's plane "
+                     f"(+ toward the lamp): reads at {_degrees(read)}"
+                     + (f"; not at {_degrees(unread)}" if unread else ""))
+    return lines
+
+
+def grade_line(grade: dict | None) -> str:
+    """One line: the design photo's overall print-quality grade and its weakest parameter."""
+    if grade is None:
+        return ("no print-quality grade: the report lacks the code's qr.version, qr.ecc or "
+                "qr.mask")
+    weakest = grade["weakest"]
+    worst = grade["parameters"][weakest]
+    return (f"print-quality grade {grade['overall']} of 4 at the design light (an emulation of "
+            f"ISO/IEC TR 29158 on the simulated photo, not a certified grade); weakest: "
+            f"{weakest.replace('_', ' ')} {worst['value']:.3g} (grade {worst['grade']})")
+
+
 def run(args) -> int:
     from ..verify.render import require_mitsuba
 
@@ -119,8 +197,13 @@ def run(args) -> int:
     if args.seed < 0:
         raise OptionError(f"--seed must be 0 or more, got {args.seed}")
     offsets = parse_offsets(args.elevation_offsets)
+    tilts = _optional_offsets(args.tilts, "--tilts", 80.0)
+    azimuths = (None if args.azimuth_offsets is None
+                else _optional_offsets(args.azimuth_offsets, "--azimuth-offsets", 180.0))
     mesh_path = Path(args.mesh)
     report = load_report(args.report)
+    if azimuths is None:
+        azimuths = default_azimuth_offsets(report)
     mesh = load_mesh(mesh_path)
     original = load_mesh(args.original) if args.original else None
     folder = output_folder(args.out, mesh_path, ".verify")
@@ -130,10 +213,15 @@ def run(args) -> int:
     with step_bar("verifying") as progress:
         verification = verify_with_progress(mesh, report, seed=args.seed, spp=args.spp,
                                             elevation_offsets_deg=offsets,
+                                            azimuth_offsets_deg=azimuths, tilts_deg=tilts,
                                             original_mesh=original, progress=progress)
     extra = {"mesh": str(mesh_path), "report": str(args.report),
              "original": None if args.original is None else str(args.original),
-             "seed": int(args.seed), "elevation_offsets_deg": list(offsets)}
+             "seed": int(args.seed), "elevation_offsets_deg": list(offsets),
+             "azimuth_offsets_deg": list(azimuths), "tilts_deg": list(tilts)}
     path = write_verdict(verification, folder, extra, overwrite=args.overwrite, inputs=inputs)
     print(f"verify: {summary(verification.verdict)} [{path}]")
+    print(f"verify: {grade_line(verification.verdict['grade'])}")
+    for line in condition_lines(verification.verdict):
+        print(f"verify: {line}")
     return 0 if verification.verdict["passed"] else 1

@@ -8,8 +8,11 @@ from PIL import Image
 
 #: Long side of the grey previews in pixels (nearest-neighbour upscaled from the sample grid).
 PREVIEW_PIXELS = 820
+#: The scan guide written beside the previews (shadowqr.guide.figure).
+SCAN_GUIDE = "scan_guide.png"
 #: The previews every embed writes (and depth_<stage>.png for each stage it ran).
-PREVIEW_NAMES = ("U.png", "Qa.png", "Qad.png", "depth.png", "profile.png", "convergence.png")
+PREVIEW_NAMES = ("U.png", "Qa.png", "Qad.png", "depth.png", "profile.png", "convergence.png",
+                 SCAN_GUIDE)
 
 
 def grey_png(image: np.ndarray) -> bytes:

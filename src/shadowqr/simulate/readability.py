@@ -84,7 +84,8 @@ def finder_pattern_errors(values: np.ndarray, grid: ModuleGrid,
 
 
 def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
-                intended_dark: np.ndarray | None = None) -> Readability:
+                intended_dark: np.ndarray | None = None, *,
+                always_decode: bool = True) -> Readability:
     """All readability checks of one simulated image.
 
     Parameters
@@ -100,7 +101,9 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     The decoders read :func:`photograph` of the image: zxing-cpp, then OpenCV where zxing-cpp
     does not return the payload (the physically based verification's pair; a phone needs one).
     Every finder-pattern module must also sit on the right side of its local threshold
-    (:func:`finder_pattern_errors`): no error correction covers them.
+    (:func:`finder_pattern_errors`): no error correction covers them. With ``always_decode``
+    False the decoders are skipped once a cheaper check has failed (``decoded_text`` None): the
+    verdict of :func:`failure_reason` is the same, and a light sweep costs far less.
     """
     phi, psi = contrast_and_threshold(image)
     q = grid.quiet_zone
@@ -110,10 +113,12 @@ def readability(image: np.ndarray, grid: ModuleGrid, samples_per_module: int,
     module_errors = int(np.count_nonzero(sampled_dark != target))
     finder_errors = finder_pattern_errors(padded, grid)
     rs_ok, block_errors = qr.rs_check(grid, sampled_dark)
-    pixels = photograph(image, samples_per_module)
-    text = decode.decode_zxing(pixels)
-    if text != grid.payload:
-        text = decode.decode_opencv(pixels) or text
+    text = None
+    if always_decode or (rs_ok and not finder_errors and phi >= MIN_SYMBOL_CONTRAST):
+        pixels = photograph(image, samples_per_module)
+        text = decode.decode_zxing(pixels)
+        if text != grid.payload:
+            text = decode.decode_opencv(pixels) or text
     return Readability(symbol_contrast=phi, threshold=psi, sampled_dark=sampled_dark,
                        module_errors=module_errors, finder_errors=finder_errors,
                        block_errors=np.asarray(block_errors),

@@ -122,16 +122,25 @@ def orient_region(mesh, topology, origin, seed_face: int, grid: ModuleGrid, rota
                   candidates=tuple(candidates))
 
 
-def light_region(region: Region, grid: ModuleGrid, options, *, samples: int | None = None,
-                 lattice: bool = True) -> tuple[Spot, Light]:
-    """Sample the region and find the light: the minimal elevation lighting every white
-    module, the design elevation, the direction."""
+def sample_region(region: Region, total_modules: int, options, *, samples: int | None = None,
+                  lattice: bool = True) -> Heightfield:
+    """The region's heights on the sample grid of a code ``total_modules`` wide (quiet zone
+    included), and with ``lattice`` on the carving lattice: the same for every payload."""
     s = int(samples or options.samples_per_module)
-    m, total = options.module_size_mm, grid.total_modules
+    m = options.module_size_mm
     if lattice:
-        field = sampling.sample(region.patch, total, m, s, options.wall_mm)
-    else:
-        field = sampling.sample_grid(region.patch, total, m, s)
+        return sampling.sample(region.patch, total_modules, m, s, options.wall_mm)
+    return sampling.sample_grid(region.patch, total_modules, m, s)
+
+
+def light_region(region: Region, grid: ModuleGrid, options, *, samples: int | None = None,
+                 lattice: bool = True, field: Heightfield | None = None) -> tuple[Spot, Light]:
+    """Sample the region and find the light: the minimal elevation lighting every white
+    module, the design elevation, the direction. ``field`` given (``sample_region``'s, which a
+    batch shares between payloads) is used instead of sampling again."""
+    s = int(samples or options.samples_per_module)
+    if field is None:
+        field = sample_region(region, grid.total_modules, options, samples=s, lattice=lattice)
     white = light.lit_targets(grid.padded_dark(), s)
     min_elevation = light.minimal_elevation_deg(field.heights_mm, white,
                                                 field.sample_spacing_mm, region.light_axis)

@@ -1,8 +1,9 @@
 """The figure of a robustness sweep, like the paper's Figure 18 b-d (matplotlib Agg, no pyplot).
 
 Four panels: light elevation with the decode window, light azimuth, ambient light level with
-ambient light alone, scanning tilt with the 2D code as the reference. PNGs carry no metadata, so
-they are byte-identical for the same result.
+ambient light alone, scanning tilt with the 2D code as the reference; and, for a sweep with an
+elevation x azimuth grid, a heat map of it. PNGs carry no metadata, so they are byte-identical
+for the same result.
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["sweep_figure", "sweep_png", "write_sweep_png"]
+__all__ = ["sweep_figure", "sweep_png", "write_sweep_png", "grid_figure", "grid_png"]
 
 #: name -> (label, matplotlib style). "any" is drawn first and largest so overlapping curves
 #: (all at 100 %) stay visible as nested markers.
@@ -160,15 +161,62 @@ def _window_text(window: dict) -> str:
             f"/ {window['high_offset_deg']:+.1f}°)").replace("<=", "≤ ").replace(">=", "≥ ")
 
 
-def sweep_png(result: dict) -> bytes:
-    """PNG bytes of :func:`sweep_figure` (deterministic: no metadata)."""
+def grid_figure(result: dict):
+    """A ``matplotlib.figure.Figure``: the elevation x azimuth grid of a sweep as a heat map of
+    the any-decoder success rate, each cell labelled in %, the design light outlined."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    grid, design = result["grid"], result["design"]
+    rates = _percent(grid["rates"]["any"])
+    azimuths, elevations = grid["azimuth_offsets_deg"], grid["elevation_deg"]
+    fig = Figure(figsize=(max(7.5, 2.5 + 0.75 * len(azimuths)), 2.4 + 0.45 * len(elevations)),
+                 dpi=110)
+    ax = fig.subplots()
+    image = ax.imshow(rates, cmap="RdYlGn", vmin=0.0, vmax=100.0, origin="lower",
+                      aspect="auto")
+    for i, row in enumerate(rates):
+        for j, value in enumerate(row):
+            read = grid["read"][i][j]
+            ax.text(j, i, f"{value:.0f}", ha="center", va="center", fontsize=9,
+                    fontweight="bold" if read else "normal")
+    centre = (azimuths.index(0.0), grid["elevation_offsets_deg"].index(0.0))
+    ax.add_patch(Rectangle((centre[0] - 0.5, centre[1] - 0.5), 1, 1, fill=False, lw=2.5,
+                           ec="black"))
+    ax.set_xticks(range(len(azimuths)))
+    ax.set_xticklabels([f"{a:+g}" for a in azimuths])
+    ax.set_yticks(range(len(elevations)))
+    ax.set_yticklabels([f"{e:.1f} ({o:+g})" for e, o in
+                        zip(elevations, grid["elevation_offsets_deg"])])
+    ax.set_xlabel("light azimuth offset from design [°] (counter-clockwise seen from outside)")
+    ax.set_ylabel("light elevation [°] (offset)")
+    fig.colorbar(image, ax=ax, label="decoding success, any decoder [%]")
+    ax.set_title(f"{result['payload']!r}\n{grid['points_read']} of {rates.size} light "
+                 f"directions read in ≥ {100 * grid['threshold']:.0f} % of {result['trials']} "
+                 f"noisy captures (bold)\ndesign light {design['elevation_deg']:.1f}° elevation, "
+                 f"{design['azimuth_deg']:.0f}° azimuth (outlined)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _png(fig) -> bytes:
+    """PNG bytes of a figure, without metadata (deterministic)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    fig = sweep_figure(result)
     FigureCanvasAgg(fig)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", metadata={"Software": None})
     return buffer.getvalue()
+
+
+def sweep_png(result: dict) -> bytes:
+    """PNG bytes of :func:`sweep_figure` (deterministic: no metadata)."""
+    return _png(sweep_figure(result))
+
+
+def grid_png(result: dict) -> bytes:
+    """PNG bytes of :func:`grid_figure` (deterministic: no metadata)."""
+    return _png(grid_figure(result))
 
 
 def write_sweep_png(result: dict, path) -> Path:

@@ -7,6 +7,7 @@ docs/method/verification.md.
 """
 from __future__ import annotations
 
+import copy
 import math
 import os
 import subprocess
@@ -23,6 +24,7 @@ __all__ = [
     "set_variant",
     "rotate_light",
     "frame_from_report",
+    "camera_axes",
 ]
 
 _REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -75,7 +77,11 @@ class RenderSettings:
     projection: str = "orthographic"
     """'orthographic' or 'perspective'."""
     tilt_deg: float = 0.0
-    """Perspective only: camera rotation about the frame's u axis (+ toward +v)."""
+    """Perspective only: camera rotation off the normal, toward ``tilt_heading_deg``."""
+    tilt_heading_deg: float = 90.0
+    """Perspective only: the in-plane direction a positive tilt moves the camera toward,
+    degrees from the frame's +u toward +v (90 = +v, the code's bottom edge: a rotation about
+    u)."""
     distance_mm: float | None = None
     """Perspective only: camera distance from the origin; None = 4 x the viewed side."""
 
@@ -91,6 +97,8 @@ class RenderSettings:
                              f"got {self.projection!r}")
         if not abs(self.tilt_deg) < 89.0:
             raise ValueError(f"tilt_deg must be within (-89, 89), got {self.tilt_deg}")
+        if self.distance_mm is not None and not self.distance_mm > 0.0:
+            raise ValueError(f"distance_mm must be positive, got {self.distance_mm}")
 
 
 # -- Mitsuba variant ------------------------------------------------------------------------
@@ -248,6 +256,20 @@ def rotate_light(direction, normal, elevation_offset_deg: float = 0.0,
     return _unit(math.cos(elevation) * tangent + math.sin(elevation) * n, "light direction")
 
 
+def camera_axes(view: _View, settings: RenderSettings
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(right, down, back): the perspective camera's image axes and the direction from the
+    frame origin to its eye, in mesh axes. The frame's u, v and normal, rotated by
+    ``tilt_deg`` about the in-plane axis normal x heading, so that the eye moves toward
+    ``tilt_heading_deg``; untilted they are u, v, normal."""
+    heading = math.radians(settings.tilt_heading_deg)
+    toward = math.cos(heading) * view.u + math.sin(heading) * view.v
+    axis = np.cross(view.normal, toward)
+    tilt = math.radians(settings.tilt_deg)
+    right, down, back = (_rotate(a, axis, tilt) for a in (view.u, view.v, view.normal))
+    return right, down, back
+
+
 # -- renderer -------------------------------------------------------------------------------
 
 
@@ -302,6 +324,12 @@ class Renderer:
         self._shape = shape
         self.face_count = int(len(faces))
 
+    def with_settings(self, settings: RenderSettings) -> "Renderer":
+        """The same mesh under other settings (the loaded mesh is shared, not loaded again)."""
+        other = copy.copy(self)
+        other.settings = settings
+        return other
+
     # -- geometry of the view --
 
     @property
@@ -323,6 +351,12 @@ class Renderer:
         border = self.settings.margin_modules * self.view.module_size_mm * scale
         a, b = int(round(border)), int(round(res - border))
         return a, b, a, b
+
+    @property
+    def distance_mm(self) -> float:
+        """Perspective only: the eye's distance from the frame origin."""
+        s = self.settings
+        return s.distance_mm if s.distance_mm is not None else 4.0 * self.view_side_mm
 
     def light_direction(self, elevation_offset_deg: float = 0.0,
                         azimuth_offset_deg: float = 0.0) -> np.ndarray:
@@ -347,12 +381,13 @@ class Renderer:
             far = lift - min(self._height_range[0], 0.0) + 1.0 + self._extent
             return {"type": "orthographic", "to_world": to_world, "near_clip": 1e-3,
                     "far_clip": float(far), "film": film, "sampler": sampler}
-        distance = s.distance_mm if s.distance_mm is not None else 4.0 * self.view_side_mm
-        tilt = math.radians(s.tilt_deg)
-        eye = _rotate(v.normal, v.u, tilt) * distance
-        up_tilted = _rotate(up, v.u, tilt)
+        distance = self.distance_mm
+        _, down, back = camera_axes(v, s)
+        # The orthographic view's field across the image: a crop around the code of a wider
+        # camera's frame (a centred crop of a pinhole image is a narrower pinhole).
         fov = math.degrees(2.0 * math.atan(half / distance))
-        to_world = T().look_at(origin=eye.tolist(), target=[0, 0, 0], up=up_tilted.tolist())
+        to_world = T().look_at(origin=(back * distance).tolist(), target=[0, 0, 0],
+                               up=(-down).tolist())
         return {"type": "perspective", "to_world": to_world, "fov": fov, "fov_axis": "x",
                 "near_clip": max(1e-3, 1e-3 * distance),
                 "far_clip": float(distance + 2.0 * self._extent + 1.0),

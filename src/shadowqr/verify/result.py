@@ -9,7 +9,7 @@ from typing import Callable, Sequence
 from ..errors import OptionError
 from ..io.outputs import check_folder, write_files
 from .camera import PhoneCamera
-from .run import Verification, image_files, run_verification
+from .run import Verification, _light_offsets, image_files, run_verification
 
 __all__ = ["DEFAULT_SPP", "DEFAULT_ELEVATION_OFFSETS_DEG", "verify_result",
            "verify_with_progress", "write_verdict"]
@@ -58,20 +58,26 @@ class _RenderCount:
             self.original_seen = True
         self.done += 1
         if self.progress is not None:
-            what = {"photo": "light conditions", "original": "original mesh"}[kind]
+            what = {"photo": "light conditions and tilts", "original": "original mesh"}[kind]
             self.progress(what, min(self.done, self.total), self.total)
 
 
 def verify_with_progress(mesh, report: dict, *, seed: int, spp: int,
                          elevation_offsets_deg: Sequence[float], original_mesh=None,
-                         progress: Progress | None = None) -> Verification:
+                         progress: Progress | None = None,
+                         azimuth_offsets_deg: Sequence[float] = (),
+                         tilts_deg: Sequence[float] = ()) -> Verification:
     """:func:`run_verification` with the default phone, calling ``progress(what, done, total)``
-    after each render (``total`` = light conditions + the ambient photo + the original)."""
+    after each render (``total`` = light conditions + the ambient photo + the camera tilts +
+    the original)."""
     offsets = sorted({float(e) for e in elevation_offsets_deg} | {0.0})
-    total = len(offsets) + 1 + (1 if original_mesh is not None else 0)
+    total = (len(_light_offsets(offsets, azimuth_offsets_deg)) + 1 + len(tilts_deg)
+             + (1 if original_mesh is not None else 0))
     camera = _TickingCamera(tick=_RenderCount(total, progress))
     return run_verification(mesh, report, seed=seed, spp=spp, camera=camera,
-                            elevation_offsets_deg=offsets, original_mesh=original_mesh)
+                            elevation_offsets_deg=offsets,
+                            azimuth_offsets_deg=azimuth_offsets_deg, tilts_deg=tilts_deg,
+                            original_mesh=original_mesh)
 
 
 def write_verdict(verification: Verification, folder: Path, extra: dict, *,
@@ -89,7 +95,9 @@ def write_verdict(verification: Verification, folder: Path, extra: dict, *,
 
 def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
                   elevation_offsets_deg: Sequence[float] = DEFAULT_ELEVATION_OFFSETS_DEG,
-                  original_mesh=None, out_dir=None, progress: Progress | None = None) -> dict:
+                  original_mesh=None, out_dir=None, progress: Progress | None = None,
+                  azimuth_offsets_deg: Sequence[float] = (),
+                  tilts_deg: Sequence[float] = ()) -> dict:
     """Verify an ``EmbedResult`` in memory: the verdict dict of ``shadowqr verify``.
 
     Parameters
@@ -101,6 +109,9 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
     original_mesh : the uncarved mesh (trimesh), to add the ``unobtrusiveness`` measure
     out_dir : if given, ``verdict.json`` and the rendered images are written there
     progress : ``progress(what, done, total)`` after each render
+    azimuth_offsets_deg : light azimuths tried at the design elevation (none by default)
+    tilts_deg : phone camera tilts tried under the design light, + toward the lamp (none by
+        default; see :mod:`shadowqr.verify.tilt`)
 
     Returns
     -------
@@ -116,7 +127,9 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
         check_folder(folder.parent if str(folder.parent) else Path("."))
     verification = verify_with_progress(result.mesh, result.report, seed=seed, spp=spp,
                                         elevation_offsets_deg=elevation_offsets_deg,
-                                        original_mesh=original_mesh, progress=progress)
+                                        original_mesh=original_mesh, progress=progress,
+                                        azimuth_offsets_deg=azimuth_offsets_deg,
+                                        tilts_deg=tilts_deg)
     verdict = dict(verification.verdict)
     if folder is not None:
         verdict["verdict_path"] = str(write_verdict(verification, folder, {"seed": int(seed)}))

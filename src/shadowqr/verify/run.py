@@ -16,7 +16,9 @@ import numpy as np
 
 from .camera import PhoneCamera
 from .decode import decode_opencv, read_zxing
+from .grade import grade_render
 from .render import Renderer, RenderSettings
+from .tilt import phone_renderer, tilt_info, tilt_radiance
 
 __all__ = ["Verification", "run_verification", "verify", "image_files", "save_images"]
 
@@ -66,6 +68,7 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
                      camera: PhoneCamera = PhoneCamera(),
                      elevation_offsets_deg: Sequence[float] = (0.0,),
                      azimuth_offsets_deg: Sequence[float] = (),
+                     tilts_deg: Sequence[float] = (),
                      with_ambient_check: bool = True, original_mesh=None,
                      settings: RenderSettings | None = None) -> Verification:
     """Render, photograph and decode the mesh under each light condition.
@@ -81,6 +84,8 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
         included and is the one that decides)
     azimuth_offsets_deg : extra azimuths to try at the design elevation (e.g. 180 = light from
         the opposite side)
+    tilts_deg : phone camera tilts off the normal to try under the design light, degrees,
+        + toward the lamp (see :mod:`shadowqr.verify.tilt`); reported, they do not decide
     with_ambient_check : also require that ambient light alone does not decode
     original_mesh : the uncarved mesh; if given, ``unobtrusiveness`` compares ambient photos
     settings : render settings (resolution, albedo, light levels, projection...)
@@ -104,6 +109,8 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
     ambient = None
     if with_ambient_check:
         ambient = _ambient_condition(shot, len(offsets), ambient_radiance, images)
+    tilts = [_tilt_condition(shot, report, float(tilt), i, len(offsets) + 1 + i, images)
+             for i, tilt in enumerate(tilts_deg)]
     images["radiance_ambient"] = ambient_radiance
     unobtrusiveness = None
     if original_mesh is not None:
@@ -119,6 +126,9 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
         "payload": shot.payload,
         "conditions": conditions,
         "ambient": ambient,
+        "window": _window(conditions),
+        "tilts": tilts,
+        "grade": _grade(shot, report, images, design),
         "unobtrusiveness": unobtrusiveness,
         "render": _render_info(shot.renderer, settings),
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
@@ -194,10 +204,45 @@ def _lit_condition(shot: _Shot, index: int, d_elev: float, d_azim: float,
         "azimuth_offset_deg": d_azim,
         "direction": [float(x) for x in direction],
         "decoded": decoded,
+        "decoded_by": _names(decoded, shot.payload),
         "ok": bool(_names(decoded, shot.payload)),
         "mirrored": mirrored,
         "contrast": _contrast(photo, shot.box, shot.quiet_px),
     }
+
+
+def _window(conditions: list[dict]) -> dict:
+    """Which elevation and azimuth offsets read, at a glance (the design light included)."""
+    def read(key: str, other: str) -> list[float]:
+        return sorted(c[key] for c in conditions if c["ok"] and c[other] == 0.0)
+
+    return {"elevation_offsets_read": read("elevation_offset_deg", "azimuth_offset_deg"),
+            "azimuth_offsets_read": read("azimuth_offset_deg", "elevation_offset_deg"),
+            "all_read": all(c["ok"] for c in conditions)}
+
+
+def _tilt_condition(shot: _Shot, report: dict, tilt: float, i: int, index: int,
+                    images: dict) -> dict:
+    """The design light photographed by the phone tilted ``tilt`` degrees (+ toward the lamp);
+    ``index`` seeds the photo's noise, ``i`` the renders (see :mod:`shadowqr.verify.tilt`)."""
+    tilted = phone_renderer(shot.renderer, report, tilt)
+    with _timed(shot.timings, "render"):
+        radiance = tilt_radiance(tilted, shot.seed, i)
+    photo, decoded, mirrored = _photograph(shot, radiance, index)
+    images[f"radiance_tilt{tilt:+g}"] = radiance
+    images[f"photo_tilt{tilt:+g}"] = photo
+    names = _names(decoded, shot.payload)
+    return {**tilt_info(tilted), "decoded": decoded, "decoded_by": names, "ok": bool(names),
+            "mirrored": mirrored}
+
+
+def _grade(shot: _Shot, report: dict, images: dict, design: dict) -> dict | None:
+    """The design photo's print-quality grade (see :mod:`shadowqr.verify.grade`); None when
+    the report lacks the symbol's version, ecc or mask."""
+    tag = _tag(0.0, 0.0)
+    grade = grade_render(images[f"photo_lit_{tag}"], images[f"radiance_lit_{tag}"], report,
+                         shot.renderer, shot.camera, design["ok"])
+    return None if grade is None else grade.as_dict()
 
 
 def _ambient_condition(shot: _Shot, index: int, ambient_radiance: np.ndarray,
@@ -266,18 +311,24 @@ def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
            camera: PhoneCamera = PhoneCamera(),
            elevation_offsets_deg: Sequence[float] = (0.0,),
            azimuth_offsets_deg: Sequence[float] = (),
+           tilts_deg: Sequence[float] = (),
            with_ambient_check: bool = True, original_mesh=None,
            settings: RenderSettings | None = None) -> dict:
     """The verdict dict of :func:`run_verification`:
 
     ``{"passed", "reason", "payload", "conditions": [{"elevation_deg", "elevation_offset_deg",
-    "azimuth_offset_deg", "direction", "decoded": {"zxing", "opencv"}, "ok", "mirrored",
-    "contrast"}], "ambient": {"decoded", "ok", "contrast"} | None, "unobtrusiveness": {"rms",
-    "p99", "mean", "exposure"} (only with ``original_mesh``), "render": {...}, "timings_s"}``.
+    "azimuth_offset_deg", "direction", "decoded": {"zxing", "opencv"}, "decoded_by", "ok",
+    "mirrored", "contrast"}], "ambient": {"decoded", "ok", "contrast"} | None, "window":
+    {"elevation_offsets_read", "azimuth_offsets_read", "all_read"}, "tilts": [{"tilt_deg",
+    "side", "distance_mm", "px_per_module", "resolution_px", "decoded", "decoded_by", "ok",
+    "mirrored"}], "grade": {"overall", "standard", "weakest", "aperture_modules",
+    "parameters"} | None (the design photo's print-quality grade, see
+    :mod:`shadowqr.verify.grade`), "unobtrusiveness": {"rms", "p99", "mean", "exposure"} (only
+    with ``original_mesh``), "render": {...}, "timings_s"}``.
     """
     return run_verification(mesh, report, seed=seed, spp=spp, camera=camera,
                             elevation_offsets_deg=elevation_offsets_deg,
-                            azimuth_offsets_deg=azimuth_offsets_deg,
+                            azimuth_offsets_deg=azimuth_offsets_deg, tilts_deg=tilts_deg,
                             with_ambient_check=with_ambient_check,
                             original_mesh=original_mesh, settings=settings).verdict
 

@@ -11,13 +11,13 @@ import math
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
 from .camera import PhoneCamera
 from .decode import decode_opencv, decode_zxing
-from .render import Renderer, RenderSettings, frame_from_report
+from .render import Renderer, RenderSettings, camera_axes, frame_from_report
 
 __all__ = ["SweepPlan", "DEFAULT_PLAN", "QUICK_PLAN", "sweep", "decode_window", "describe_window",
            "reference_code", "reference_reflectance"]
@@ -43,6 +43,8 @@ class SweepPlan:
     """Noisy captures per point (the paper repeats each experiment 50 times)."""
     spp: int = 32
     """Samples per pixel of every render (MC noise is far below the camera's shot noise)."""
+    grid: bool = False
+    """Also sample every elevation x azimuth pair (the window in both angles at once)."""
 
 
 DEFAULT_PLAN = SweepPlan()
@@ -77,9 +79,9 @@ def reference_reflectance(report: dict, renderer: Renderer, *, supersample: int 
     an unbounded white plane through the code's frame, as ``renderer``'s camera sees it.
 
     The camera geometry is the one :mod:`shadowqr.verify.render` gives Mitsuba (orthographic along
-    ``-normal``; or a pinhole at ``distance_mm`` rotated by ``tilt_deg`` about ``u``, field of
-    view across ``u``), each pixel the mean of ``supersample``^2 rays (a box filter, as Mitsuba's
-    film uses).
+    ``-normal``; or a pinhole at ``distance_mm`` with the axes of
+    :func:`~shadowqr.verify.render.camera_axes`, field of view across its right axis), each
+    pixel the mean of ``supersample``^2 rays (a box filter, as Mitsuba's film uses).
     """
     dark = reference_code(report)
     view = renderer.view
@@ -95,14 +97,12 @@ def reference_reflectance(report: dict, renderer: Renderer, *, supersample: int 
     if settings.projection == "orthographic":
         a, b = x * half, y * half
     else:
-        distance = (settings.distance_mm if settings.distance_mm is not None
-                    else 4.0 * renderer.view_side_mm)
-        tilt = math.radians(settings.tilt_deg)
-        # In frame coordinates (u, v, n): the eye rotated about u toward +v, looking at the origin.
-        eye = distance * np.array([0.0, math.sin(tilt), math.cos(tilt)])
-        forward = -eye / distance
-        down = np.array([0.0, math.cos(tilt), -math.sin(tilt)])
-        right = np.array([1.0, 0.0, 0.0])
+        distance = renderer.distance_mm
+        # The renderer's camera in frame coordinates (u, v, n), looking at the origin.
+        to_frame = np.stack([view.u, view.v, view.normal])
+        right, down, back = (to_frame @ a for a in camera_axes(view, settings))
+        eye = distance * back
+        forward = -back
         scale = half / distance  # tan(fov / 2)
         rays = (forward[None, None, :] + scale * x[..., None] * right
                 + scale * y[..., None] * down)
@@ -215,7 +215,8 @@ def describe_window(window: dict) -> str:
 def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = False,
           progress: Callable[[str, int, int], None] | None = None,
           plan: SweepPlan | None = None, camera: PhoneCamera = PhoneCamera(),
-          settings: RenderSettings | None = None, workers: int = 1) -> dict:
+          settings: RenderSettings | None = None, workers: int = 1,
+          azimuths_deg: Sequence[float] | None = None) -> dict:
     """Success rates of the decoders over ``trials`` noisy captures per point of every curve.
 
     Parameters
@@ -237,19 +238,25 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
         runs in spawned worker processes while Mitsuba renders the next condition (the CLI uses
         2); as with any multiprocessing code, a calling script needs the
         ``if __name__ == "__main__":`` guard, because the workers import the main module.
+    azimuths_deg : light azimuth offsets (degrees) for the azimuth curve, and then also the
+        elevation x azimuth grid; None = the plan's offsets (a grid only if ``plan.grid``)
 
     Returns
     -------
     dict (JSON-ready): ``curves`` -> ``elevation`` / ``azimuth`` / ``ambient`` / ``tilt``, each
     ``{"x", "unit", "label", "rates": {"zxing", "opencv", "any"}: [per x], ...}``, ``tilt`` and
     ``ambient`` with ``reference_2d`` rates too; ``ambient_only`` rates; ``decode_window`` (see
-    :func:`decode_window`); the design light, plan, camera and ``timings_s``.
+    :func:`decode_window`); with a grid, ``grid`` (see :func:`_grid`); the design light,
+    plan, camera and ``timings_s``.
     """
     t_start = time.perf_counter()
     plan = plan or (QUICK_PLAN if quick else DEFAULT_PLAN)
     trials = int(trials)
     if quick and plan is QUICK_PLAN:
         trials = min(trials, QUICK_PLAN.trials)
+    if azimuths_deg is not None:
+        plan = replace(plan, azimuth_offsets_deg=tuple(float(a) for a in azimuths_deg),
+                       grid=True)
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
     workers = max(1, int(workers))
@@ -267,6 +274,8 @@ def sweep(mesh, report: dict, *, trials: int = 50, seed: int = 0, quick: bool = 
         _queue_light_curves(queue, renderer, points, plan, seed)
         _queue_tilt_curves(queue, mesh, report, settings, points, plan, seed)
         _queue_ambient_reference(queue, report, renderer, settings, points, plan)
+        if plan.grid:
+            _queue_grid(queue, renderer, points, seed)
         results = queue.results()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
@@ -299,9 +308,12 @@ def _points(plan: SweepPlan, design_elevation: float, design_azimuth: float) -> 
         elevation_offsets.append(0.0)
     elevation_offsets.sort()
     azimuth_offsets = sorted({float(a) for a in plan.azimuth_offsets_deg} | {0.0})
-    n_renders = 1 + len(elevation_offsets) + (len(azimuth_offsets) - 1) + 2 * len(plan.tilts_deg)
+    # Grid points off the elevation and azimuth curves (those are shared with the curves).
+    n_grid = (len(elevation_offsets) - 1) * (len(azimuth_offsets) - 1) if plan.grid else 0
+    n_renders = (1 + len(elevation_offsets) + (len(azimuth_offsets) - 1)
+                 + 2 * len(plan.tilts_deg) + n_grid)
     n_points = (len(elevation_offsets) + len(azimuth_offsets) - 1 + len(plan.ambient_scales) + 1
-                + 2 * len(plan.tilts_deg) + len(plan.ambient_scales))
+                + 2 * len(plan.tilts_deg) + len(plan.ambient_scales) + n_grid)
     return _Points(design_elevation_deg=design_elevation, design_azimuth_deg=design_azimuth,
                    elevation_offsets=tuple(elevation_offsets),
                    azimuth_offsets=tuple(azimuth_offsets), renders=n_renders, decoded=n_points)
@@ -326,6 +338,8 @@ class _TrialQueue:
         self.done_steps = 0
         self.timings = {"render": 0.0, "decode": 0.0, "decode_wait": 0.0}
         self.pending: dict[str, Future] = {}
+        self.ambient: np.ndarray | None = None
+        """The orthographic ambient render, once made (every light condition adds it)."""
         self.condition_ids: dict[str, int] = {}
 
     def step(self, what: str) -> None:
@@ -369,6 +383,7 @@ def _queue_light_curves(queue: _TrialQueue, renderer: Renderer, points: _Points,
     """Render ambient light and each elevation and azimuth; queue those conditions, and the
     ambient levels (``k * ambient + design light``) and ambient light alone."""
     ambient = queue.rendered("ambient light", lambda: renderer.render_ambient(seed=seed))
+    queue.ambient = ambient
     for index, d_elev in enumerate(points.elevation_offsets):
         directional = queue.rendered(
             f"light elevation {points.design_elevation_deg + d_elev:.1f}°",
@@ -387,6 +402,44 @@ def _queue_light_curves(queue: _TrialQueue, renderer: Renderer, points: _Points,
             lambda d=d_azim, i=index: renderer.render_directional(
                 azimuth_offset_deg=d, seed=seed + 101 + i))
         queue.submit(f"azimuth:{d_azim}", ambient + directional)
+
+
+def _queue_grid(queue: _TrialQueue, renderer: Renderer, points: _Points, seed: int) -> None:
+    """Render and queue each elevation x azimuth pair that neither curve has (both offsets
+    non-zero); the sampler seed of the k-th is ``seed + 1001 + k``."""
+    pairs = [(e, a) for e in points.elevation_offsets for a in points.azimuth_offsets
+             if e != 0.0 and a != 0.0]
+    for k, (d_elev, d_azim) in enumerate(pairs):
+        elevation = points.design_elevation_deg + d_elev
+        directional = queue.rendered(
+            f"light elevation {elevation:.1f}°, azimuth {d_azim:+.0f}°",
+            lambda e=d_elev, a=d_azim, i=k: renderer.render_directional(
+                elevation_offset_deg=e, azimuth_offset_deg=a, seed=seed + 1001 + i))
+        queue.submit(f"grid:{d_elev}:{d_azim}", queue.ambient + directional)
+
+
+def _grid_key(d_elev: float, d_azim: float) -> str:
+    """The queued condition holding one grid point (the curves hold its row and column)."""
+    if d_azim == 0.0:
+        return f"elevation:{d_elev}"
+    if d_elev == 0.0:
+        return f"azimuth:{d_azim}"
+    return f"grid:{d_elev}:{d_azim}"
+
+
+def _grid(results: dict, points: _Points) -> dict:
+    """The elevation x azimuth grid: ``rates[decoder][i][j]`` at elevation offset ``i`` and
+    azimuth offset ``j``; ``read`` where any decoder reaches :data:`WINDOW_THRESHOLD`."""
+    elevations, azimuths = points.elevation_offsets, points.azimuth_offsets
+    per = [[_rates(results[_grid_key(e, a)]) for a in azimuths] for e in elevations]
+    rates = {name: [[cell[name] for cell in row] for row in per] for name in (*DECODERS, "any")}
+    read = [[cell["any"] >= WINDOW_THRESHOLD for cell in row] for row in per]
+    return {"label": "light elevation x azimuth offset", "unit": "deg",
+            "elevation_offsets_deg": list(elevations),
+            "elevation_deg": [points.design_elevation_deg + e for e in elevations],
+            "azimuth_offsets_deg": list(azimuths), "threshold": WINDOW_THRESHOLD,
+            "rates": rates, "read": read, "points_read": int(sum(map(sum, read))),
+            "all_read": all(all(row) for row in read)}
 
 
 def _flat_light(settings: RenderSettings, design_elevation: float) -> float:
@@ -506,4 +559,5 @@ def _sweep_result(results: dict, points: _Points, plan: SweepPlan, report: dict,
                                        points.design_elevation_deg),
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "workers": int(workers),
+        **({"grid": _grid(results, points)} if plan.grid else {}),
     }
