@@ -10,10 +10,10 @@ import sys
 
 from .. import __version__
 from ..errors import ShadowQRError, UserError
-from . import demo, embed, guide, place, sweep, verify
+from . import demo, embed, guide, place, serve, sweep, verify
 
 COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place,
-            "guide": guide}
+            "serve": serve, "guide": guide}
 
 
 class _Parser(argparse.ArgumentParser):
