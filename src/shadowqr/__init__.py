@@ -11,5 +11,8 @@ from .config import Options  # noqa: E402
 from .errors import ShadowQRError, UserError  # noqa: E402
 from .pipeline import embed  # noqa: E402
 from .datatypes import EmbedResult  # noqa: E402
+# The function takes its subpackage's name here: ``from shadowqr.batch import payloads`` works.
+from .batch import batch  # noqa: E402
 
-__all__ = ["embed", "Options", "EmbedResult", "ShadowQRError", "UserError", "__version__"]
+__all__ = ["embed", "batch", "Options", "EmbedResult", "ShadowQRError", "UserError",
+           "__version__"]

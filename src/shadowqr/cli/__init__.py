@@ -10,10 +10,10 @@ import sys
 
 from .. import __version__
 from ..errors import ShadowQRError, UserError
-from . import demo, embed, guide, place, serve, sweep, verify
+from . import batch, demo, embed, guide, place, serve, sweep, verify
 
 COMMANDS = {"embed": embed, "demo": demo, "verify": verify, "sweep": sweep, "place": place,
-            "serve": serve, "guide": guide}
+            "serve": serve, "guide": guide, "batch": batch}
 
 
 class _Parser(argparse.ArgumentParser):

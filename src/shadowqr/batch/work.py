@@ -1,0 +1,96 @@
+"""One part of a batch, as a worker carves it: the code, its checks and mesh, its report, and
+the files to write (the client writes them, so workers need no access to OUTDIR)."""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import PurePath
+
+import numpy as np
+
+from ..errors import ShadowQRError
+from ..io.meshes import mesh_bytes
+from ..pipeline import Embedder
+from . import manifest
+
+
+@dataclass(frozen=True, eq=False)
+class Shared:
+    """What every worker receives once: the Embedder (model, spot, light, precomputed shared
+    stages) and the batch's key (written into each part's report)."""
+
+    carver: Embedder
+    key: str
+    input_path: str | None = None
+    """The mesh file, for the reports' ``input.path`` (as ``shadowqr embed`` writes it)."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One part to carve: its row, payload, file names and whether to path-trace it."""
+
+    row: int
+    payload: str
+    name: str
+    report_name: str
+    verify: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class Done:
+    """A carved part: its manifest record and the files to write, the report first (see
+    ``manifest.classify``), or a failed part's record and no files."""
+
+    row: int
+    record: dict
+    files: tuple = ()
+
+
+def carve_part(shared: Shared, task: Task) -> Done:
+    """Carve ``task`` with the shared Embedder; a failure becomes the row's error."""
+    start, cpu = time.perf_counter(), time.process_time()
+    try:
+        result = shared.carver.embed(task.payload)
+        if task.verify:
+            _verify(result, shared.carver)
+        mesh = mesh_bytes(result.mesh, PurePath(task.name).suffix)
+        report = result.report
+        if shared.input_path is not None:
+            report["input"]["path"] = shared.input_path
+        report["outputs"] = {"mesh": task.name, "report": task.report_name}
+        report["batch"] = {"row": task.row, "key": shared.key,
+                           "mesh_sha256": hashlib.sha256(mesh).hexdigest(),
+                           "largest_step_mm": largest_step_mm(result.images["depth"]),
+                           "seconds": round(time.perf_counter() - start, 3),
+                           "cpu_seconds": round(time.process_time() - cpu, 3),
+                           "manifest": manifest.CSV_NAME}
+        text = (json.dumps(report, indent=2) + "\n").encode()
+        record = manifest.record(task.row, task.payload, task.name, task.report_name, report)
+        return Done(task.row, record, ((task.report_name, text), (task.name, mesh)))
+    except ShadowQRError as exc:
+        error = str(exc)
+    except Exception as exc:  # a bug in one part must not stop the other thousands
+        error = f"internal error ({type(exc).__name__}: {exc}); please report this payload"
+    return Done(task.row, manifest.failed(task.row, task.payload, task.name, error,
+                                          round(time.perf_counter() - start, 3)))
+
+
+def largest_step_mm(displacement: np.ndarray) -> float:
+    """The tallest step the carving makes between neighbouring samples (mm): the highest wall
+    a printer must build."""
+    d = np.asarray(displacement, dtype=np.float64)
+    steps = [np.abs(np.diff(d, axis=axis)).max(initial=0.0) for axis in (0, 1)]
+    return round(float(max(steps)), 4)
+
+
+def _verify(result, carver: Embedder) -> None:
+    """The path-traced check of ``shadowqr embed --verify``, its verdict in the report."""
+    from ..verify import verify_result
+
+    verdict = verify_result(result, seed=carver.options.seed, original_mesh=carver.model.mesh)
+    result.report["verification"] = verdict
+    if not verdict["passed"]:
+        result.report.setdefault("warnings", []).append(
+            f"independent verification failed: {verdict['reason']}")
