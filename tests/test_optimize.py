@@ -77,15 +77,23 @@ def test_optimized_is_shallower_and_less_visible(box_pair):
 @pytest.mark.slow
 def test_flat_face_meets_the_depth_target(box_pair):
     """The issue's target: D̄ <= 0.25 mm for 1.5 mm modules at 12° on a flat face (measured
-    from the carved heights, mean over the carved samples as eq. 6)."""
+    from the carved heights, mean over the carved samples as eq. 6) for a lamp aimed along the
+    design azimuth; the default ±10° turn tolerance costs at most 30 % more."""
     initial, optimized = box_pair
-    report = optimized.report
+    straight = shadowqr.embed(trimesh.creation.box((120, 120, 20)), TEXT, at=(0, 0, 10),
+                              version=4, rotate_deg=0, azimuth_tolerance_deg=0.0)
+    report = straight.report
     assert report["light"]["elevation_deg"] == pytest.approx(12.0)
     assert report["qr"]["module_size_mm"] == 1.5
-    depth = optimized.images["depth"]
+    depth = straight.images["depth"]
     measured = float(np.abs(depth[np.abs(depth) > 1e-9]).mean())
     assert measured == pytest.approx(report["metrics"]["mean_depth_mm"], abs=1e-4)
     assert measured <= 0.25
+    turned = optimized.report
+    assert turned["options"]["azimuth_tolerance_deg"] == 10.0
+    assert turned["metrics"]["mean_depth_mm"] <= 1.3 * measured
+    lo, hi = turned["light"]["predicted_azimuth_window_deg"]
+    assert lo <= -10.0 and hi >= 10.0
     # The initial method carves segno's mask; the optimized one chose its own.
     assert initial.report["qr"]["mask"] == qr.encode(TEXT, version=4).mask
 

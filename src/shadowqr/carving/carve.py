@@ -197,21 +197,20 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
         front = r_idx * m - half
         h = h + np.where(is_dark, 0.0, tilts * (y_grid - front))
     if plan.azimuth_tolerance_deg > 0:
-        h = _cut_for_turned_lights(h, is_dark, plan, canonical_modules=(row_mod, col_mod),
-                                   coords=coords, tan_e=tan_e,
-                                   reach=(int(np.max(sub.run_end - sub.run_start)) + 3)
-                                   * per_module)
+        h = _cut_for_turned_lights(h, is_dark, plan, (row_mod, col_mod), coords, tan_e, sub)
     return uncanonical(h, k)
 
 
-def _cut_for_turned_lights(h, is_dark, plan: CarvePlan, *, canonical_modules, coords, tan_e,
-                           reach: int) -> np.ndarray:
+def _cut_for_turned_lights(h, is_dark, plan: CarvePlan, canonical_modules, coords, tan_e,
+                           sub: Subregions) -> np.ndarray:
     """``h`` (canonical) with the dark points of ``plan.turned_light_modules`` lowered below
-    the turned lights' rays."""
+    the turned lights' rays (walked back a little beyond the longest black run)."""
+    row_mod, col_mod = canonical_modules
     targets = is_dark
     if plan.turned_light_modules is not None:
-        row_mod, col_mod = canonical_modules
         targets = is_dark & canonical(plan.turned_light_modules, plan.light_axis)[row_mod, col_mod]
+    per_module = len(coords) // plan.dark.shape[0]
+    reach = (int(np.max(sub.run_end - sub.run_start)) + 3) * per_module
     bound = turned_light_bound(h, is_dark, targets, coords, tan_e, plan.azimuth_tolerance_deg,
                                reach)
     return np.where(targets, np.minimum(h, bound - plan.shadow_margin_mm), h)

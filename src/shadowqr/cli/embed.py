@@ -13,6 +13,7 @@ from ..io.outputs import check_outputs, write_files
 from ..pipeline import embed
 from ..io.previews import PREVIEW_NAMES, SCAN_GUIDE, preview_files
 from ..guide.figure import scan_guide_png
+from ..guide.scan import window_words
 from .progress import stage_progress
 
 HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
@@ -226,14 +227,8 @@ def _scan_lines(scan: dict | None) -> str:
     """The scan guidance as two more lines (lamp; phone), or nothing for a report without it."""
     if not scan:
         return ""
-    windows = []
-    if scan.get("elevation_window_deg"):
-        low, high = scan["elevation_window_deg"]
-        windows.append(f"reads from {low:.1f}° to {high:.1f}° high")
-    if scan.get("azimuth_window_deg"):
-        low, high = scan["azimuth_window_deg"]
-        windows.append(f"turned {low:+.0f}° to {high:+.0f}°")
-    lamp = scan["lamp"]["words"] + (f" ({', '.join(windows)})" if windows else "")
+    windows = window_words(scan)
+    lamp = scan["lamp"]["words"] + (f" (reads {', '.join(windows)})" if windows else "")
     return (f"\n  lamp: {lamp}; a separate lamp, not the phone's flash"
             f"\n  phone: {scan['phone']['words']}")
 

@@ -74,6 +74,19 @@ def region_corners(report: dict) -> np.ndarray:
     return np.array([f["origin"] + half * (a * f["u"] + b * f["v"]) for a, b in signs])
 
 
+def window_words(scan: dict, about: str = "") -> list[str]:
+    """The decode windows of a ``scan`` block as phrases: 'from 15.7° to 26.6° high',
+    'turned -10° to +10°' (+ ``about``)."""
+    words = []
+    if scan.get("elevation_window_deg"):
+        low, high = scan["elevation_window_deg"]
+        words.append(f"from {low:.1f}° to {high:.1f}° high")
+    if scan.get("azimuth_window_deg"):
+        low, high = scan["azimuth_window_deg"]
+        words.append(f"turned {low:+.0f}° to {high:+.0f}°{about}")
+    return words
+
+
 def _window(value) -> list[float] | None:
     return None if value is None else [round(float(value[0]), 2), round(float(value[1]), 2)]
 

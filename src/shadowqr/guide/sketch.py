@@ -6,8 +6,9 @@ import textwrap
 
 import numpy as np
 
+from ..io.previews import pyplot
 from . import raycast
-from .scan import region_corners
+from .scan import region_corners, window_words
 from .raycast import View
 
 #: Pixels of the close-up render (what the phone sees) along its side.
@@ -24,13 +25,6 @@ STEP_WIDTH = 96
 STEP_LINE_SPACING = 1.4
 AXIS_COLOURS = {"X": "#c62828", "Y": "#2e7d32", "Z": "#1565c0"}
 CODE_COLOUR, LAMP_COLOUR, PHONE_COLOUR = "#d4007a", "#e08a00", "#1f5fbf"
-
-
-def pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def lamp_glyph(ax, centre, colour: str, size: float = 11.0) -> None:
@@ -190,13 +184,7 @@ def step_lines(scan: dict, report: dict) -> list[str]:
     """The numbered instructions, wrapped to ``STEP_WIDTH`` characters."""
     lamp, phone, code = scan["lamp"], scan["phone"], scan["code_faces"]
     size = float(report["qr"]["region_size_mm"])
-    reads = []
-    if scan.get("elevation_window_deg"):
-        low, high = scan["elevation_window_deg"]
-        reads.append(f"from {low:.1f}° to {high:.1f}° high")
-    if scan.get("azimuth_window_deg"):
-        low, high = scan["azimuth_window_deg"]
-        reads.append(f"turned {low:+.0f}° to {high:+.0f}° about the code")
+    reads = window_words(scan, about=" about the code")
     steps = [
         f"Code: {code['words'].removeprefix('the code is ')}, a {size:.1f} mm square "
         "(outlined).",

@@ -29,7 +29,7 @@ def depth_png(displacement_mm: np.ndarray, size_mm: float, title: str = "",
               compensated: np.ndarray | None = None) -> bytes:
     """PNG bytes of a colour-coded displacement map over a region ``size_mm`` wide:
     blue inward, red outward, white untouched; ``compensated`` (N, N) modules are outlined."""
-    plt = _pyplot()
+    plt = pyplot()
 
     d = np.asarray(displacement_mm, dtype=np.float64)
     limit = max(float(np.abs(d).max()), 1e-3)
@@ -63,7 +63,8 @@ def _figure_bytes(fig) -> bytes:
     return buffer.getvalue()
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (no display needed)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -73,7 +74,7 @@ def _pyplot():
 def convergence_png(history: list) -> bytes:
     """PNG bytes of the rate optimization's convergence (the paper's Figure 16): the objective
     of eq. 5, the mean depth and the visual disparity after each round."""
-    plt = _pyplot()
+    plt = pyplot()
     it = [h["iteration"] for h in history]
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=130)
     ax.plot(it, [h["objective"] for h in history], "o-", color="k", label="objective (eq. 5)")
@@ -96,7 +97,7 @@ def profile_png(profile: dict) -> bytes:
     """PNG bytes of a cut along the light through the code (the paper's 1D views): original
     and carved surface, the modules' colours, the design light's shadow lines from the
     occluders' back edges, and the white modules brightness compensation tilted."""
-    plt = _pyplot()
+    plt = pyplot()
     x = np.asarray(profile["position_mm"])
     original = np.asarray(profile["original_mm"])
     carved = np.asarray(profile["carved_mm"])
