@@ -148,7 +148,9 @@ def test_resolve_auto_at_on_the_vase_matches_embed():
     mesh = _vase()
     options = Options(version=2, module_size_mm=1.5)
     at, spot = resolve_auto_at(mesh, TEXT, options)
-    report = embed(mesh, TEXT, at, options).report
+    # At the spot's own turn (with the turn automatic, a turn whose optimized carving fails
+    # the ±10° lamp check gives way to another, whose initial carving differs).
+    report = embed(mesh, TEXT, at, options, rotate_deg=spot["rotate_deg"]).report
     assert report["metrics"]["decoded"] is True
     assert report["light"]["azimuth_deg"] == pytest.approx(spot["azimuth_deg"])
     assert report["light"]["min_elevation_deg"] == pytest.approx(spot["min_elevation_deg"],

@@ -60,12 +60,7 @@ class Judge:
 
     def initial_plan(self) -> CarvePlan:
         """The §4.1 plan: the symbol's own colours, no carving rates."""
-        dark = self.grid.padded_dark()
-        return CarvePlan(dark=dark, rates=np.zeros(dark.shape),
-                         light_axis=self.spot.region.light_axis,
-                         shadow_margin_mm=self.options.shadow_margin_mm,
-                         azimuth_tolerance_deg=self.options.azimuth_tolerance_deg,
-                         turned_light_modules=finder_modules(self.grid))
+        return initial_plan(self.grid, self.spot.region.light_axis, self.options)
 
     def evaluate(self, trial: CarvePlan, label: str):
         """Carve and shade ``trial``; its numbers are kept under ``label``."""
@@ -182,6 +177,16 @@ class Judge:
         """The wall's inward limit for the rate optimizer (None on an open mesh)."""
         limit = self.inward_limit
         return limit if np.isfinite(limit).any() else None
+
+
+def initial_plan(grid: ModuleGrid, light_axis: int, options) -> CarvePlan:
+    """The §4.1 plan of ``grid`` with the light along ``light_axis`` (what the placement search
+    predicts and what the methods start from)."""
+    dark = grid.padded_dark()
+    return CarvePlan(dark=dark, rates=np.zeros(dark.shape), light_axis=light_axis,
+                     shadow_margin_mm=options.shadow_margin_mm,
+                     azimuth_tolerance_deg=options.azimuth_tolerance_deg,
+                     turned_light_modules=finder_modules(grid))
 
 
 def finder_modules(grid: ModuleGrid) -> np.ndarray:

@@ -15,9 +15,9 @@ import numpy as np
 import trimesh
 
 from ..carving import carve, layouts
+from ..carving.judge import initial_plan
 from ..code import qr
 from ..config import Options
-from ..datatypes import CarvePlan
 from ..errors import OptionError, PlacementError
 from ..surface import fit, light, orient, sampling, shell, spot as locating
 from ..surface.model import LocalMesh, prepare
@@ -390,8 +390,7 @@ class SpotSearch:
         """Mean and deepest cut (mm) of the paper's initial carving at this elevation (and,
         ``with_map``, its displacement over the sample grid)."""
         options = self.options
-        plan = CarvePlan(dark=self.dark, rates=np.zeros(self.dark.shape), light_axis=axis,
-                         shadow_margin_mm=options.shadow_margin_mm)
+        plan = initial_plan(self.grid, axis, options)
         tan_e = math.tan(math.radians(min(elevation + options.elevation_tolerance_deg, 89.0)))
         carved = carve.carve_samples(field, patch, plan, tan_e)
         d = carved - field.heights_mm
