@@ -2,8 +2,12 @@
 the files to write (the client writes them, so workers need no access to OUTDIR)."""
 from __future__ import annotations
 
+import ctypes
+import functools
 import hashlib
 import json
+import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import PurePath
@@ -50,6 +54,7 @@ class Done:
 
 def carve_part(shared: Shared, task: Task) -> Done:
     """Carve ``task`` with the shared Embedder; a failure becomes the row's error."""
+    _tune_allocator()
     start, cpu = time.perf_counter(), time.process_time()
     try:
         result = shared.carver.embed(task.payload)
@@ -75,6 +80,23 @@ def carve_part(shared: Shared, task: Task) -> Done:
         error = f"internal error ({type(exc).__name__}: {exc}); please report this payload"
     return Done(task.row, manifest.failed(task.row, task.payload, task.name, error,
                                           round(time.perf_counter() - start, 3)))
+
+
+@functools.cache
+def _tune_allocator() -> None:
+    """Undo what ``MALLOC_TRIM_THRESHOLD_`` (set by Dask's nanny for its workers) does to glibc
+    besides trimming: it pins the mmap threshold at 128 KiB, so every large array is mapped
+    and faulted in anew, which doubles a part's time. A 32 MiB threshold and trimming above
+    64 MiB give the default's speed back (measured in benchmarks/results/batch.md)."""
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:                # not glibc (musl...): nothing to undo
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024)
+    libc.mallopt(m_trim_threshold, 64 * 1024 * 1024)
 
 
 def largest_step_mm(displacement: np.ndarray) -> float:
