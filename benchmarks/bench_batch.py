@@ -29,7 +29,7 @@ import threading
 import time
 from pathlib import Path
 
-from benchmarks.common import BUNNY, load_average, machine, table, write_result
+from benchmarks.common import BUNNY, RESULTS, load_average, machine, table, write_result
 from shadowqr.batch import batch, manifest, payloads
 from shadowqr.cli.demo import DEMO_AT, DEMO_OPTIONS
 
@@ -169,7 +169,8 @@ def kill_and_resume(count: int, folder: Path, workers: int = 2) -> dict:
     rows = json.loads((folder / manifest.JSON_NAME).read_text())["rows"]
     hashes_ok = all(manifest.sha256_file(folder / r["file"]) == r["sha256"] for r in rows
                     if not r["error"])
-    return {"command": " ".join(command[2:]), "count": count, "killed_s": killed_s,
+    shown = " ".join(command[2:]).replace(str(BUNNY), "bunny.ply").replace(str(folder), "OUTDIR")
+    return {"command": shown, "count": count, "killed_s": killed_s,
             "at_kill": at_kill, "resumed_s": resumed_s, "exit": resumed.returncode,
             "rows": len(rows), "unique_rows": len({r["row"] for r in rows}),
             "errors": sum(1 for r in rows if r["error"]),
@@ -234,7 +235,7 @@ def _resume_section(resumed: dict | None) -> str:
                 "`python -m benchmarks.bench_batch --configs '' --separate 0 --resume-count "
                 "1000`.")
     k = resumed["at_kill"]
-    return (f"## Killed and resumed\n\n`shadowqr {resumed['command']}`, killed with SIGKILL "
+    return (f"## Killed and resumed\n\n`python -m {resumed['command']}`, killed with SIGKILL "
             f"(its whole process group) after {resumed['killed_s']:.0f} s, when "
             f"{k['rows']} rows were in the manifest: the folder then held {k['meshes']} meshes, "
             f"{k['reports']} reports and {k['temporaries']} temporary files. The same command "
@@ -266,11 +267,27 @@ def main(argv=None) -> int:
         separate = separate_processes(args.separate, tmp)
         resumed = kill_and_resume(args.resume_count, tmp / "resume") \
             if args.resume_count else None
-    text = report(runs, separate, resumed, (start_load, load_average()), args.count)
     if runs:
-        write_result("batch.md", text)
+        text = report(runs, separate, resumed, (start_load, load_average()), args.count)
+    else:
+        text = _with_resume_section(resumed, (start_load, load_average()))
+    write_result("batch.md", text)
     print(text)
     return 0
+
+
+def _with_resume_section(resumed: dict | None, load: tuple) -> str:
+    """``results/batch.md`` with its killed-and-resumed section replaced (a run of that part
+    alone: ``--configs ''``)."""
+    old = (RESULTS / "batch.md").read_text(encoding="utf-8")
+    head, _, rest = old.partition("## Killed and resumed")
+    run_line = rest[rest.index("\nRun: "):] if "\nRun: " in rest else "\n"
+    section = _resume_section(resumed) + (f" ({machine(load[0], system=False)}; load average "
+                                         f"{load[1]:.1f} at the end.)" if resumed else "")
+    count = resumed["count"] if resumed else 0
+    return (head + section + "\n" + run_line.rstrip("\n") +
+            f"\nResumed run: `python -m benchmarks.bench_batch --configs '' --separate 0 "
+            f"--resume-count {count}`.\n")
 
 
 if __name__ == "__main__":
