@@ -23,7 +23,8 @@ _FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-ele
           "elevation_margin_deg": "--light-margin", "min_feature_mm": "--min-feature",
           "min_wall_mm": "--min-wall", "depth_mm": "--depth", "alpha": "--alpha",
           "beta": "--beta", "ecc_budget": "--ecc-budget", "version": "--version",
-          "mark_depth_mm": "--mark-depth",
+          "mark_depth_mm": "--mark-depth", "max_height_mm": "--max-height",
+          "max_depth_mm": "--max-depth",
           "mask": "--mask", "seed": "--seed", "samples_per_module": "samples_per_module",
           "wall_mm": "wall_mm", "shadow_margin_mm": "shadow_margin_mm",
           "elevation_floor_deg": "elevation_floor_deg",
@@ -90,6 +91,11 @@ class Options:
     """Smallest step, wall or ridge the printer makes (0.3 resin; about 0.8 for FDM)."""
     min_wall_mm: float = 0.8
     """Material the inward carving must leave behind it (thin shells, hollow parts)."""
+    max_height_mm: float = 1.5
+    """Outward carving rises at most this far above the original surface (a raised block of
+    several millimetres shows on any part)."""
+    max_depth_mm: float | None = None
+    """Inward carving cuts at most this deep (None: only ``min_wall_mm`` bounds it)."""
     method: str = "optimized"
     """'optimized' (paper §5), 'initial' (the §4.1 carving only), or a baseline: 'engrave'
     (black modules sunk by depth_mm) or 'pit' (self-shadow pits, Peng et al. 2019)."""
@@ -168,6 +174,12 @@ class Options:
                               f"{self.mark_depth_mm}")
         if not self.min_wall_mm >= 0:
             raise OptionError(f"--min-wall must be zero or more mm, got {self.min_wall_mm}")
+        if not 0 <= self.max_height_mm <= 100:
+            raise OptionError(f"--max-height is how far the carving may rise above the surface, "
+                              f"0-100 mm; got {self.max_height_mm:g}")
+        if self.max_depth_mm is not None and not 0 < self.max_depth_mm <= 100:
+            raise OptionError(f"--max-depth is how deep the carving may cut, above 0 and at most "
+                              f"100 mm; got {self.max_depth_mm:g}")
         if not 0 <= self.elevation_margin_deg <= 45:
             raise OptionError(f"--light-margin must be 0-45 degrees, got "
                               f"{self.elevation_margin_deg}")

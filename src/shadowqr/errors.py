@@ -22,6 +22,10 @@ class WallError(PlacementError):
     """The carving would cut into the wall reserve behind it (--min-wall)."""
 
 
+class HeightError(WallError):
+    """The carving would rise above --max-height or cut below --max-depth."""
+
+
 class PayloadError(UserError):
     """The payload does not fit the requested version / error-correction level."""
 

@@ -16,8 +16,8 @@ from .carving.judge import Judge
 from .code import qr
 from .config import Options, is_auto
 from .datatypes import EmbedResult, Heightfield, ModuleGrid
-from .errors import (OptionError, PlacementError, ShadowQRError, UnreadableError, UserError,
-                     WallError)
+from .errors import (HeightError, OptionError, PlacementError, ShadowQRError, UnreadableError,
+                     UserError, WallError)
 from .simulate import readability
 from .surface import fit, orient, sampling, shell, spot
 from .surface.model import Model, prepare
@@ -322,47 +322,62 @@ def _rough_normal(model: Model, origin, seed_face: int, code: "fit.Code") -> np.
 def _first_that_reads(layouts, attempts) -> EmbedResult:
     """Run the layouts in order: the first whose full optimized plan reads wins; if none does,
     every layout's fallback ladder runs and the shallowest plan that reads wins (the first
-    layout on a tie, the §4.1 carving only if no ladder found a plan). One warning says what
-    was carved instead and why."""
-    result, reason = _until_fallback(attempts[0])
-    if result is not None:
-        return result
-    first, turn = layouts[0]
-    failed = f"the optimized carving of mask {first.mask} turned {turn:g}° failed its check " \
-             f"({reason})" if len(layouts) > 1 else \
-             f"the optimized carving failed its check ({reason})"
-    paused = [0]
-    for k in range(1, len(layouts)):
+    layout on a tie, the §4.1 carving only if no ladder found a plan). A layout that fails a
+    check of its own (hidden by the model, the wall, the height caps) gives way to the next;
+    the error comes only when none passes. One warning says what was carved instead and why."""
+    paused, refused = [], []
+    for k, attempt in enumerate(attempts):
         try:
-            result, _ = _until_fallback(attempts[k])
-        except UserError:
+            result, reason = _until_fallback(attempt)
+        except UserError as exc:
+            refused.append((k, exc))
             continue
-        grid, rotate = layouts[k]
         if result is not None:
-            result.report["warnings"].insert(
-                0, f"{failed}; turned the code {rotate:g}° (mask {grid.mask}) instead, whose "
-                   "optimized carving reads")
+            if k:
+                grid, rotate = layouts[k]
+                result.report["warnings"].insert(
+                    0, f"{_failed(layouts, paused, refused)}; turned the code {rotate:g}° "
+                       f"(mask {grid.mask}) instead, whose optimized carving reads")
             return result
-        paused.append(k)
-    done, error = [], None
-    for k in paused:
+        paused.append((k, reason))
+    done, late = [], []
+    for k, _ in paused:
         try:
             done.append((k, _resume(attempts[k])))
         except UserError as exc:
-            error = error or exc
+            late.append((k, exc))
     if not done:
-        raise error
+        raise _best_refusal(late + refused, len(layouts))
     usable = [d for d in done if d[1].report["metrics"]["method"] != "initial (fallback)"] or done
     k, result = min(usable, key=lambda d: d[1].report["metrics"]["mean_depth_mm"])
     instead = result.report["metrics"]["fallback_plan"]
-    why = ""
-    if len(paused) > 1:
+    failed, why = _failed(layouts, paused, refused), ""
+    if len(paused) + len(refused) > 1:
         grid, rotate = layouts[k]
         failed += ", and so did every other turn's"
         instead += f" of mask {grid.mask} turned {rotate:g}°"
         why = " (of the plans that read, the shallowest)" if len(usable) > 1 else ""
     result.report["warnings"].insert(0, f"{failed}; carved {instead} instead{why}")
     return result
+
+
+def _failed(layouts, paused, refused) -> str:
+    """Why the first layout was not carved as planned, for the warning."""
+    (k, why), = sorted(paused + refused, key=lambda item: item[0])[:1]
+    grid, turn = layouts[k]
+    which = f"the optimized carving of mask {grid.mask} turned {turn:g}°" \
+        if len(layouts) > 1 else "the optimized carving"
+    return f"{which} failed its check ({why})"
+
+
+def _best_refusal(refusals, count: int) -> UserError:
+    """The error of the layout that got furthest (through its fallback ladder first), the
+    preferred one on a tie, saying that the others failed too."""
+    k, error = refusals[0]
+    if count == 1:
+        return error
+    return type(error)(f"{error} (and none of the other {count - 1} layouts, other turns "
+                       "and masks, passed either)")
 
 
 def _until_fallback(attempt) -> tuple[EmbedResult | None, str | None]:
@@ -389,6 +404,9 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
     wall = judge.wall_problem(outcome.carving)
     if wall is not None and not options.write_unreadable:
         raise WallError(wall)
+    height = judge.height_problem(outcome.carving)
+    if height is not None and not options.write_unreadable:
+        raise HeightError(height)
     with timer.stage("check"):
         ambient = readability.readability(outcome.images.Qa, grid, options.samples_per_module)
     reason = readability.failure_reason(outcome.readable)

@@ -109,6 +109,10 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
             "max_outward_mm": depth["max_outward_mm"],
             "carved_fraction": round(float((np.abs(displacement) > 1e-9).mean()), 5),
             "visual_disparity": depth["visual_disparity"],
+            # The same RMS (carved - uncarved ambient image, tone-mapped 0-1, over the code and
+            # its quiet zone) under the name the path-traced ``verify.ambient_disparity_pbr``
+            # pairs with.
+            "ambient_disparity": depth["visual_disparity"],
             "symbol_contrast": depth["symbol_contrast"],
             "threshold": round(readable.threshold, 5),
             "module_errors": readable.module_errors,
@@ -178,8 +182,9 @@ def general_warnings(result: LayoutResult) -> list[str]:
         out.append("the input mesh is not watertight (open or non-manifold); the region itself "
                    "is sound, but the output is only as closed as the input")
     if options.module_size_mm < 1.2:
-        out.append(f"module size {options.module_size_mm} mm is below 1.2 mm, where printed codes "
-                   "read reliably (paper, Figure 19)")
+        out.append(f"module size {options.module_size_mm:g} mm is below 1.2 mm: the printer must "
+                   "resolve modules this small (printed codes read reliably from 1.2 mm up, paper "
+                   "Figure 19)")
     if result.ambient.decoded and options.method in ("optimized", "initial"):
         out.append(f"the code also reads under ambient light alone in the simulation (the light "
                    f"needs {elevation:.0f}° and the carving is deep): it will be visible; try a "

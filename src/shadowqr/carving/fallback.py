@@ -74,4 +74,5 @@ def _reoptimized(judge, plan, *, no_front_steps: bool):
         return optimize.optimize_rates(judge.field, plan, judge.tan_e, judge.shader,
                                        options.alpha, options.beta, tan_low=judge.tan_low,
                                        inward_limit=judge.inward_limit_or_none(),
+                                       max_height_mm=options.max_height_mm,
                                        no_front_steps=no_front_steps)

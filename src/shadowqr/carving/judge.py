@@ -11,6 +11,7 @@ from typing import Callable
 import numpy as np
 
 from ..datatypes import CarvePlan, Light, ModuleGrid
+from ..errors import HeightError, UnreadableError, UserError, WallError
 from ..simulate import readability, shade
 from ..surface import orient, shell
 from . import carve, optimize
@@ -150,13 +151,47 @@ class Judge:
             message = shell.check_inward(carving.vertex_heights_mm - field.vertex_heights_mm,
                                          shell.limit_on_lattice(limit, field), self.frame,
                                          field, min_wall)
+        rise = float(np.max(carving.vertex_heights_mm - field.vertex_heights_mm, initial=0.0))
+        if message is not None and rise >= self.options.max_height_mm - 0.05:
+            # Outward carving is what spares a thin wall, and it is at its cap.
+            message += (f", or a larger --max-height (the carving already rises {rise:.2f} mm, "
+                        f"--max-height {self.options.max_height_mm:g} mm)")
         return message
 
+    def height_problem(self, carving) -> str | None:
+        """A message when the carving rises above ``--max-height`` or cuts below
+        ``--max-depth`` (on the mesh lattice: what is built)."""
+        d = carving.vertex_heights_mm - self.field.vertex_heights_mm
+        options = self.options
+        rise, cut = float(d.max(initial=0.0)), float(-d.min(initial=0.0))
+        if rise > options.max_height_mm + shell.TOLERANCE_MM:
+            return (f"the carving would rise {rise:.2f} mm above the surface, more than "
+                    f"--max-height {options.max_height_mm:g} mm; raise --max-height to "
+                    f"{_up(rise)}, or use a lower --light-elevation or a smaller --module-size")
+        if options.max_depth_mm is not None and cut > options.max_depth_mm + shell.TOLERANCE_MM:
+            return (f"the carving would cut {cut:.2f} mm into the surface, deeper than "
+                    f"--max-depth {options.max_depth_mm:g} mm; raise --max-depth to "
+                    f"{_up(cut)}, or use a lower --light-elevation or a smaller --module-size")
+        return None
+
+    def refusal(self, trial: CarvePlan, carved, readable_now) -> UserError | None:
+        """Why a plan is not good enough, as the error that would refuse it: it does not read,
+        cuts into the wall, breaks the height caps, or does not read with the light a little
+        off."""
+        why = readability.failure_reason(readable_now)
+        if why is not None:
+            return UnreadableError(why)
+        for check, error in ((self.wall_problem, WallError), (self.height_problem, HeightError)):
+            why = check(carved)
+            if why is not None:
+                return error(why)
+        why = self.robustness_problem(trial, carved)
+        return None if why is None else UnreadableError(why)
+
     def problem(self, trial: CarvePlan, carved, readable_now) -> str | None:
-        """Why a plan is not good enough: it does not read, cuts into the wall, or does not
-        read with the light a little off."""
-        return readability.failure_reason(readable_now) or self.wall_problem(carved) or \
-            self.robustness_problem(trial, carved)
+        """:meth:`refusal`'s message."""
+        refused = self.refusal(trial, carved, readable_now)
+        return None if refused is None else str(refused)
 
     def post_process(self, trial: CarvePlan, carved, lit, label: str):
         """Brightness compensation (§5.4, eq. 10), twice: a tilt changes the neighbours'
@@ -174,9 +209,17 @@ class Judge:
         return trial, carved, lit
 
     def inward_limit_or_none(self):
-        """The wall's inward limit for the rate optimizer (None on an open mesh)."""
+        """The inward limit for the rate optimizer: the wall's, within ``--max-depth`` (None
+        when neither bounds it: an open mesh, no cap)."""
         limit = self.inward_limit
+        if self.options.max_depth_mm is not None:
+            limit = np.minimum(limit, self.options.max_depth_mm)
         return limit if np.isfinite(limit).any() else None
+
+
+def _up(mm: float) -> str:
+    """``mm`` rounded up to the next 0.1 mm, for advice."""
+    return f"{np.ceil(mm * 10.0 - 1e-6) / 10.0:.1f} mm"
 
 
 def initial_plan(grid: ModuleGrid, light_axis: int, options) -> CarvePlan:

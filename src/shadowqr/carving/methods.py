@@ -85,7 +85,8 @@ def _optimized(judge, plan, carving, images) -> Generator[str, None, Outcome]:
     with timer.stage("carve"):
         rates = optimize.optimize_rates(judge.field, flipped, judge.tan_e, judge.shader,
                                         options.alpha, options.beta, tan_low=judge.tan_low,
-                                        inward_limit=judge.inward_limit_or_none())
+                                        inward_limit=judge.inward_limit_or_none(),
+                                        max_height_mm=options.max_height_mm)
     rated = replace(flipped, rates=rates.rates)
     carving_opt, images_opt = judge.evaluate(rated, "carve")
     final, carving_opt, images_opt = judge.post_process(rated, carving_opt, images_opt, "post")
@@ -93,15 +94,21 @@ def _optimized(judge, plan, carving, images) -> Generator[str, None, Outcome]:
         judge.stages["post"] = judge.stages["carve"]
         judge.depths["post"] = judge.depths["carve"]
     readable = judge.readable(final, images_opt)
-    reason = judge.problem(final, carving_opt, readable)
-    if reason is None:
+    refused = judge.refusal(final, carving_opt, readable)
+    if refused is None:
         return Outcome(plan=final, carving=carving_opt, images=images_opt, readable=readable,
                        method="optimized", module_plan=module_plan,
                        history=tuple(rates.history),
                        raised_quiet=rates.raised_quiet_zone_modules)
-    yield reason
+    yield str(refused)
     step = fallback.first_plan_that_reads(judge, plan, flipped, rates)
     if step is None:
+        if not options.write_unreadable and (judge.wall_problem(carving) or
+                                             judge.height_problem(carving)):
+            # The §4.1 carving is the deepest of all: the optimized plan's reason is the one
+            # that says what to change.
+            raise type(refused)(f"no carving here passes its checks; the optimized one: "
+                                f"{refused}")
         return Outcome(plan=plan, carving=carving, images=images,
                        readable=judge.readable(plan, images), method="initial (fallback)",
                        fallback_plan="the §4.1 initial carving",

@@ -179,7 +179,8 @@ def optimize_rates(field: Heightfield, plan: CarvePlan, tan_elevation: float, sh
                    alpha: float, beta: float, *, grid_points: int = 9, refine_steps: int = 4,
                    tan_low: float | None = None, inward_limit: np.ndarray | None = None,
                    rounds: int = 6, refine_passes: int = 2,
-                   no_front_steps: bool = False) -> RateResult:
+                   no_front_steps: bool = False,
+                   max_height_mm: float | None = None) -> RateResult:
     """Carving rates minimising eq. 5 over the rates (eq. 9), every subregion at once.
 
     The objective is ``alpha * Disp(t) / Disp(0) + beta * (D(t) / D(0))**2`` plus a penalty
@@ -188,11 +189,13 @@ def optimize_rates(field: Heightfield, plan: CarvePlan, tan_elevation: float, sh
     rates under the separable surrogate; ``refine_passes`` golden-section passes of
     ``refine_steps`` steps then refine every rate at once. With ``tan_low`` a raised occluder
     keeps the next module lit down to that light slope; with ``no_front_steps`` no lit step
-    stands in front of a black module (:func:`~shadowqr.carving.rates.front_step_caps`).
+    stands in front of a black module (:func:`~shadowqr.carving.rates.front_step_caps`);
+    with ``max_height_mm`` no occluder rises higher than that.
     """
     n = field.total_modules
     carving = TrialCarving.build(field, plan, tan_elevation, shader, tan_low=tan_low,
-                                 inward_limit=inward_limit, no_front_steps=no_front_steps)
+                                 inward_limit=inward_limit, no_front_steps=no_front_steps,
+                                 max_height_mm=max_height_mm)
     if carving is None:
         return RateResult(rates=np.zeros((n, n)), history=[], subregions=0)
     objective, start = RateObjective.build(carving, alpha, beta)

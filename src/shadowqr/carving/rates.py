@@ -78,19 +78,31 @@ def front_step_caps(plan: CarvePlan, ids: np.ndarray, occluder: np.ndarray, coun
 
 def rate_caps(plan: CarvePlan, ids: np.ndarray, occluder: np.ndarray, count: int,
               samples_per_module: int, tan_elevation: float, tan_low: float | None,
-              no_front_steps: bool) -> np.ndarray:
+              no_front_steps: bool, height_room: float | None = None) -> np.ndarray:
     """(count,) largest rate of each subregion.
 
     A raised occluder lengthens its shadow when the light is lower than designed: with
     ``tan_low`` the module after the run stays lit from its front edge down to that slope.
     The edge is raised by ``t L m tan`` and the ray falls at ``tan_low``, so ``t < tan_low /
     tan`` (less 0.05). With ``no_front_steps`` the :func:`front_step_caps` apply as well.
+    With ``height_room`` (mm: ``--max-height`` less the shadow margin, divided by the module
+    size) the raise ``t L m tan`` stays below ``--max-height`` on a flat surface; the
+    objective's height penalty covers what curvature adds.
     """
     cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
     t_cap = np.full(count, cap)
     if no_front_steps:
         t_cap = np.minimum(t_cap, front_step_caps(plan, ids, occluder, count,
                                                   samples_per_module))
+    if height_room is not None:
+        k = plan.light_axis
+        run_len = subregions(canonical(plan.dark, k)).occluder_run_length
+        lengths = np.zeros(count)
+        sid = canonical(ids, k)
+        hit = canonical(occluder, k)
+        np.maximum.at(lengths, sid[hit], run_len[hit])
+        t_cap = np.minimum(t_cap, max(height_room, 0.0) / (np.maximum(lengths, 1) *
+                                                           tan_elevation))
     return t_cap
 
 
@@ -157,6 +169,8 @@ class TrialCarving:
     tan_elevation: float
     shader: object
     inward_limit: np.ndarray | None
+    max_height_mm: float | None
+    """Outward carving above this is penalised like carving past the wall."""
     occluder: np.ndarray
     """(N, N) bool: the occluders (their rates are the unknowns)."""
     occ_ids: np.ndarray
@@ -177,7 +191,8 @@ class TrialCarving:
     @classmethod
     def build(cls, field: Heightfield, plan: CarvePlan, tan_elevation: float, shader, *,
               tan_low: float | None, inward_limit: np.ndarray | None,
-              no_front_steps: bool) -> TrialCarving | None:
+              no_front_steps: bool, max_height_mm: float | None = None
+              ) -> TrialCarving | None:
         """The trial carvings of ``plan``; None when it has no carving subregion."""
         s = field.samples_per_module
         ids, occluder = subregion_ids(plan.dark, plan.light_axis)
@@ -186,10 +201,14 @@ class TrialCarving:
         inside = sample_ids >= 0
         if count == 0:
             return None
-        caps = rate_caps(plan, ids, occluder, count, s, tan_elevation, tan_low, no_front_steps)
+        room = None if max_height_mm is None else \
+            (max_height_mm - plan.shadow_margin_mm) / field.module_size_mm
+        caps = rate_caps(plan, ids, occluder, count, s, tan_elevation, tan_low, no_front_steps,
+                         room)
         reference = shader.tone_map(shader.illumination(field.heights_mm, None), None)
         return cls(field=field, plan=plan, tan_elevation=tan_elevation, shader=shader,
-                   inward_limit=inward_limit, occluder=occluder, occ_ids=ids[occluder],
+                   inward_limit=inward_limit, max_height_mm=max_height_mm,
+                   occluder=occluder, occ_ids=ids[occluder],
                    sample_ids=sample_ids[inside], inside=inside, count=count, caps=caps,
                    reference=reference, surface=carving_stage.SampledSurface(field),
                    # Raising or lowering a subregion changes the ambient occlusion of its
@@ -215,13 +234,16 @@ class TrialCarving:
         Qa = self.shader.tone_map(self.shader.illumination(heights, None), None)
         diff2 = (Qa - self.reference) ** 2
         module_diff2 = diff2.reshape(n, s, n, s).sum(axis=(1, 3)).ravel()
-        depth = np.abs(heights - field.heights_mm).ravel()[inside]
+        displacement = heights - field.heights_mm
+        depth = np.abs(displacement).ravel()[inside]
         worst = np.zeros(count)
         if self.inward_limit is not None:
             # Thin shells: carving past the wall reserve is penalised whatever alpha and beta,
             # so the search prefers moving the carving outward (checked again afterwards).
-            excess = np.maximum(0.0, -(heights - field.heights_mm)
-                                - np.maximum(self.inward_limit, 0.0))
+            excess = np.maximum(0.0, -displacement - np.maximum(self.inward_limit, 0.0))
+            np.maximum.at(worst, sid, excess.ravel()[inside])
+        if self.max_height_mm is not None:
+            excess = np.maximum(0.0, displacement - self.max_height_mm)
             np.maximum.at(worst, sid, excess.ravel()[inside])
         return Trial(rates=asked, disp=self.footprint @ module_diff2,
                      depth=np.bincount(sid, weights=depth, minlength=count),

@@ -35,7 +35,7 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--module-size", default=str(defaults.module_size_mm), metavar="MM|auto",
                         help=f"module side in mm (default {defaults.module_size_mm}; "
                              "the paper's readability floor is 1.2), or 'auto': the largest "
-                             "(1.2-4 mm) that fits the spot")
+                             "(1.2-4 mm, down to 0.8 mm where 1.2 does not fit) that fits the spot")
     parser.add_argument("--ecc", default=defaults.ecc, type=str.upper, choices=list("LMQH"),
                         help="error-correction level (default M)")
     parser.add_argument("--version", type=int, default=None, dest="qr_version", metavar="N",
@@ -85,6 +85,12 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-wall", type=float, default=defaults.min_wall_mm, metavar="MM",
                         help="material the inward carving must leave behind it, for thin "
                              "shells (default %(default)s mm)")
+    parser.add_argument("--max-height", type=float, default=defaults.max_height_mm,
+                        metavar="MM", help="outward carving rises at most this far above the "
+                        "surface (default %(default)s mm)")
+    parser.add_argument("--max-depth", type=float, default=defaults.max_depth_mm, metavar="MM",
+                        help="inward carving cuts at most this deep (default: only --min-wall "
+                             "bounds it)")
     parser.add_argument("--mark", default=defaults.mark, choices=list(MARKS),
                         help="'arrow' also carves a small, shallow arrow beside the code, "
                              "outside its quiet zone, pointing toward the lamp (default "
@@ -164,6 +170,8 @@ def options_from(args) -> Options:
                    scale=args.scale, method=args.method,
                    write_unreadable=getattr(args, "write_unreadable", False), seed=args.seed,
                    min_wall_mm=getattr(args, "min_wall", defaults.min_wall_mm),
+                   max_height_mm=getattr(args, "max_height", defaults.max_height_mm),
+                   max_depth_mm=getattr(args, "max_depth", defaults.max_depth_mm),
                    depth_mm=getattr(args, "depth", defaults.depth_mm),
                    alpha=getattr(args, "alpha", defaults.alpha),
                    beta=getattr(args, "beta", defaults.beta),
