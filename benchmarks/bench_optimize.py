@@ -36,9 +36,10 @@ ALPHA_BETA = ((1.0, 0.0), (0.5, 0.5), (0.0, 1.0))
 PBR_OFFSETS = (-2.5, 0.0, 2.5)
 METHOD_HEADER = ["model", "v", "elev. req → used (°)", "rot (°)", "mask", "method", "D̄ (mm)",
                  "D̄ mesh (mm)", "D̄ mesh @report-carved (mm)", "mean |d| over region (mm)",
-                 "max in (mm)", "max out (mm)", "disparity",
-                 "contrast", "decoded", "flipped", "D̄ opt/init", "D̄ opt/own §4.1 stage",
-                 "disparity down", "PBR −2.5° / 0 / +2.5°"]
+                 "max in (mm)", "max out (mm)", "disparity", "sim. ambient disparity",
+                 "PBR ambient disparity (noise floor)", "contrast", "decoded", "flipped",
+                 "D̄ opt/init", "D̄ opt/own §4.1 stage", "disparity down",
+                 "PBR −2.5° / 0 / +2.5°"]
 #: (stage key, title) of the depth maps after each stage.
 STAGES = [("initial", "(b) initial carving §4.1"), ("modules", "(c) after module flips"),
           ("carve", "(c') after rate optimization"), ("post", "(d) after post-processing")]
@@ -117,9 +118,23 @@ def _method_row(name: str, version: int, label: str, method: str, r: dict, init,
             f3(m["mean_depth_mm"]), f3(md["mean"]), f3(md["mean_reported"]),
             f3(m["mean_depth_mm"] * m["carved_fraction"]),
             f3(m["max_inward_mm"]),
-            f3(m["max_outward_mm"]), f"{m['visual_disparity']:.4f}",
-            f"{m['symbol_contrast']:.3f}", "yes" if m["decoded"] else "NO",
+            f3(m["max_outward_mm"]), f"{m['visual_disparity']:.4f}", _sim_ambient(m),
+            _pbr_ambient(r), f"{m['symbol_contrast']:.3f}", "yes" if m["decoded"] else "NO",
             m["flipped_modules"], ratio, own, down, pbr]
+
+
+def _sim_ambient(m: dict) -> str:
+    """The simulator's ambient disparity (the visual disparity where the report has none)."""
+    key = "ambient_disparity" if "ambient_disparity" in m else "visual_disparity"
+    return f"{m[key]:.4f}" + ("" if key == "ambient_disparity" else " (visual)")
+
+
+def _pbr_ambient(r: dict) -> str:
+    """The path-traced ambient disparity and its noise floor, for a verified run."""
+    if "verify" not in r:
+        return ""
+    v = r["verify"]
+    return f"{v['ambient_disparity_pbr']:.4f} ({v['ambient_noise_floor']:.4f})"
 
 
 def _against_initial(where: str, m: dict, init: dict, flags: list[str]) -> tuple[str, str]:

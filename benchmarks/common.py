@@ -168,7 +168,8 @@ class Runner:
     def run(self, section: str, name: str, *, at=None, repeat: int | None = None,
             verify: bool = False, **overrides) -> dict:
         """{'ok', 'report', 'images' (depth maps), 'error', 'wall_s', 'mesh_depth'} of one run
-        (+ 'verify', the physically based check at the design light and ±2.5°, if asked);
+        (+ 'verify', the physically based check at the design light and ±2.5° with the
+        path-traced ambient disparity against the uncarved model, if asked);
         ``repeat`` distinguishes deliberate repetitions from shared runs."""
         at = tuple(at or MODELS[name].at)
         options = {**MODELS[name].options, **overrides}
@@ -188,9 +189,11 @@ class Runner:
                      "images": {k: v for k, v in result.images.items()
                                 if k.startswith("depth")}}
             if verify:
-                verdict = verify_result(result)
+                verdict = verify_result(result, original_mesh=result.model.mesh)
                 entry["verify"] = {"passed": verdict["passed"], "decoded": {
-                    c["elevation_offset_deg"]: c["ok"] for c in verdict["conditions"]}}
+                    c["elevation_offset_deg"]: c["ok"] for c in verdict["conditions"]},
+                    "ambient_disparity_pbr": verdict["ambient_disparity_pbr"],
+                    "ambient_noise_floor": verdict["ambient_noise_floor"]}
         self.cache[key] = entry
         self.rows.append(csv_row(section, name, at, options, entry, shared=False))
         return entry

@@ -45,7 +45,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help=f"samples per pixel per light pass (default {DEFAULT_SPP})")
     parser.add_argument("--original", default=None, metavar="MESH",
                         help="the uncarved mesh: also measure how visible the code is under "
-                             "ambient light (RMS and 99th-percentile grey difference)")
+                             "ambient light (RMS and 99th-percentile grey difference, and the "
+                             "RMS two renders of the original differ by: the noise floor)")
     parser.add_argument("--elevation-offsets", default=DEFAULT_ELEVATION_OFFSETS,
                         metavar="DEG,DEG,...",
                         help="light elevations to try relative to the design one (default "
@@ -140,7 +141,8 @@ def summary(verdict: dict) -> str:
     line = f"{'PASSED' if verdict['passed'] else 'FAILED'}: {verdict['reason']}"
     unobtrusive = verdict.get("unobtrusiveness")
     if unobtrusive:
-        line += (f"; ambient difference to the original: RMS {unobtrusive['rms']:.3f}, "
+        line += (f"; ambient difference to the original: RMS {unobtrusive['rms']:.3f} (the "
+                 f"render's noise floor {unobtrusive['noise_floor']:.3f}), "
                  f"p99 {unobtrusive['p99']:.3f} (grey 0-1)")
     return line
 

@@ -69,7 +69,7 @@ def verify_with_progress(mesh, report: dict, *, seed: int, spp: int,
                          tilts_deg: Sequence[float] = ()) -> Verification:
     """:func:`run_verification` with the default phone, calling ``progress(what, done, total)``
     after each render (``total`` = light conditions + the ambient photo + the camera tilts +
-    the original)."""
+    the original, whose two renders count as one)."""
     offsets = sorted({float(e) for e in elevation_offsets_deg} | {0.0})
     total = (len(_light_offsets(offsets, azimuth_offsets_deg)) + 1 + len(tilts_deg)
              + (1 if original_mesh is not None else 0))
@@ -116,8 +116,8 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
     Returns
     -------
     dict: ``{"passed", "reason", "payload", "conditions", "ambient", "render", "timings_s"}``
-    (+ ``unobtrusiveness`` with an original, + ``verdict_path`` with ``out_dir``), see
-    :func:`shadowqr.verify.run.verify`.
+    (+ ``unobtrusiveness``, ``ambient_disparity_pbr`` and ``ambient_noise_floor`` with an
+    original, + ``verdict_path`` with ``out_dir``), see :func:`shadowqr.verify.run.verify`.
     """
     folder = None
     if out_dir is not None:

@@ -135,6 +135,9 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
     }
     if unobtrusiveness is None:
         del verdict["unobtrusiveness"]
+    else:
+        verdict["ambient_disparity_pbr"] = unobtrusiveness["ambient_disparity_pbr"]
+        verdict["ambient_noise_floor"] = unobtrusiveness["noise_floor"]
     return Verification(verdict=verdict, images=images)
 
 
@@ -158,6 +161,11 @@ class _Shot:
     """Pixel box of the symbol with its quiet zone (see :meth:`Renderer.code_box_px`)."""
     quiet_px: int
     timings: dict
+
+
+#: Seed offset of the original's second ambient render (the noise floor): apart from every
+#: seed a verification's other renders use.
+_NOISE_FLOOR_SEED = 100_003
 
 
 def _shot(mesh, report: dict, settings: RenderSettings, camera: PhoneCamera, seed: int,
@@ -256,24 +264,30 @@ def _ambient_condition(shot: _Shot, index: int, ambient_radiance: np.ndarray,
 
 def _unobtrusiveness(shot: _Shot, original_mesh, report: dict, ambient_radiance: np.ndarray,
                      images: dict) -> dict:
-    """How much the carved surface differs from the original under ambient light alone."""
+    """How much the carved surface differs from the original under ambient light alone, over
+    the code box (symbol + quiet zone), in developed grey 0-1; ``noise_floor`` is the same RMS
+    between two renders of the original with different seeds: what no change measures."""
     camera = shot.camera
+    renderer = Renderer(original_mesh, report, shot.renderer.settings)
     with _timed(shot.timings, "render"):
-        original = Renderer(original_mesh, report, shot.renderer.settings).render_ambient(
-            seed=shot.seed)
+        original = renderer.render_ambient(seed=shot.seed)
+        again = renderer.render_ambient(seed=shot.seed + _NOISE_FLOOR_SEED)
     # One fixed exposure, the one the camera picks for the original: both photos are then
     # comparable pixel by pixel (same seed, so identical surfaces give identical noise).
     exposure = camera.auto_exposure(original)
     r0, r1, c0, c1 = shot.box
-    difference = (camera.develop(ambient_radiance, exposure)
-                  - camera.develop(original, exposure))[r0:r1, c0:c1]
+    developed = camera.develop(original, exposure)[r0:r1, c0:c1]
+    difference = camera.develop(ambient_radiance, exposure)[r0:r1, c0:c1] - developed
+    noise = camera.develop(again, exposure)[r0:r1, c0:c1] - developed
     images["radiance_original_ambient"] = original
     images["ambient_difference"] = difference
-    magnitude = np.abs(difference)
-    return {"rms": float(np.sqrt(np.mean(difference ** 2))),
-            "p99": float(np.percentile(magnitude, 99)),
+    rms = float(np.sqrt(np.mean(difference ** 2)))
+    return {"rms": rms,
+            "p99": float(np.percentile(np.abs(difference), 99)),
             "mean": float(np.mean(difference)),
-            "exposure": float(exposure)}
+            "exposure": float(exposure),
+            "ambient_disparity_pbr": rms,
+            "noise_floor": float(np.sqrt(np.mean(noise ** 2)))}
 
 
 def _reason(design: dict, ambient: dict | None, payload: str, elevation_deg: float) -> str:
@@ -323,8 +337,13 @@ def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
     "side", "distance_mm", "px_per_module", "resolution_px", "decoded", "decoded_by", "ok",
     "mirrored"}], "grade": {"overall", "standard", "weakest", "aperture_modules",
     "parameters"} | None (the design photo's print-quality grade, see
-    :mod:`shadowqr.verify.grade`), "unobtrusiveness": {"rms", "p99", "mean", "exposure"} (only
-    with ``original_mesh``), "render": {...}, "timings_s"}``.
+    :mod:`shadowqr.verify.grade`), "unobtrusiveness": {"rms", "p99", "mean", "exposure",
+    "ambient_disparity_pbr", "noise_floor"}, "ambient_disparity_pbr", "ambient_noise_floor" (these
+    three only with ``original_mesh``), "render": {...}, "timings_s"}``.
+
+    ``ambient_disparity_pbr`` is the RMS grey difference (0-1) between the carved and the
+    original mesh under ambient light alone over the code box; ``noise_floor`` the same between
+    two renders of the original with different seeds (what an invisible carving measures).
     """
     return run_verification(mesh, report, seed=seed, spp=spp, camera=camera,
                             elevation_offsets_deg=elevation_offsets_deg,
