@@ -224,7 +224,7 @@ def test_largest_module_size_on_a_sphere_stops_at_the_elevation_limit():
 
 def test_largest_module_size_refuses_a_spot_nothing_fits():
     small = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
-    with pytest.raises(PlacementError, match="even 1.2 mm modules do not fit"):
+    with pytest.raises(PlacementError, match="mm modules do not fit"):
         largest_module_size(small, TEXT, (0, 0, 10), Options(version=4))
 
 

@@ -13,6 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from ..carving import carve, layouts
 from ..carving.judge import initial_plan
@@ -20,6 +21,7 @@ from ..code import qr
 from ..config import Options
 from ..errors import OptionError, PlacementError
 from ..surface import fit, light, orient, sampling, shell, spot as locating
+from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import LocalMesh, prepare
 from .coarse import FramePatch, GridSurface
 from .filters import SIDE_LIMIT_DEG, box_distance, parse_box, parse_side
@@ -42,6 +44,9 @@ MIN_SAMPLES = 8
 #: surface in it facing away from its mean normal by more than acos(-FOLD_COS) is a fold.
 NEAR_SHEET = 0.3
 FOLD_COS = 0.2
+#: A sample facing away with surface facing the sheet's way above it within this many sample
+#: spacings across the sheet is the far side of a wall (``SpotSearch._behind``).
+BEHIND_SPACINGS = 2.0
 #: Samples a module side in the coarse tier, and its height grid's step (1 / GRID_STEPS
 #: modules).
 COARSE_SAMPLES = 1
@@ -189,8 +194,13 @@ class SpotSearch:
 
         seeds = np.asarray(seed_normals, dtype=np.float64).reshape(-1, 3)
         first, _ = mean_of((np.einsum("ij,ij->i", normals, seeds[owner]) > 0).astype(float))
-        height = np.einsum("ij,ij->i", self.sample_points[flat] - points[owner], first[owner])
-        near = (np.abs(height) <= NEAR_SHEET * self.half).astype(np.float64)
+        offsets = self.sample_points[flat] - points[owner]
+        height = np.einsum("ij,ij->i", offsets, first[owner])
+        near = np.abs(height) <= NEAR_SHEET * self.half
+        # The far side of a thin wall or plate is neither part of this sheet nor a fold.
+        near &= ~self._behind(counts, offsets - height[:, None] * first[owner], height,
+                              np.einsum("ij,ij->i", normals, first[owner]))
+        near = near.astype(np.float64)
         mean, length = mean_of(near)
         total = np.bincount(owner, weights=near, minlength=len(points))
         spread = 1.0 - length / np.maximum(total, 1.0)
@@ -201,6 +211,31 @@ class SpotSearch:
         away = np.bincount(owner, weights=near * (facing < -FOLD_COS), minlength=len(points))
         folded = (away > 0.02 * total) | (total < MIN_SAMPLES) | (length <= 0)
         return mean, spread, folded
+
+    def _behind(self, counts, lateral, height, facing) -> np.ndarray:
+        """Over the concatenated neighbourhood samples (``counts`` a point): True where a
+        sample faces away from the sheet and, within ``BEHIND_SPACINGS`` sample spacings
+        across the sheet (``lateral``), surface facing the sheet's way lies above it: hidden
+        behind the sheet from outside, as the other side of a shell is (a fold faces away
+        where the scanner sees it)."""
+        out = np.zeros(len(height), dtype=bool)
+        radius = BEHIND_SPACINGS * math.sqrt(self.mesh.area / len(self.sample_points))
+        stops = np.cumsum(counts)
+        for start, stop in zip(stops - counts, stops):
+            part = slice(int(start), int(stop))
+            front = np.flatnonzero(facing[part] > FOLD_COS)
+            away = np.flatnonzero(facing[part] < -FOLD_COS)
+            if len(front) == 0 or len(away) == 0:
+                continue
+            tree = cKDTree(lateral[part][front])
+            distance, nearest = tree.query(lateral[part][away], k=min(8, len(front)),
+                                           distance_upper_bound=radius)
+            distance, nearest = distance.reshape(len(away), -1), nearest.reshape(len(away), -1)
+            above = np.where(np.isfinite(distance),
+                             height[part][front][np.minimum(nearest, len(front) - 1)]
+                             > height[part][away][:, None], False)
+            out[int(start) + away[above.any(axis=1)]] = True
+        return out
 
     def allowed(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """(k,) bool: facing ``prefer_side`` closely enough, and clear of the ``avoid`` boxes
@@ -466,16 +501,39 @@ class SpotSearch:
         }
 
     def nothing_left(self, what: str, error: Exception | None = None) -> str:
+        """The one line of a search that found no spot: the code's side, the roomiest surface
+        on the model (``roomiest``), the last refusal and what to change."""
         filters = [name for name, used in (("--prefer-side", self.side is not None),
                                            ("--avoid", bool(self.boxes))) if used]
-        text = (f"{what} on this model can hold a {2 * self.half:.1f} mm code (version "
+        side = 2 * self.half
+        text = (f"{what} on this model can hold the {side:.1f} mm code (version "
                 f"{self.grid.version}-{self.grid.ecc}, {self.m:g} mm modules)")
         if filters:
             text += f" within {' and '.join(filters)}"
-        text += "; try a smaller --module-size or --version, or a larger --scale"
+        room, near = roomiest(self.mesh, side, self.options.seed)
+        where = ", ".join(f"{c:.1f}" for c in near)
+        text += f"; the roomiest surface found, near ({where}), holds about a {room:.1f} mm square"
         if error is not None:
-            text += f" (last refusal: {error})"
-        return text
+            text += f", but every spot tried was refused (last refusal: {error})" \
+                if room >= side else f" (last refusal: {error})"
+        smaller = "" if self.m <= SMALLEST_MODULE_MM + 1e-9 else "a smaller --module-size or "
+        return text + f"; try {smaller}a lower --version or --ecc, or a larger --scale"
+
+
+def roomiest(mesh, side_mm: float, seed: int = 0, candidates: int = 200):
+    """``(side in mm, surface point)`` of the largest square (centred on a surface point, in
+    its best turn) with surface facing the scanner under it, over ``candidates`` seeded
+    points, measured up to the model's size (``fit.room_mm``, refined for the best 8)."""
+    points, faces = trimesh.sample.sample_surface_even(mesh, candidates, seed=seed)
+    if len(points) == 0:
+        return 0.0, np.zeros(3)
+    normals = np.asarray(mesh.face_normals)[faces]
+    limit = max(1.02 * side_mm, float(np.max(mesh.extents)))
+    lower, upper = fit.room_mm(mesh, points, normals, limit, rays=21, refine=0)
+    top = np.argsort(-upper, kind="stable")[:8]
+    lower[top], _ = fit.room_mm(mesh, points[top], normals[top], limit)
+    best = int(top[np.argmax(lower[top])])
+    return float(lower[best]), points[best]
 
 
 def _spread_apart(items: list[dict], distance: float) -> list[dict]:

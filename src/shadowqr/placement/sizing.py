@@ -8,31 +8,39 @@ import numpy as np
 
 from ..config import AUTO_MIN_MODULE_MM, Options
 from ..errors import OptionError, PlacementError
+from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import prepare
 from .find import resolve_auto_at
 from .search import make_search
 
 #: ``--module-size auto`` (``largest_module_size``): the sizes tried, the resolution, and the
-#: paper's recommendation for the minimal light elevation a region may need.
+#: paper's recommendation for the minimal light elevation a region may need. Sizes from
+#: ``AUTO_MIN_MODULE_MM`` (the paper's readability floor) up are tried first; only where none
+#: fits do the sizes below it, down to ``SMALLEST_MODULE_MM``, come in (the report warns).
 AUTO_MAX_MODULE_MM = 4.0
 AUTO_STEP_MM = 0.1
 AUTO_MAX_ELEVATION_DEG = 20.0
+#: Index (in ``AUTO_STEP_MM`` steps above ``SMALLEST_MODULE_MM``) of the readability floor.
+_FLOOR_INDEX = int(round((AUTO_MIN_MODULE_MM - SMALLEST_MODULE_MM) / AUTO_STEP_MM))
 
 
 def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
                         max_module_size_mm: float = AUTO_MAX_MODULE_MM,
                         max_elevation_deg: float = AUTO_MAX_ELEVATION_DEG) -> tuple[float, dict]:
-    """``--module-size auto``: the largest module size (at least ``AUTO_MIN_MODULE_MM``, in
-    ``AUTO_STEP_MM`` steps, at most ``max_module_size_mm``) whose code still fits at ``at``.
+    """``--module-size auto``: the largest module size (in ``AUTO_STEP_MM`` steps, at most
+    ``max_module_size_mm``) whose code still fits at ``at``.
 
     A size fits when the exact tier (``check_spots``: the pipeline's place and sample stages,
     the azimuth search, the edge margin and the wall) accepts the spot and its minimal light
     elevation stays at most ``max_elevation_deg`` (the paper recommends regions needing at most
     20°) or, where even the smallest code needs more, at most what the smallest needs: a larger
     code never asks for a steeper light than the smallest one would. The code's version is
-    ``options.version`` or the smallest holding ``text``, whatever the size. The search gallops
-    up from the smallest size (which must fit) by 1, 2, 4, ... steps to the first refusal, then
-    bisects below it: the size returned was checked, the next one up was refused (or is the cap).
+    ``options.version`` or the smallest holding ``text``, whatever the size.
+
+    ``AUTO_MIN_MODULE_MM`` is tried first. If it fits, the search gallops up by 1, 2, 4, ...
+    steps to the first refusal, then bisects below it: the size returned was checked, the next
+    one up was refused (or is the cap). If not, the sizes below are tried, largest first, down
+    to ``smallest_auto_size``; the first that fits is returned.
 
     Returns
     -------
@@ -50,20 +58,27 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
     """
     options = options or Options()
     at = np.asarray(at, dtype=np.float64)
-    hi_index = int(round((max_module_size_mm - AUTO_MIN_MODULE_MM) / AUTO_STEP_MM))
-    if hi_index < 0:
+    hi_index = int(round((max_module_size_mm - SMALLEST_MODULE_MM) / AUTO_STEP_MM))
+    if hi_index < _FLOOR_INDEX:
         raise OptionError(f"the largest module size must be at least {AUTO_MIN_MODULE_MM} mm, "
                           f"got {max_module_size_mm}")
     base = replace(options, module_size_mm=AUTO_MIN_MODULE_MM)
     trials = _SizeTrials(make_search(prepare(mesh, options.scale), text, base, None, None,
                                      anywhere=False), at)
-    best = trials.attempt(0)
+    lo_index, smallest = _FLOOR_INDEX, smallest_auto_size(options)
+    best = trials.attempt(lo_index)
+    while best is None and _size(lo_index - 1) >= smallest:
+        lo_index -= 1
+        best = trials.attempt(lo_index)
     if best is None:
-        raise PlacementError(f"even {AUTO_MIN_MODULE_MM} mm modules do not fit at "
-                             f"{tuple(round(float(c), 2) for c in at)}: {trials.refusals[0]}; "
-                             "choose another --at (or --at auto)")
+        raise PlacementError(f"even {_size(lo_index):g} mm modules do not fit at "
+                             f"{tuple(round(float(c), 2) for c in at)}: "
+                             f"{trials.refusals[lo_index]}; choose another --at (or --at auto)")
     trials.limit_deg = max(float(max_elevation_deg), best["min_elevation_deg"])
-    lo_index, best, refused = _largest_accepted(trials.attempt, best, hi_index)
+    if lo_index == _FLOOR_INDEX:
+        lo_index, best, refused = _largest_accepted(trials.attempt, lo_index, best, hi_index)
+    else:
+        refused = lo_index + 1
     size = _size(lo_index)
     return size, {"module_size_mm": size,
                   "limit": "cap" if refused is None else trials.refusals[refused],
@@ -71,8 +86,20 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
                   "spot": best}
 
 
+def smallest_auto_size(options: Options) -> float:
+    """The smallest module size ``--module-size auto`` may choose: ``SMALLEST_MODULE_MM``, or
+    more where ``--min-feature`` asks for it (a module must hold its smallest feature)."""
+    for index in range(_FLOOR_INDEX + 1):
+        try:
+            replace(options, module_size_mm=_size(index)).validate()
+        except OptionError:
+            continue
+        return _size(index)
+    return AUTO_MIN_MODULE_MM
+
+
 def _size(index: int) -> float:
-    return round(AUTO_MIN_MODULE_MM + index * AUTO_STEP_MM, 4)
+    return round(SMALLEST_MODULE_MM + index * AUTO_STEP_MM, 4)
 
 
 class _SizeTrials:
@@ -104,19 +131,19 @@ class _SizeTrials:
         return spot
 
 
-def _largest_accepted(attempt, best, hi_index: int):
-    """Gallop up from index 0 (accepted: ``best``) by 1, 2, 4, ... steps to the first
+def _largest_accepted(attempt, lo_index: int, best, hi_index: int):
+    """Gallop up from ``lo_index`` (accepted: ``best``) by 1, 2, 4, ... steps to the first
     refusal, then bisect below it: ``(largest accepted index, its result, the refused index
     above it or None when the cap was accepted)``. Most spots stop within a few steps, and
     refused sizes are the expensive ones."""
-    lo_index, refused, probe = 0, None, 1
+    base, refused, probe = lo_index, None, lo_index + 1
     while probe <= hi_index:
         found = attempt(probe)
         if found is None:
             refused = probe
             break
         lo_index, best = probe, found
-        probe = hi_index + 1 if probe == hi_index else min(2 * probe, hi_index)
+        probe = hi_index + 1 if probe == hi_index else min(base + 2 * (probe - base), hi_index)
     while refused is not None and refused - lo_index > 1:
         middle = (lo_index + refused) // 2
         found = attempt(middle)
@@ -135,7 +162,10 @@ def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
     ``at=None`` searches the surface (``resolve_auto_at``); ``module_size_auto`` grows the code
     at the spot (``largest_module_size``). With both, the search runs again at the size found
     (a spot chosen for a small code may sit too near an edge for a larger one) and the size
-    grows again, as long as that gives a larger size (three searches at most).
+    grows again, as long as that gives a larger size (three searches at most). The search
+    looks for a spot holding ``AUTO_MIN_MODULE_MM`` modules first; only where there is none
+    does it look again for the smallest size (``smallest_auto_size``, below the readability
+    floor), whose PlacementError is the one raised when that finds none either.
 
     Returns
     -------
@@ -149,9 +179,23 @@ def resolve_auto(mesh, text: str, options: Options | None = None, at=None, *,
     """
     options = options or Options()
     model = prepare(mesh, options.scale)
-    chosen = options
-    if module_size_auto:
-        chosen = replace(chosen, module_size_mm=AUTO_MIN_MODULE_MM)
+    if not module_size_auto:
+        return _resolve(model, text, options, at, None, prefer_side, avoid)
+    try:
+        return _resolve(model, text, options, at, AUTO_MIN_MODULE_MM, prefer_side, avoid)
+    except PlacementError:
+        smallest = smallest_auto_size(options)
+        if at is not None or smallest >= AUTO_MIN_MODULE_MM:
+            raise       # largest_module_size has already tried the smaller sizes at ``at``
+    return _resolve(model, text, options, None, smallest, prefer_side, avoid)
+
+
+def _resolve(model, text: str, options: Options, at, start_mm: float | None, prefer_side,
+             avoid):
+    """``resolve_auto`` with the spot search (at None) starting at ``start_mm`` modules (None:
+    the size of ``options``, not automatic)."""
+    module_size_auto = start_mm is not None
+    chosen = replace(options, module_size_mm=start_mm) if module_size_auto else options
     spot = info = None
     for _ in range(3 if at is None and module_size_auto else 1):
         if at is None or spot is not None:

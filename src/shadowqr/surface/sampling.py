@@ -184,6 +184,11 @@ class SurfacePatch:
         front_faces = faces[front]
         touches = np.array([bool(loop.intersection(f)) for f in mesh.faces[front_faces].tolist()])
         outer = np.isin(labels, np.unique(labels[touches]))
+        if not outer.any():
+            # No surface facing the scanner reaches the region's edge: nothing to sit on.
+            raise PlacementError("the surface at the edge of the code's region faces away from "
+                                 "the scanner (the region spans a rim or an edge); choose a "
+                                 "flatter spot, a smaller --module-size, or --at auto")
         if outer.all():
             return
         self.filled_faces = int((~outer).sum())
