@@ -154,8 +154,10 @@ class Judge:
         rise = float(np.max(carving.vertex_heights_mm - field.vertex_heights_mm, initial=0.0))
         if message is not None and rise >= self.options.max_height_mm - 0.05:
             # Outward carving is what spares a thin wall, and it is at its cap.
-            message += (f", or a larger --max-height (the carving already rises {rise:.2f} mm, "
-                        f"--max-height {self.options.max_height_mm:g} mm)")
+            cap = self.options.max_height_mm
+            message += (f", or a larger --max-height (this carving rises {rise:.2f} mm, "
+                        f"{'above' if rise > cap + shell.TOLERANCE_MM else 'at'} its "
+                        f"{cap:g} mm)")
         return message
 
     def height_problem(self, carving) -> str | None:
