@@ -83,8 +83,6 @@ def cases() -> list[Case]:
              {**vase.options, "version": 4}),
         Case("thin vase (2 mm wall, Ø 84 mm)", "1.2 mm, 15°", thin_vase, (42.0, 0.0, 50.0),
              {"module_size_mm": 1.2, "light_elevation_deg": 15.0}),
-        Case("thin vase (2 mm wall, Ø 84 mm)", "1.2 mm, 12°", thin_vase, (42.0, 0.0, 50.0),
-             {"module_size_mm": 1.2, "light_elevation_deg": 12.0}),
     ]
 
 
