@@ -110,8 +110,7 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
             "carved_fraction": round(float((np.abs(displacement) > 1e-9).mean()), 5),
             "visual_disparity": depth["visual_disparity"],
             # The same RMS (carved - uncarved ambient image, tone-mapped 0-1, over the code and
-            # its quiet zone) under the name the path-traced ``verify.ambient_disparity_pbr``
-            # pairs with.
+            # its quiet zone), named to pair with ``verification.ambient_disparity_pbr``.
             "ambient_disparity": depth["visual_disparity"],
             "symbol_contrast": depth["symbol_contrast"],
             "threshold": round(readable.threshold, 5),
