@@ -85,9 +85,9 @@ def rate_caps(plan: CarvePlan, ids: np.ndarray, occluder: np.ndarray, count: int
     ``tan_low`` the module after the run stays lit from its front edge down to that slope.
     The edge is raised by ``t L m tan`` and the ray falls at ``tan_low``, so ``t < tan_low /
     tan`` (less 0.05). With ``no_front_steps`` the :func:`front_step_caps` apply as well.
-    With ``height_room`` (mm: ``--max-height`` less the shadow margin, divided by the module
-    size) the raise ``t L m tan`` stays below ``--max-height`` on a flat surface; the
-    objective's height penalty covers what curvature adds.
+    With ``height_room`` (``--max-height`` less the shadow margin, in module sizes) the raise
+    ``t L m tan`` stays below ``--max-height`` on a flat surface; the objective's height
+    penalty covers what curvature adds.
     """
     cap = 1.0 if tan_low is None else float(np.clip(tan_low / tan_elevation - 0.05, 0.0, 1.0))
     t_cap = np.full(count, cap)
