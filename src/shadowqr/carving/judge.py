@@ -147,11 +147,11 @@ class Judge:
         field, limit, min_wall = self.field, self.inward_limit, self.options.min_wall_mm
         message = shell.check_inward(carving.displacement(field), limit, self.frame, field,
                                      min_wall)
+        lattice = carving.vertex_heights_mm - field.vertex_heights_mm
         if message is None:
-            message = shell.check_inward(carving.vertex_heights_mm - field.vertex_heights_mm,
-                                         shell.limit_on_lattice(limit, field), self.frame,
-                                         field, min_wall)
-        rise = float(np.max(carving.vertex_heights_mm - field.vertex_heights_mm, initial=0.0))
+            message = shell.check_inward(lattice, shell.limit_on_lattice(limit, field),
+                                         self.frame, field, min_wall)
+        rise = float(lattice.max(initial=0.0))
         if message is not None and rise >= self.options.max_height_mm - 0.05:
             # Outward carving is what spares a thin wall, and it is at its cap.
             cap = self.options.max_height_mm

@@ -30,8 +30,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def add_code_args(parser: argparse.ArgumentParser) -> None:
-    """Options shared by every command that makes a code."""
+    """Options shared by every command that makes a code, in three groups of ``--help``."""
     defaults = Options()
+    _add_symbol_args(parser.add_argument_group("the code and its light"), defaults)
+    _add_carving_args(parser.add_argument_group("the carving"), defaults)
+    _add_output_args(parser.add_argument_group("outputs and checks"))
+
+
+def _add_symbol_args(parser, defaults: Options) -> None:
     parser.add_argument("--module-size", default=str(defaults.module_size_mm), metavar="MM|auto",
                         help=f"module side in mm (default {defaults.module_size_mm}; "
                              "the paper's readability floor is 1.2), or 'auto': the largest "
@@ -63,6 +69,9 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
                              "the least carving")
     parser.add_argument("--scale", type=float, default=1.0, metavar="F",
                         help="scale the input first (for models not in mm)")
+
+
+def _add_carving_args(parser, defaults: Options) -> None:
     parser.add_argument("--method", default=defaults.method,
                         choices=["optimized", "initial", "engrave", "pit"],
                         help="carving method (default %(default)s); 'initial' is the paper's "
@@ -98,6 +107,9 @@ def add_code_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mark-depth", type=float, default=defaults.mark_depth_mm,
                         metavar="MM", help="engraving depth of --mark arrow (default "
                         "%(default)s mm)")
+
+
+def _add_output_args(parser) -> None:
     parser.add_argument("--report", default=None, metavar="FILE",
                         help="report JSON (default: OUTPUT's name + .report.json, e.g. "
                              "part.stl.report.json)")

@@ -502,7 +502,7 @@ class SpotSearch:
 
     def nothing_left(self, what: str, error: Exception | None = None) -> str:
         """The one line of a search that found no spot: the code's side, the roomiest surface
-        on the model (``roomiest``), the last refusal and what to change."""
+        on the model (``fit.roomiest``), the last refusal and what to change."""
         filters = [name for name, used in (("--prefer-side", self.side is not None),
                                            ("--avoid", bool(self.boxes))) if used]
         side = 2 * self.half
@@ -510,7 +510,8 @@ class SpotSearch:
                 f"{self.grid.version}-{self.grid.ecc}, {self.m:g} mm modules)")
         if filters:
             text += f" within {' and '.join(filters)}"
-        room, near = roomiest(self.mesh, side, self.options.seed)
+        limit = max(1.02 * side, float(np.max(self.mesh.extents)))
+        room, near = fit.roomiest(self.mesh, limit, self.options.seed) or (0.0, np.zeros(3))
         where = ", ".join(f"{c:.1f}" for c in near)
         text += f"; the roomiest surface found, near ({where}), holds about a {room:.1f} mm square"
         if error is not None:
@@ -518,22 +519,6 @@ class SpotSearch:
                 if room >= side else f" (last refusal: {error})"
         smaller = "" if self.m <= SMALLEST_MODULE_MM + 1e-9 else "a smaller --module-size or "
         return text + f"; try {smaller}a lower --version or --ecc, or a larger --scale"
-
-
-def roomiest(mesh, side_mm: float, seed: int = 0, candidates: int = 200):
-    """``(side in mm, surface point)`` of the largest square (centred on a surface point, in
-    its best turn) with surface facing the scanner under it, over ``candidates`` seeded
-    points, measured up to the model's size (``fit.room_mm``, refined for the best 8)."""
-    points, faces = trimesh.sample.sample_surface_even(mesh, candidates, seed=seed)
-    if len(points) == 0:
-        return 0.0, np.zeros(3)
-    normals = np.asarray(mesh.face_normals)[faces]
-    limit = max(1.02 * side_mm, float(np.max(mesh.extents)))
-    lower, upper = fit.room_mm(mesh, points, normals, limit, rays=21, refine=0)
-    top = np.argsort(-upper, kind="stable")[:8]
-    lower[top], _ = fit.room_mm(mesh, points[top], normals[top], limit)
-    best = int(top[np.argmax(lower[top])])
-    return float(lower[best]), points[best]
 
 
 def _spread_apart(items: list[dict], distance: float) -> list[dict]:

@@ -139,25 +139,40 @@ def check_fits_at(mesh, origin, normal, code: Code, payload: str) -> None:
         f"turn); {what_fits(payload, code, ROOM_SHARE * lower)}")
 
 
+def roomiest(mesh, limit_mm: float, seed: int = 0, candidates: int = 200,
+             enough_mm: float = math.inf) -> tuple[float, np.ndarray] | None:
+    """``(side in mm, surface point)`` of the largest square (centred on a surface point, in
+    its best turn) with surface facing the scanner under it, over ``candidates`` seeded points,
+    measured up to ``limit_mm`` (``room_mm``, refined for the best 8); None without surface.
+    A coarse estimate reaching ``enough_mm`` is returned at once."""
+    points, faces = trimesh.sample.sample_surface_even(mesh, candidates, seed=seed)
+    if len(points) == 0:
+        return None
+    normals = np.asarray(mesh.face_normals)[faces]
+    lower, upper = room_mm(mesh, points, normals, limit_mm, rays=21, refine=0)
+    if upper.max() >= enough_mm:
+        best = int(np.argmax(upper))
+        return float(upper[best]), points[best]
+    top = np.argsort(-upper, kind="stable")[:8]
+    lower[top], _ = room_mm(mesh, points[top], normals[top], limit_mm)
+    best = int(np.argmax(lower))
+    return float(lower[best]), points[best]
+
+
 def check_fits_somewhere(mesh, code: Code, payload: str, seed: int = 0,
                          candidates: int = 200) -> None:
     """PlacementError when no surface point of ``mesh`` has room for ``code``'s square."""
-    points, faces = trimesh.sample.sample_surface_even(mesh, candidates, seed=seed)
-    if len(points) == 0:
+    found = roomiest(mesh, 1.02 * code.side_mm, seed, candidates, enough_mm=code.side_mm)
+    if found is None:
         raise PlacementError("the model has no surface to place a code on")
-    normals = np.asarray(mesh.face_normals)[faces]
-    limit = 1.02 * code.side_mm
-    lower, upper = room_mm(mesh, points, normals, limit, rays=21, refine=0)
-    if upper.max() >= code.side_mm:
+    room, point = found
+    if room >= code.side_mm:
         return
-    top = np.argsort(-upper, kind="stable")[:8]
-    lower[top], upper[top] = room_mm(mesh, points[top], normals[top], limit)
-    best = int(np.argmax(lower))
-    where = ", ".join(f"{c:.1f}" for c in points[best])
+    where = ", ".join(f"{c:.1f}" for c in point)
     raise PlacementError(
         f"no spot on this model has room for the code: it is {code.describe()}; the roomiest "
-        f"surface found (near {where}) holds about a {lower[best]:.1f} mm square; "
-        f"{what_fits(payload, code, ROOM_SHARE * lower[best])}")
+        f"surface found (near {where}) holds about a {room:.1f} mm square; "
+        f"{what_fits(payload, code, ROOM_SHARE * room)}")
 
 
 def what_fits(payload: str, code: Code, side_mm: float) -> str:
