@@ -160,6 +160,18 @@ def test_resolve_auto_at_on_the_vase_matches_embed():
     assert np.allclose(report["frame"]["normal"], spot["normal"], atol=1e-5)
 
 
+@pytest.mark.slow
+def test_the_best_spot_does_not_depend_on_how_many_are_listed(bunny):
+    # It did: --at auto (3 spots) searched less deeply than `place` (5) and refined only the
+    # best before the local search, so on the bunny it chose a spot scoring 29.7 where `place`
+    # listed one scoring 25.8 (and on another bunny a 54° spot where one needed 43°).
+    options, text = Options(module_size_mm=1.2), "https://example.com/p/000042"
+    best = [find_spots(bunny, text, options=options, count=n)[0] for n in (1, 3, 5)]
+    assert [b["at"] for b in best[1:]] == [best[0]["at"]] * 2
+    at, spot = resolve_auto_at(bunny, text, options)
+    assert spot["score"] <= best[0]["score"] + 1e-6
+
+
 #: ``--at auto`` acceptance meshes with the module size each gets (a 40 mm sphere is too curved
 #: for a version-2 code of 1.2 mm modules at a sane elevation; 1.0 mm is what test_pipeline uses).
 AUTO_SCENES = {"bunny": (lambda: load_mesh(bunny_path()), 1.2),

@@ -36,9 +36,14 @@ SIDE_WEIGHT = 2.0
 MIN_WALL_MM = 0.8
 #: Surface that must continue beyond the region's edge (modules), checked by the exact tier.
 EDGE_MARGIN_MODULES = 1.0
-#: Candidates kept after the first tier: ``KEEP_PER_SPOT * count + KEEP_EXTRA``.
+#: Candidates kept after the first tier: ``KEEP_PER_SPOT * depth + KEEP_EXTRA``, where the
+#: depth is at least ``SEARCH_DEPTH`` spots, so that asking for fewer (``--at auto`` asks
+#: for 3, ``place`` lists 5) finds the same best spot.
 KEEP_PER_SPOT = 4
 KEEP_EXTRA = 20
+SEARCH_DEPTH = 5
+#: The best this many exact spots get the local search: a runner-up may refine past the best.
+REFINED = 3
 MIN_SAMPLES = 8
 #: The first tier's neighbourhood is the sheet within this many half sides of the tangent plane;
 #: surface in it facing away from its mean normal by more than acos(-FOLD_COS) is a fold.
@@ -110,7 +115,8 @@ class SpotSearch:
         order = order[np.argsort(spread[order], kind="stable")]
         # Tier 1: coarse evaluation of the flattest, until `keep` pass (a model with much
         # lettering or many edges refuses many of its flattest points; at most 3 * keep tried).
-        keep = KEEP_PER_SPOT * count + KEEP_EXTRA
+        depth = max(count, SEARCH_DEPTH)
+        keep = KEEP_PER_SPOT * depth + KEEP_EXTRA
         coarse = []
         first_error = None
         for tried, i in enumerate(order):
@@ -124,12 +130,12 @@ class SpotSearch:
             raise PlacementError(self.nothing_left("no candidate", first_error))
         coarse.sort(key=rank_key)
         # Tier 2: exact checks, best first, skipping candidates near a spot already accepted
-        # (not near a refused one: its neighbours may well pass), until count pass (at most
-        # 4 * count + 10 tried).
+        # (not near a refused one: its neighbours may well pass), until `depth` pass (at most
+        # 4 * depth + 10 tried).
         spacing = SPACING * 2.0 * self.half
         spots, tries = [], 0
         for item in coarse:
-            if len(spots) >= count or tries >= 4 * count + 10:
+            if len(spots) >= depth or tries >= 4 * depth + 10:
                 break
             if any(np.linalg.norm(np.subtract(item["at"], s["at"])) < spacing for s in spots):
                 continue
@@ -142,8 +148,7 @@ class SpotSearch:
             raise PlacementError(self.nothing_left("no candidate", first_error))
         spots.sort(key=rank_key)
         if refine:
-            spots[0] = refine_best(self, spots[0], len(points))
-            spots.sort(key=rank_key)
+            spots = self._refined(spots, len(points))
         spots = _spread_apart(spots, spacing)[:count]
         out = []
         for rank, spot in enumerate(spots, 1):
@@ -152,6 +157,13 @@ class SpotSearch:
             spot["rank"] = rank
             out.append(spot)
         return out
+
+    def _refined(self, spots: list[dict], first_index: int) -> list[dict]:
+        """``spots`` (sorted) with the best ``REFINED`` moved by the local search, sorted
+        again; each search numbers its probes from its own ``first_index``."""
+        head = [refine_best(self, spot, first_index + 100 * k)
+                for k, spot in enumerate(spots[:REFINED])]
+        return sorted(head + spots[REFINED:], key=rank_key)
 
     def resized(self, module_size_mm: float) -> "SpotSearch":
         """This search for modules of another size (the model's preparation is shared)."""
