@@ -105,6 +105,18 @@ def lever_cases() -> list[Case]:
               {**DEMO_OPTIONS, **extra}, DEMO_TEXT) for name, extra in demo]
 
 
+def law_cases() -> list[Case]:
+    """What the disparity follows on the flat box (``--law``, label 'law'): the light
+    elevation (the levers' 8° and 10° and the default 12° complete the series) and the module
+    size at 12°."""
+    box = MODELS["box"]
+    base = {**box.options, "version": 4, "light_elevation_deg": 12.0}
+    series = [(f"light {e:g}°", {"light_elevation_deg": e}) for e in (6.0, 16.0, 20.0)]
+    series += [(f"{m:g} mm modules", {"module_size_mm": m}) for m in (1.0, 2.0)]
+    return [Case("box 120×120×20 mm", f"v4-M, 1.5 mm, 12°; {name}", box.make, box.at,
+                 {**base, **extra}) for name, extra in series]
+
+
 def _error(exc: Exception) -> str:
     """The one-line message of a refusal; anything else is a crash and says so."""
     text = str(exc).splitlines()[0] if str(exc) else ""
@@ -242,6 +254,9 @@ def main(argv=None) -> int:
     parser.add_argument("--levers", action="store_true",
                         help="run the levers (one setting changed at a time) under the label "
                              "'levers' instead of the cases")
+    parser.add_argument("--law", action="store_true",
+                        help="run the box at other light elevations and module sizes under "
+                             "the label 'law' instead of the cases")
     parser.add_argument("--table-only", action="store_true",
                         help="only write visibility.md again from visibility.json (no runs)")
     args = parser.parse_args(argv)
@@ -251,8 +266,9 @@ def main(argv=None) -> int:
     if not args.table_only:
         load = load_average()
         t0 = time.perf_counter()
-        label = "levers" if args.levers else args.label
-        rows = measure(lever_cases() if args.levers else cases())
+        label = "levers" if args.levers else "law" if args.law else args.label
+        chosen = lever_cases() if args.levers else law_cases() if args.law else cases()
+        rows = measure(chosen)
         runs[label] = {"machine": machine(load, system=False),
                             "code": str(Path(shadowqr.__file__).parent),
                             "wall_s": round(time.perf_counter() - t0, 1), "rows": rows}
