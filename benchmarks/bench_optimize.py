@@ -7,7 +7,8 @@ Run from the repository root::
 Writes ``benchmarks/results/optimize.md`` (also printed), ``optimize.csv`` (one row per embed
 run) and the figures ``alpha_beta.png`` (paper Fig. 15), ``convergence.png`` (Fig. 16) and
 ``stages.png`` (Fig. 2 b-d): the two methods on a flat box, a sphere, a vase and the bunny
-(each optimized mesh checked by the physically based verifier), timing, the α/β trade-off of
+(every initial and optimized mesh of the method table checked by the physically based
+verifier, with its path-traced ambient disparity), timing, the α/β trade-off of
 eq. 5, convergence, the depth after each stage and brightness compensation. Runs are sequential
 so the timings are not disturbed; identical runs are shared between sections. About 10 minutes
 on 2 cores.
@@ -71,7 +72,7 @@ def section_methods(runner: Runner, flags: list[str]):
                            f"{min_elev[(name, version)]:.1f}° (not run)")
             continue
         runs = {method: runner.run("methods", name, version=version, method=method,
-                                   light_elevation_deg=elev, verify=method == "optimized")
+                                   light_elevation_deg=elev, verify=True)
                 for method in ("initial", "optimized")}
         errors = {k: r["error"] for k, r in runs.items() if not r["ok"]}
         if errors:
@@ -111,7 +112,7 @@ def _method_row(name: str, version: int, label: str, method: str, r: dict, init,
         ok = r["verify"]["decoded"]
         pbr = " ".join(("✓" if ok.get(o) else "✗") for o in PBR_OFFSETS)
         if not all(ok.get(o) for o in PBR_OFFSETS):
-            flags.append(f"{name} v{version} @ {label}: the physically based check "
+            flags.append(f"{name} v{version} @ {label} ({method}): the physically based check "
                          f"failed at some of design −2.5°/0/+2.5° ({pbr})")
     return [name, version, f"{label} → {used:.1f}",
             "" if rot is None else f"{rot:g}", r["report"]["qr"]["mask"], m["method"],
