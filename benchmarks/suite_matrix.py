@@ -184,12 +184,13 @@ def _wall_note(m: dict) -> str:
     return ""
 
 
-def verify_record(result, spp: int) -> dict:
-    """The independent verifier's verdict on one carved mesh, as record fields."""
+def verify_record(result, spp: int, original=None) -> dict:
+    """The independent verifier's verdict on one carved mesh, as record fields (with the
+    path-traced ambient disparity where the uncarved ``original`` is given)."""
     from shadowqr.verify import verify_result
 
     t, c = time.perf_counter(), time.process_time()
-    verdict = verify_result(result, seed=0, spp=spp)
+    verdict = verify_result(result, seed=0, spp=spp, original_mesh=original)
     wall = time.perf_counter() - t
     cpu = time.process_time() - c
     payload = verdict["payload"]
@@ -201,7 +202,9 @@ def verify_record(result, spp: int) -> dict:
     return {"verify_passed": bool(verdict["passed"]), "verify_conditions": conds,
             "verify_ambient_read": bool(readers), "verify_ambient_readers": readers,
             "verify_reason": verdict["reason"], "verify_grade": grade["overall"],
-            "verify_grade_weakest": grade["weakest"], "verify_s": wall, "verify_cpu_s": cpu}
+            "verify_grade_weakest": grade["weakest"], "verify_s": wall, "verify_cpu_s": cpu,
+            "ambient_disparity_pbr": verdict.get("ambient_disparity_pbr"),
+            "ambient_noise_floor": verdict.get("ambient_noise_floor")}
 
 
 #: The worker process's Suite (meshes are loaded once a process).
@@ -261,7 +264,8 @@ def verify_pending(suite: Suite, spp: int) -> None:
 
     for index, mesh, report in suite.pending:
         rec = suite.records[index]
-        rec.update(verify_record(SimpleNamespace(mesh=mesh, report=report), spp))
+        rec.update(verify_record(SimpleNamespace(mesh=mesh, report=report), spp,
+                                 original=suite.mesh(rec["model"])))
         suite.verify_s += rec["verify_s"]
         suite.verify_cpu_s += rec["verify_cpu_s"]
         print(f"  verify {rec['model']} v{rec['version']} {rec['method']}: "

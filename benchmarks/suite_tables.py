@@ -11,7 +11,8 @@ from benchmarks.suite_matrix import (METHOD_NAMES, METHODS, VERIFIED, VERIFY_VER
 METHOD_HEADER = ["v", "elev. req → used (°)", "method", "ModT (s)", "CavT (s)", "PostT (s)",
                  "embed total (s)", "D̄ (mm)", "max depth (mm)", "disparity", "contrast",
                  "decoded", "ambient decoded", "notes"]
-VERIFY_HEADER = ["model", "method", "design elev. (°)", "verifier decodes at −2.5 / 0 / +2.5°",
+VERIFY_HEADER = ["model", "method", "design elev. (°)", "max out (mm)", "sim. ambient disparity",
+                 "PBR ambient disparity (noise floor)", "verifier decodes at −2.5 / 0 / +2.5°",
                  "verifier: ambient alone reads", "own check: lit decoded",
                  "own check: ambient decoded", "grade (weakest)", "verdict", "verifier's reason"]
 COMPARE_HEADER = ["model", "v", "elev. → used (°)", "D̄ opt (mm)", "opt decoded (lit)",
@@ -110,6 +111,13 @@ def grade_cell(r: dict) -> str:
     return f"{r['verify_grade']} ({r['verify_grade_weakest'].replace('_', ' ')})"
 
 
+def _pbr_cell(r: dict) -> str:
+    """The path-traced ambient disparity and the render's noise floor, in %."""
+    if r.get("ambient_disparity_pbr") is None:
+        return "—"
+    return f"{100 * r['ambient_disparity_pbr']:.1f} % ({100 * r['ambient_noise_floor']:.1f} %)"
+
+
 def verify_table(suite: Suite) -> list[str]:
     """The verifier's verdict next to the pipeline's own checks, per model and method."""
     rows = []
@@ -122,12 +130,14 @@ def verify_table(suite: Suite) -> list[str]:
                 continue
             r = recs[0]
             if not r["ok"] or "verify_passed" not in r:
-                rows.append([name, method, "—", "—", "—", "—", "—", "—", "—",
+                rows.append([name, method, "—", "—", "—", "—", "—", "—", "—", "—", "—", "—",
                              "not verified: " + short_error(r.get("error", "no result"))])
                 continue
             c = r["verify_conditions"]
             cell = " / ".join(yes_no(c.get(o)) for o in (-2.5, 0.0, 2.5))
-            rows.append([name, method, f"{r['elevation_used']:.1f}", cell,
+            rows.append([name, method, f"{r['elevation_used']:.1f}",
+                         f"{r['max_outward_mm']:.2f}", f"{100 * r['visual_disparity']:.1f} %",
+                         _pbr_cell(r), cell,
                          "yes" if r["verify_ambient_read"] else "no",
                          yes_no(r["decoded"]), yes_no(r["ambient_decoded"]),
                          grade_cell(r),
