@@ -155,9 +155,9 @@ class Judge:
         if message is not None and rise >= self.options.max_height_mm - 0.05:
             # Outward carving is what spares a thin wall, and it is at its cap.
             cap = self.options.max_height_mm
+            where = "above" if rise > cap + shell.TOLERANCE_MM else "at"
             message += (f", or a larger --max-height (this carving rises {rise:.2f} mm, "
-                        f"{'above' if rise > cap + shell.TOLERANCE_MM else 'at'} its "
-                        f"{cap:g} mm)")
+                        f"{where} the {cap:g} mm cap)")
         return message
 
     def height_problem(self, carving) -> str | None:
