@@ -11,7 +11,7 @@ Three parts, written to ``results/visibility_bound.md``:
 3. The path-traced disparity of the optimized box carving against the light elevation (the
    rows of ``visibility.json``), with a straight-line fit in tan(elevation + 2.5°).
 
-About a minute on 2 cores (no path tracing: part 3 reads ``bench_visibility``'s results).
+About 20 s on 2 cores (no path tracing: part 3 reads ``bench_visibility``'s results).
 """
 from __future__ import annotations
 
