@@ -162,8 +162,8 @@ def test_resolve_auto_at_on_the_vase_matches_embed():
 
 @pytest.mark.slow
 def test_the_best_spot_does_not_depend_on_how_many_are_listed(bunny):
-    # It did: --at auto (3 spots) searched less deeply than `place` (5) and refined only the
-    # best before the local search, so on the bunny it chose a spot scoring 29.7 where `place`
+    # It did: --at auto (3 spots) searched less deeply than `place` (5), and the local search
+    # moved only the best spot, so on the bunny it chose a spot scoring 29.7 where `place`
     # listed one scoring 25.8 (and on another bunny a 54° spot where one needed 43°).
     options, text = Options(module_size_mm=1.2), "https://example.com/p/000042"
     best = [find_spots(bunny, text, options=options, count=n)[0] for n in (1, 3, 5)]

@@ -17,6 +17,8 @@ REFINE_STEPS = (0.12, 0.06)
 REFINE_MOVES = 2
 REFINE_GAIN = 0.1
 REFINE_EXACT = 3
+#: The most probes one local search numbers (a ring for every move of every step).
+MAX_PROBES = len(REFINE_STEPS) * REFINE_MOVES * REFINE_PROBES
 #: Minimal elevations below this (degrees) count as flat: nothing to refine.
 FLAT_DEG = 0.5
 

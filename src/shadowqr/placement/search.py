@@ -25,7 +25,7 @@ from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import LocalMesh, prepare
 from .coarse import FramePatch, GridSurface
 from .filters import SIDE_LIMIT_DEG, box_distance, parse_box, parse_side
-from .refine import rank_key, refine as refine_best
+from .refine import MAX_PROBES, rank_key, refine as refine_best
 
 #: Score weights (see the module docstring).
 DEPTH_WEIGHT = 10.0
@@ -161,7 +161,7 @@ class SpotSearch:
     def _refined(self, spots: list[dict], first_index: int) -> list[dict]:
         """``spots`` (sorted) with the best ``REFINED`` moved by the local search, sorted
         again; each search numbers its probes from its own ``first_index``."""
-        head = [refine_best(self, spot, first_index + 100 * k)
+        head = [refine_best(self, spot, first_index + MAX_PROBES * k)
                 for k, spot in enumerate(spots[:REFINED])]
         return sorted(head + spots[REFINED:], key=rank_key)
 
