@@ -11,7 +11,7 @@ import time
 
 from benchmarks.common import (MODELS, TEXT, f3, load_average, machine, render, short_error,
                                table, write_result)
-from shadowqr.cli.demo import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
+from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
 from shadowqr.errors import UserError
 from shadowqr.pipeline import embed
 from shadowqr.verify.result import DEFAULT_SPP

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from benchmarks.common import BUNNY, RESULTS, load_average, machine, table, write_result
 from shadowqr.batch import batch, manifest, payloads
-from shadowqr.cli.demo import DEMO_AT, DEMO_OPTIONS
+from shadowqr.data import DEMO_AT, DEMO_OPTIONS
 
 TEMPLATE = "https://example.com/p/{n:06d}"
 CLI_OPTIONS = ["--module-size", str(DEMO_OPTIONS["module_size_mm"]), "--ecc",

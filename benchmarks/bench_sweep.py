@@ -18,7 +18,7 @@ import trimesh
 
 import shadowqr
 from benchmarks.common import RESULTS, TEXT, render, table, write_result
-from shadowqr.cli.demo import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
+from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
 from shadowqr.io.meshes import atomic_write_bytes
 from shadowqr.verify.plots import grid_png, write_sweep_png
 from shadowqr.verify.sweep import describe_window, sweep

@@ -20,7 +20,7 @@ import time
 import trimesh
 
 from benchmarks.common import load_average, machine, render, table, write_result
-from shadowqr.cli.demo import DEMO_TEXT
+from shadowqr.data import DEMO_TEXT
 from shadowqr.verify import DEFAULT_SPP, verify_result
 from shadowqr.pipeline import embed
 

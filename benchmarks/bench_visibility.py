@@ -22,7 +22,7 @@ from typing import Callable
 import shadowqr
 from benchmarks.common import (BUNNY, MODELS, RESULTS, ROOT, TEXT, f3, load_average, machine,
                                render, short_error, table)
-from shadowqr.cli.demo import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT
+from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT
 from shadowqr.cli.verify import default_azimuth_offsets
 from shadowqr.config import AUTO
 from shadowqr.errors import UserError

@@ -17,7 +17,7 @@ from typing import Callable
 import trimesh
 
 from benchmarks.mesh_depth import mesh_mean_depth
-from shadowqr.cli.demo import bundled_model
+from shadowqr.data import bundled_model
 from shadowqr.errors import UserError
 from shadowqr.io.meshes import load_mesh
 from shadowqr.pipeline import embed

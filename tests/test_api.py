@@ -32,7 +32,7 @@ def test_auto_module_size_at_a_given_point():
 
 def test_options_say_auto():
     options = Options(light_elevation_deg="auto", light_azimuth_deg="Auto", rotate_deg="auto",
-                      module_size_mm="auto").validate()
+                      module_size_mm="auto")
     assert options.light_elevation_deg is None and options.rotate_deg is None
     assert options.module_size_auto
 

@@ -70,7 +70,7 @@ def _box_field(grid):
     from shadowqr.surface import orient
 
     model = prepare(box_mesh(), 1.0)
-    options = Options(module_size_mm=1.2, light_elevation_deg=20.0).validate()
+    options = Options(module_size_mm=1.2, light_elevation_deg=20.0)
     origin, face = orient.snap_to_surface(model.mesh, np.array([0.0, 0.0, 10.0]),
                                           max_distance_mm=1.2)
     located, _ = spot.locate(model, origin, face, grid, 0.0, options)

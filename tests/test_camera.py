@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from shadowqr.verify.camera import PhoneCamera, luminance
+from shadowqr.phone.camera import PhoneCamera, luminance
 
 NOISELESS = dict(full_well_electrons=1e12, read_noise_electrons=0.0, blur_sigma_px=0.0)
 

@@ -8,7 +8,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from shadowqr.verify import decode
+from shadowqr.phone import decode
 from shadowqr.cli import main
 
 CONTRACT = {"tool", "input", "payload", "qr", "frame", "light", "metrics", "timings_s", "outputs"}

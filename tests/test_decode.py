@@ -4,7 +4,7 @@ import pytest
 import segno
 from scipy.ndimage import gaussian_filter
 
-from shadowqr.verify.decode import (AUTO_MIN_SIDE_PX, decode_all, decode_opencv, decode_zxing,
+from shadowqr.phone.decode import (AUTO_MIN_SIDE_PX, decode_all, decode_opencv, decode_zxing,
                                     prepare_image, read_zxing)
 
 PAYLOAD = "https://example.com/p/42"

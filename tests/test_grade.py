@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from shadowqr.code import qr
-from shadowqr.verify.camera import PhoneCamera
+from shadowqr.phone.camera import PhoneCamera
 from shadowqr.verify.grade import STANDARD, Calibration, grade_photo
 
 PX = 8

@@ -13,7 +13,8 @@ import pytest
 from PIL import Image
 
 from shadowqr.cli import main
-from shadowqr.cli.embed import summary, write_outputs
+from shadowqr import results
+from shadowqr.cli.embed import summary
 from shadowqr.guide import phone
 from shadowqr.guide.figure import FIGURE_PX, build_scene, scan_guide_png
 from shadowqr.guide.scan import axis_words, scan_block
@@ -245,7 +246,7 @@ def test_embed_report_has_scan_block_and_summary_lines(carved_box):
 def test_embed_preview_writes_scan_guide(carved_box, tmp_path):
     result = dataclasses.replace(carved_box, report=copy.deepcopy(carved_box.report))
     preview = tmp_path / "prev"
-    write_outputs(result, tmp_path / "box.stl", tmp_path / "report.json", preview)
+    results.write(result, tmp_path / "box.stl", tmp_path / "report.json", preview)
     assert "scan_guide.png" in result.report["outputs"]["previews"]
     png = (preview / "scan_guide.png").read_bytes()
     assert Image.open(io.BytesIO(png)).size == FIGURE_PX

@@ -19,7 +19,7 @@ def _located(mesh, rotate: float, **settings):
     from shadowqr.surface import orient, spot
     from shadowqr.surface.model import prepare
 
-    options = Options(**settings).validate()
+    options = Options(**settings)
     model = prepare(mesh)
     grid = qr.encode(SHORT_PAYLOAD, version=2, ecc=options.ecc, mask=0)
     origin, face = orient.snap_to_surface(model.mesh, (0.0, 0.0, TOP_Z),
@@ -153,9 +153,9 @@ def test_mark_options_are_checked_and_reach_the_cli():
     from shadowqr.errors import OptionError
 
     with pytest.raises(OptionError, match="--mark must be one of none, arrow"):
-        Options(mark="circle").validate()
+        Options(mark="circle")
     with pytest.raises(OptionError, match="--mark-depth"):
-        Options(mark="arrow", mark_depth_mm=0.0).validate()
+        Options(mark="arrow", mark_depth_mm=0.0)
     parser = argparse.ArgumentParser()
     embed_cli.add_args(parser)
     base = ["in.stl", "-o", "out.stl", "--text", "x", "--at", "0,0,0"]

@@ -74,7 +74,7 @@ def test_a_prepared_model_keeps_its_scale(box_file):
 
 def test_locate_finds_the_light_the_report_gives():
     model = prepare(trimesh.creation.box((80, 80, 20)))
-    options = Options(version=2, module_size_mm=1.5).validate()
+    options = Options(version=2, module_size_mm=1.5)
     grid, rotate = choose_symbol("hi", options)
     origin, face = np.array([0.0, 0.0, 10.0]), int(np.argmax(model.mesh.face_normals[:, 2]))
     located, lamp = spot.locate(model, origin, face, grid, rotate, options)

@@ -9,7 +9,7 @@ from shadowqr.carving.layouts import choose_layouts, choose_symbol
 from shadowqr.io import previews
 from shadowqr.code import qr
 from shadowqr.carving.carve import canonical, subregions
-from shadowqr.cli.demo import bundled_model
+from shadowqr.data import bundled_model
 from shadowqr.config import Options
 
 TEXT = "https://example.com/p/42"

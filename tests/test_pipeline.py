@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from shadowqr.verify import decode
+from shadowqr.phone import decode
 from shadowqr import embed
 from shadowqr.errors import PayloadError, PlacementError
 from conftest import DATA, bunny_path, smooth_sphere

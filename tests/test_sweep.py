@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from shadowqr.verify.camera import PhoneCamera
+from shadowqr.phone.camera import PhoneCamera
 from shadowqr.cli import main
 from shadowqr.io.meshes import mesh_bytes
 from shadowqr.verify.plots import grid_png, sweep_png

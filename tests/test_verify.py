@@ -15,8 +15,8 @@ import pytest
 import segno
 import trimesh
 
-from shadowqr.verify.camera import PhoneCamera
-from shadowqr.verify.decode import read_zxing
+from shadowqr.phone.camera import PhoneCamera
+from shadowqr.phone.decode import read_zxing
 from shadowqr.verify.render import (RenderSettings, Renderer, camera_axes, frame_from_report,
                                     render, rotate_light, select_variant)
 from shadowqr.verify.run import run_verification, save_images, verify

@@ -5,8 +5,7 @@
 >>> result.mesh.is_watertight, result.report["metrics"]["decoded"]
 (True, True)
 """
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .config import Options  # noqa: E402
 from .errors import ShadowQRError, UserError  # noqa: E402
 from .pipeline import embed  # noqa: E402

@@ -18,7 +18,7 @@ AUTO_MIN_MODULE_MM = 1.2
 #: Settings that may be AUTO; None means AUTO too (the older spelling).
 _AUTO_FIELDS = ("light_elevation_deg", "light_azimuth_deg", "rotate_deg")
 #: Command-line flag of each numeric field, for messages.
-_FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-elevation",
+FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-elevation",
           "light_azimuth_deg": "--light-azimuth", "rotate_deg": "--rotate", "scale": "--scale",
           "elevation_margin_deg": "--light-margin", "min_feature_mm": "--min-feature",
           "min_wall_mm": "--min-wall", "depth_mm": "--depth", "alpha": "--alpha",
@@ -37,6 +37,44 @@ _INTEGERS = ("version", "mask", "seed", "samples_per_module")
 def is_auto(value) -> bool:
     """``value`` asks for an automatic choice: None or the text 'auto' (any case)."""
     return value is None or (isinstance(value, str) and value.strip().lower() == AUTO)
+
+
+def parse_point(value) -> tuple[float, float, float]:
+    """``--at``: three finite numbers in mm, as 'X,Y,Z' text or a sequence; OptionError
+    otherwise ('auto' is the caller's to test first, with ``is_auto``)."""
+    if isinstance(value, str):
+        parts = value.replace(" ", "").split(",")
+        try:
+            value = [float(p) for p in parts]
+        except ValueError:
+            value = ()
+    try:
+        point = tuple(float(c) for c in value)
+    except (TypeError, ValueError):
+        point = ()
+    if len(point) != 3:
+        raise OptionError(f"--at must be three numbers X,Y,Z in mm or 'auto', got {value!r}")
+    if not all(math.isfinite(c) for c in point):
+        raise OptionError(f"--at must be three finite numbers X,Y,Z in mm, got {value!r}")
+    return point
+
+
+def number_or_auto(value, flag: str, what: str = "degrees"):
+    """A setting given as text that is a number or 'auto' (None); non-text passes through."""
+    if not isinstance(value, str):
+        return value
+    if is_auto(value):
+        return None
+    try:
+        return float(value)
+    except ValueError:
+        raise OptionError(f"{flag} must be {what} or 'auto', got {value!r}") from None
+
+
+def parse_module_size(value) -> float | str:
+    """``--module-size``: millimetres, or AUTO."""
+    size = number_or_auto(value, "--module-size", "millimetres")
+    return AUTO if size is None else size
 
 
 def _is_number(value) -> bool:
@@ -127,17 +165,19 @@ class Options:
                 object.__setattr__(self, name, None)
         if isinstance(self.module_size_mm, str) and is_auto(self.module_size_mm):
             object.__setattr__(self, "module_size_mm", AUTO)
+        self.validate()
 
     @property
     def module_size_auto(self) -> bool:
         return self.module_size_mm == AUTO
 
     def validate(self) -> "Options":
-        """Raise OptionError for out-of-range values; return self."""
+        """Raise OptionError for out-of-range values; return self. Construction runs it (an
+        Options that exists is valid), so callers need not."""
         self._check_types()
         if self.module_size_auto:
             # The smallest size 'auto' tries must pass every size-dependent check.
-            replace(self, module_size_mm=AUTO_MIN_MODULE_MM).validate()
+            replace(self, module_size_mm=AUTO_MIN_MODULE_MM)
             return self
         if not (self.module_size_mm > 0) or self.module_size_mm > 100:
             raise OptionError(f"--module-size must be between 0 and 100 mm, got {self.module_size_mm}")
@@ -196,14 +236,14 @@ class Options:
         here would otherwise fail later as a TypeError far from its cause."""
         for item in fields(self):
             name, value = item.name, getattr(self, item.name)
-            if name not in _FLAGS or value is None or (name == "module_size_mm" and value == AUTO):
+            if name not in FLAGS or value is None or (name == "module_size_mm" and value == AUTO):
                 continue
             if name in _INTEGERS:
                 if not (_is_number(value) and float(value).is_integer()):
-                    raise OptionError(f"{_FLAGS[name]} must be a whole number, got {value!r}")
+                    raise OptionError(f"{FLAGS[name]} must be a whole number, got {value!r}")
             elif not _is_number(value):
                 auto = " or 'auto'" if name in _AUTO_FIELDS or name == "module_size_mm" else ""
-                raise OptionError(f"{_FLAGS[name]} must be a number{auto}, got {value!r}")
+                raise OptionError(f"{FLAGS[name]} must be a number{auto}, got {value!r}")
         if not isinstance(self.ecc, str):
             raise OptionError(f"--ecc must be one of L, M, Q, H, got {self.ecc!r}")
         if not isinstance(self.shade, ShadeConfig):
@@ -224,3 +264,16 @@ class Options:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def options_with(options: Options | None = None, overrides: dict | None = None) -> Options:
+    """``options`` (default ``Options()``) with the keyword ``overrides`` replacing single
+    fields; an unknown keyword or a value out of range is an OptionError."""
+    if options is not None and not isinstance(options, Options):
+        raise OptionError(f"options must be a shadowqr.Options, got {type(options).__name__}; "
+                          "or pass the settings as keywords")
+    try:
+        return replace(options or Options(), **(overrides or {}))
+    except TypeError as exc:
+        known = ", ".join(f.name for f in fields(Options))
+        raise OptionError(f"{exc}; the options are: {known}") from None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Callable, Generator
 
 import numpy as np
@@ -14,7 +14,7 @@ from .carving import build, mark, methods, printability
 from .carving.layouts import choose_layouts
 from .carving.judge import Judge
 from .code import qr
-from .config import Options, is_auto
+from .config import Options, is_auto, options_with, parse_point
 from .datatypes import EmbedResult, Heightfield, ModuleGrid
 from .errors import (HeightError, OptionError, PlacementError, ShadowQRError, UnreadableError,
                      UserError, WallError)
@@ -24,8 +24,8 @@ from .surface.model import Model, prepare
 
 
 class _Timer:
-    def __init__(self, progress: Callable[[str], None] | None):
-        self.times: dict[str, float] = {}
+    def __init__(self, progress: Callable[[str], None] | None, times: dict | None = None):
+        self.times: dict[str, float] = dict(times or {})
         self.progress = progress
         self._t0 = time.perf_counter()
 
@@ -94,25 +94,62 @@ def embed(mesh, text: str, at, options: Options | None = None,
     >>> auto.report["qr"]["module_size_mm"] >= 1.2
     True
     """
-    options = _options(options, overrides)
+    options = options_with(options, overrides)
     _check_text(text)
     timer = _Timer(progress)
     with timer.stage("qr"):
         first = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
-    with timer.stage("load"):
-        model = prepare(mesh, options.scale)
-    auto = None
+    request = resolve(mesh, text, at, options, progress=progress)
+    timer.times.update(request.times)
+    with timer.stage("place"):
+        carver = Embedder(request.model, request.at, request.options)
+    result = carver.carve(text, first, timer)
+    note_auto(result.report, request)
+    return result
+
+
+@dataclass(frozen=True, eq=False)
+class Request:
+    """A request with everything automatic about where and how large settled: what every
+    face (``embed``, ``batch``, the browser app's jobs) carves from."""
+
+    model: Model
+    """The prepared input, in millimetres."""
+    at: tuple
+    """(3,) the surface point the code is centred at (scaled mesh coordinates)."""
+    options: Options
+    """With ``module_size_mm`` in millimetres."""
+    placement: dict | None = None
+    """What ``at='auto'`` chose (the spot's score, normal, light...), else None."""
+    module_size: dict | None = None
+    """What ``module_size_mm='auto'`` chose, else None."""
+    times: dict = None
+    """Seconds spent loading (``load``) and searching (``search``)."""
+
+    @property
+    def auto(self) -> bool:
+        return self.placement is not None or self.module_size is not None
+
+
+def resolve(mesh, text: str, at, options: Options | None = None,
+            progress: Callable[[str], None] | None = None, **overrides) -> Request:
+    """Prepare ``mesh`` and settle ``at='auto'`` and ``module_size_mm='auto'`` for ``text``:
+    the spot and size the placement search chooses (``placement.resolve_auto``). A point and
+    a size in mm are kept as given (the point checked)."""
+    options = options_with(options, overrides)
+    _check_text(text)
     if at is None:
         raise OptionError("--at is missing: give a surface point X,Y,Z in mm, or 'auto'")
-    if is_auto(at) or options.module_size_auto:
-        with timer.stage("search"):
-            at, options, auto = _resolve_auto(model, text, at, options)
-    with timer.stage("place"):
-        carver = Embedder(model, at, options)
-    result = carver.carve(text, first, timer)
-    if auto is not None:
-        _note_auto(result.report, *auto)
-    return result
+    timer = _Timer(progress)
+    point = None if is_auto(at) else parse_point(at)
+    with timer.stage("load"):
+        model = prepare(mesh, options.scale)
+    if point is not None and not options.module_size_auto:
+        return Request(model, point, options, times=timer.times)
+    with timer.stage("search"):
+        at, chosen, found, size = placement.resolve_auto(
+            model, text, options, point, module_size_auto=options.module_size_auto)
+    return Request(model, parse_point(at), chosen, found, size, timer.times)
 
 
 class Embedder:
@@ -143,12 +180,13 @@ class Embedder:
     """
 
     def __init__(self, mesh, at, options: Options | None = None, **overrides):
-        self.options = options = _options(options, overrides)
+        self.options = options = options_with(options, overrides)
         if options.module_size_auto or is_auto(at):
             raise OptionError("an Embedder needs a surface point and a module size in mm; "
-                              "shadowqr.embed and shadowqr.batch resolve 'auto' first")
+                              "pipeline.resolve settles 'auto' first")
         self.model = prepare(mesh, options.scale)
-        self.snapped = orient.snap_to_surface(self.model.mesh, _point(at),
+        self.at = parse_point(at)
+        self.snapped = orient.snap_to_surface(self.model.mesh, np.asarray(self.at),
                                               max_distance_mm=options.module_size_mm)
         self._fits: set = set()
         self._shared: dict = {}
@@ -266,47 +304,17 @@ def _check_text(text) -> None:
         raise OptionError("--text must be a non-empty string")
 
 
-def _note_auto(report_: dict, placement_info: dict | None, size_info: dict | None) -> None:
-    """What the automatic spot and size search chose, in the report."""
-    if placement_info is not None:
-        report_["placement"] = {"auto": True, **{
-            k: v for k, v in placement_info.items()
-            if isinstance(v, (int, float, str, list))}}
-    if size_info is not None:
-        report_["qr"]["module_size_auto"] = size_info
+def note_auto(report_: dict, request: Request) -> None:
+    """What the automatic spot and size search of ``request`` chose, in the report."""
+    if request.placement is not None:
+        report_["placement"] = {"auto": True, **placement_summary(request.placement)}
+    if request.module_size is not None:
+        report_["qr"]["module_size_auto"] = request.module_size
 
 
-def _options(options: Options | None, overrides: dict) -> Options:
-    """``options`` with ``overrides`` applied, validated; an unknown keyword is a user error."""
-    if options is not None and not isinstance(options, Options):
-        raise OptionError(f"options must be a shadowqr.Options, got {type(options).__name__}; "
-                          "or pass the settings as keywords")
-    try:
-        return replace(options or Options(), **overrides).validate()
-    except TypeError as exc:
-        known = ", ".join(f.name for f in fields(Options))
-        raise OptionError(f"{exc}; the options are: {known}") from None
-
-
-def _point(at) -> np.ndarray:
-    """``at`` as a (3,) float array; OptionError for anything else."""
-    try:
-        point = np.asarray(at, dtype=np.float64).reshape(3)
-    except (TypeError, ValueError):
-        raise OptionError(f"--at must be three numbers X,Y,Z in mm or 'auto', got {at!r}") \
-            from None
-    if not np.all(np.isfinite(point)):
-        raise OptionError(f"--at must be three finite numbers X,Y,Z in mm, got {at!r}")
-    return point
-
-
-def _resolve_auto(model: Model, text: str, at, options: Options):
-    """``at='auto'`` and/or ``module_size_mm='auto'``: the spot and size the placement search
-    chooses."""
-    point = None if is_auto(at) else tuple(_point(at))
-    at, chosen, found, size = placement.resolve_auto(
-        model, text, options, point, module_size_auto=options.module_size_auto)
-    return at, chosen, (found, size)
+def placement_summary(found: dict) -> dict:
+    """The plain values of a placement search's spot (what a report or manifest can hold)."""
+    return {k: v for k, v in found.items() if isinstance(v, (int, float, str, list))}
 
 
 def _rough_normal(model: Model, origin, seed_face: int, code: "fit.Code") -> np.ndarray:

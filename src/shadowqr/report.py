@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .carving import carve, printability
 from .carving.judge import ROBUST_OFFSETS_DEG, depth_metrics
 from .guide.scan import scan_block

@@ -18,10 +18,10 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import Options, is_auto
+from ..config import Options, is_auto, options_with, parse_point
 from ..errors import MissingDependencyError, OptionError, OutputError, UserError
 from ..io.outputs import check_folder, write_files
-from ..pipeline import Embedder, _options, _point, _resolve_auto
+from ..pipeline import Embedder, placement_summary, resolve
 from ..report import jsonable
 from ..surface.model import prepare
 from . import executors, manifest
@@ -105,7 +105,7 @@ def batch(mesh, payloads, at, out, options: Options | None = None, *,
     >>> [(r["file"], r["decoded"], r["error"]) for r in rows]
     [('000001.stl', True, ''), ('000002.stl', True, '')]
     """
-    options = _options(options, overrides)
+    options = options_with(options, overrides)
     out = Path(out)
     _check_request(out, executor, workers, scheduler, verify_sample)
     model = prepare(mesh, options.scale)
@@ -216,7 +216,7 @@ def _named_parts(payloads, names: str, allow_duplicates: bool) -> list[Part]:
 def _request(model, at, options: Options, names: str) -> dict:
     """What the user asked, as the batch's identity: a resumed batch must ask the same."""
     return {"mesh": model.name, "mesh_sha256": model.sha256, "faces": int(len(model.mesh.faces)),
-            "at": "auto" if is_auto(at) else [float(c) for c in _point(at)],
+            "at": "auto" if is_auto(at) else list(parse_point(at)),
             "options": jsonable(options.to_dict()), "names": names}
 
 
@@ -257,9 +257,8 @@ def _settle(model, at, options: Options, parts: list, request: dict, key: str,
         return Settings(None, options, key, document)
     first = parts[0]
     try:
-        chosen = None
-        if is_auto(at) or options.module_size_auto:
-            at, options, chosen = _resolve_auto(model, first.payload, at, options)
+        request = resolve(model, first.payload, at, options)
+        at, options = request.at, request.options
         if None in (options.rotate_deg, options.light_azimuth_deg, options.light_elevation_deg):
             report = Embedder(model, at, options).embed(first.payload).report
             options = replace(options, rotate_deg=report["rotate_deg"],
@@ -268,12 +267,10 @@ def _settle(model, at, options: Options, parts: list, request: dict, key: str,
     except UserError as exc:
         raise type(exc)(f"row {first.row}, whose part settles the batch's spot, light and "
                         f"turn: {exc}") from None
-    at = tuple(float(c) for c in _point(at))
     document["pinned"] = {"at": list(at), **{k: getattr(options, k) for k in PINNED}}
     document["embed_options"] = _embed_flags(document["pinned"])
-    if chosen is not None:
-        document["placement"] = jsonable({k: v for k, v in (chosen[0] or {}).items()
-                                          if isinstance(v, (int, float, str, list))})
+    if request.placement is not None:
+        document["placement"] = jsonable(placement_summary(request.placement))
     return Settings(at, options, key, document)
 
 

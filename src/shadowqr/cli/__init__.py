@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .. import __version__
+from .._version import __version__
 from ..errors import ShadowQRError, UserError
 from . import batch, demo, embed, guide, place, serve, sweep, verify
 

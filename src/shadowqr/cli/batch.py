@@ -10,9 +10,9 @@ from pathlib import Path
 from ..batch import Interrupted, batch
 from ..batch import manifest, payloads
 from ..batch.executors import EXECUTORS
-from ..config import AUTO, is_auto
+from ..config import AUTO, is_auto, parse_point
 from ..errors import OptionError
-from .embed import add_code_args, options_from, parse_point
+from .embed import add_code_args, options_from
 from .progress import interactive
 
 HELP = ("carve a unique QR code into each of many copies of a mesh (payloads from a CSV or a "

@@ -3,26 +3,17 @@ from __future__ import annotations
 
 import argparse
 import sys
-from importlib import resources
 from pathlib import Path
 
 from ..config import Options
+from ..data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
 from ..pipeline import embed
 from ..io.outputs import check_outputs
-from .embed import planned_outputs, summary, write_outputs
+from .. import results
+from .embed import planned_outputs, summary
 from .progress import stage_progress
 
 HELP = "carve the bundled Stanford bunny (200 mm) and write mesh, report and previews"
-
-#: The demo's payload, spot (on the bunny's back) and code settings.
-DEMO_TEXT = "https://example.com/shadowqr"
-DEMO_AT = (1.6, -25.3, 123.8)
-DEMO_OPTIONS = dict(module_size_mm=1.2, ecc="L", version=2)
-
-
-def bundled_model() -> Path:
-    return Path(str(resources.files("shadowqr") / "data" / "bunny.ply"))
-
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", metavar="DIR",
@@ -42,6 +33,6 @@ def run(args) -> int:
     options = Options(**DEMO_OPTIONS)
     with stage_progress("demo") as progress:
         result = embed(bundled_model(), DEMO_TEXT, DEMO_AT, options, progress=progress)
-    write_outputs(result, mesh_path, out / "report.json", out, overwrite=args.overwrite)
+    results.write(result, mesh_path, out / "report.json", out, overwrite=args.overwrite)
     print(f"wrote {out}/: {summary(result.report)}", file=sys.stderr)
     return 0

@@ -2,18 +2,18 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from ..config import AUTO, MARKS, Options, is_auto
+from ..config import (AUTO, FLAGS, MARKS, Options, is_auto, number_or_auto,
+                      parse_module_size, parse_point)
 from ..errors import MissingDependencyError, OptionError
-from ..io.meshes import check_output_path, mesh_bytes
-from ..io.outputs import check_outputs, write_files
+from ..io.meshes import check_output_path
+from ..io.outputs import check_outputs
 from ..pipeline import embed
-from ..io.previews import PREVIEW_NAMES, SCAN_GUIDE, preview_files
-from ..guide.figure import scan_guide_png
+from ..io.previews import PREVIEW_NAMES
 from ..guide.scan import window_words
+from .. import results
 from .progress import stage_progress
 
 HELP = "carve a QR code into a mesh (STL, OBJ, PLY, OFF, 3MF in; STL, 3MF, OBJ, PLY out)"
@@ -135,69 +135,30 @@ class _Renamed(argparse.Action):
                      "will not read, or --overwrite to replace existing files")
 
 
-def parse_point(text: str) -> tuple[float, float, float]:
-    parts = text.replace(" ", "").split(",")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 3:
-        raise OptionError(f"--at must be three numbers X,Y,Z in mm, got {text!r}")
-    return values
-
-
-def parse_module_size(text) -> float | None:
-    """``--module-size``: millimetres, or None for 'auto'."""
-    return _number_or_auto(text, "--module-size", "millimetres")
-
-
-def _number_or_auto(text, flag: str, what: str = "degrees"):
-    """A command-line value that is a number or 'auto' (None)."""
-    if not isinstance(text, str):
-        return text
-    if is_auto(text):
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise OptionError(f"{flag} must be {what} or 'auto', got {text!r}") from None
+#: Options fields set by a command-line flag FLAGS does not list (not numbers).
+_TEXT_FIELDS = {"ecc": "ecc", "method": "method", "mark": "mark",
+                "write_unreadable": "write_unreadable"}
+#: Where argparse keeps a flag whose name would clash (``--version`` is also the program's).
+_DEST = {"--version": "qr_version"}
 
 
 def options_from(args) -> Options:
-    """The Options of the command line (``--module-size auto`` stays AUTO: ``embed`` grows the
-    code at its spot)."""
-    size = parse_module_size(args.module_size)
-    defaults = Options()
-    return Options(module_size_mm=AUTO if size is None else size, ecc=args.ecc,
-                   version=args.qr_version, mask=args.mask,
-                   light_elevation_deg=_number_or_auto(args.light_elevation,
-                                                       "--light-elevation"),
-                   elevation_margin_deg=getattr(args, "light_margin",
-                                                defaults.elevation_margin_deg),
-                   light_azimuth_deg=args.light_azimuth,
-                   azimuth_tolerance_deg=getattr(args, "azimuth_tolerance",
-                                                 defaults.azimuth_tolerance_deg),
-                   rotate_deg=_number_or_auto(args.rotate, "--rotate",
-                                              "degrees (a multiple of 90)"),
-                   scale=args.scale, method=args.method,
-                   write_unreadable=getattr(args, "write_unreadable", False), seed=args.seed,
-                   min_wall_mm=getattr(args, "min_wall", defaults.min_wall_mm),
-                   max_height_mm=getattr(args, "max_height", defaults.max_height_mm),
-                   max_depth_mm=getattr(args, "max_depth", defaults.max_depth_mm),
-                   depth_mm=getattr(args, "depth", defaults.depth_mm),
-                   alpha=getattr(args, "alpha", defaults.alpha),
-                   beta=getattr(args, "beta", defaults.beta),
-                   ecc_budget=getattr(args, "ecc_budget", defaults.ecc_budget),
-                   min_feature_mm=getattr(args, "min_feature", defaults.min_feature_mm),
-                   mark=getattr(args, "mark", defaults.mark),
-                   mark_depth_mm=getattr(args, "mark_depth", defaults.mark_depth_mm)
-                   ).validate()
-
-
-def default_report_path(output: Path) -> Path:
-    """``part.stl`` -> ``part.stl.report.json``: from the whole name, so part.stl and
-    part.3mf keep their own reports."""
-    return output.with_name(output.name + ".report.json")
+    """The Options of the command line: every field whose flag the command has (``FLAGS``),
+    so a setting added to ``Options`` and ``FLAGS`` reaches each command that adds its flag.
+    ``--module-size auto`` stays AUTO: ``embed`` grows the code at its spot."""
+    given = {name: getattr(args, dest) for name, dest in _TEXT_FIELDS.items()
+             if hasattr(args, dest)}
+    for name, flag in FLAGS.items():
+        dest = _DEST.get(flag, flag[2:].replace("-", "_"))
+        if flag.startswith("--") and hasattr(args, dest):
+            given[name] = getattr(args, dest)
+    if "module_size_mm" in given:
+        given["module_size_mm"] = parse_module_size(given["module_size_mm"])
+    for name, what in (("light_elevation_deg", "degrees"),
+                       ("rotate_deg", "degrees (a multiple of 90)")):
+        if name in given:
+            given[name] = number_or_auto(given[name], FLAGS[name], what)
+    return Options(**given)
 
 
 def planned_outputs(output: Path, report_path: Path, preview_dir: Path | None) -> list[Path]:
@@ -208,28 +169,6 @@ def planned_outputs(output: Path, report_path: Path, preview_dir: Path | None) -
         if preview_dir.is_dir():
             planned += sorted(preview_dir.glob("depth_*.png"))
     return planned
-
-
-def write_outputs(result, output: Path, report_path: Path, preview_dir: Path | None, *,
-                  overwrite: bool = False, inputs=()) -> None:
-    """Mesh, report and previews, all or nothing (temporary files, then renames)."""
-    report = result.report
-    report["outputs"] = {"mesh": str(output), "report": str(report_path)}
-    files = {}
-    if preview_dir is not None:
-        opts = report["options"]
-        previews = preview_files(result.images, opts["module_size_mm"],
-                                 opts["samples_per_module"],
-                                 report.get("optimization", {}).get("history"))
-        # The carved mesh, as printed: under the lamp the code shows in the guide's views.
-        previews[SCAN_GUIDE] = scan_guide_png(result.mesh, report)
-        files.update({preview_dir / name: data for name, data in previews.items()})
-        report["outputs"]["preview_dir"] = str(preview_dir)
-        report["outputs"]["previews"] = list(previews)
-    files[output] = mesh_bytes(result.mesh, output.suffix)
-    files[report_path] = (json.dumps(report, indent=2) + "\n").encode()
-    write_files(files, overwrite=overwrite, inputs=inputs,
-                creates=[] if preview_dir is None else [preview_dir])
 
 
 def summary(report: dict) -> str:
@@ -256,7 +195,7 @@ def _scan_lines(scan: dict | None) -> str:
 def run(args) -> int:
     options = options_from(args)
     output = check_output_path(args.output)
-    report_path = Path(args.report) if args.report else default_report_path(output)
+    report_path = Path(args.report) if args.report else results.default_report_path(output)
     preview_dir = Path(args.preview) if args.preview else None
     if preview_dir is not None and preview_dir.exists() and not preview_dir.is_dir():
         raise OptionError(f"--preview {preview_dir} exists and is not a folder")
@@ -267,7 +206,6 @@ def run(args) -> int:
     at = AUTO if is_auto(args.at) else parse_point(args.at)
     with stage_progress("embedding") as progress:
         result = embed(args.input, args.text, at, options, progress=progress)
-    result.report["input"]["path"] = str(args.input)
     passed = True
     if getattr(args, "verify", False) and verifier_missing is None:
         passed = _verify_into(result, args)
@@ -277,8 +215,8 @@ def run(args) -> int:
     for warning in result.report.get("warnings", []):
         if verifier_missing is None or not warning.startswith("not verified"):
             print(f"shadowqr: warning: {warning}", file=sys.stderr)
-    write_outputs(result, output, report_path, preview_dir, overwrite=args.overwrite,
-                  inputs=inputs)
+    results.write(result, output, report_path, preview_dir, overwrite=args.overwrite,
+                  inputs=inputs, input_path=args.input)
     print(f"wrote {output}: {summary(result.report)}", file=sys.stderr)
     if verifier_missing is not None:
         raise MissingDependencyError(f"{verifier_missing}; {output} and {report_path} were "

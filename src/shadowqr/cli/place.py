@@ -8,10 +8,9 @@ import sys
 import time
 from pathlib import Path
 
-from ..config import AUTO_MIN_MODULE_MM, METHODS, Options
+from ..config import AUTO, AUTO_MIN_MODULE_MM, METHODS, Options, parse_module_size
 from ..errors import OptionError
 from ..io.outputs import atomic_write_bytes, check_folder, check_outputs
-from .embed import parse_module_size
 
 HELP = ("find the spots on a mesh where a code needs the lowest light and the shallowest "
         "carving; prints a table (and a preview image) to choose --at from")
@@ -111,9 +110,9 @@ def run(args) -> int:
     if args.count < 1:
         raise OptionError(f"--count must be at least 1, got {args.count}")
     size = parse_module_size(args.module_size)
-    options = Options(module_size_mm=AUTO_MIN_MODULE_MM if size is None else size, ecc=args.ecc,
+    options = Options(module_size_mm=AUTO_MIN_MODULE_MM if size == AUTO else size, ecc=args.ecc,
                       version=args.qr_version, scale=args.scale, method=args.method,
-                      seed=args.seed, elevation_margin_deg=args.light_margin).validate()
+                      seed=args.seed, elevation_margin_deg=args.light_margin)
     preview = Path(args.preview) if args.preview else None
     if preview is not None:
         if preview.suffix.lower() != ".png":
@@ -132,7 +131,7 @@ def run(args) -> int:
     print(table(spots))
     best = spots[0]
     chosen = options.module_size_mm
-    if size is None:
+    if size == AUTO:
         chosen, info = largest_module_size(model, args.text, best["at"], options)
         print(f"\nmodule size auto: {chosen:g} mm fits the best spot (a "
               f"{info['spot']['region_size_mm']:.1f} mm code needing "

@@ -80,6 +80,11 @@ _ALIGNMENT_POSITIONS = (
 )
 
 
+def alignment_positions(version: int) -> tuple[int, ...]:
+    """Table E.1's row/column coordinates of the alignment pattern centres of ``version``."""
+    return _ALIGNMENT_POSITIONS[version - 1]
+
+
 # -- tables -----------------------------------------------------------------------------------
 
 

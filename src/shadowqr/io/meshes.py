@@ -124,6 +124,11 @@ _SIGNATURES = {
 }
 
 
+def looks_like(data: bytes, ext: str) -> bool:
+    """``data`` starts as a file of extension ``ext`` (``'.stl'``...) does."""
+    return bool(_SIGNATURES[ext.lower()][0](data))
+
+
 def _check_format(path: Path, data: bytes) -> None:
     """Refuse a file whose content is not what its extension says (a text file named .stl
     would otherwise read as an empty mesh)."""

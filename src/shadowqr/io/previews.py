@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+from functools import partial
 
 import numpy as np
 from PIL import Image
@@ -144,22 +145,31 @@ def profile_png(profile: dict) -> bytes:
     return _figure_bytes(fig)
 
 
-def preview_files(images: dict, module_size_mm: float, samples_per_module: int,
-                  history: list | None = None) -> dict:
-    """name -> PNG bytes: U, Qa, Qad, depth (final), depth_<stage> for every stage given,
-    profile (a cut along the light) and, with the optimization's history, convergence."""
-    out = {f"{key}.png": grey_png(images[key]) for key in ("U", "Qa", "Qad")}
+def preview_makers(images: dict, module_size_mm: float, samples_per_module: int,
+                   history: list | None = None) -> dict:
+    """name -> a function making that PNG: U, Qa, Qad, depth (final), depth_<stage> for every
+    stage given, profile (a cut along the light) and, with the optimization's history,
+    convergence. A face draws them all (``preview_files``) or each when it is asked for."""
+    out = {f"{key}.png": partial(grey_png, images[key]) for key in ("U", "Qa", "Qad")}
     size_mm = module_size_mm / samples_per_module * images["depth"].shape[1]
     compensated = images.get("compensated")
-    out["depth.png"] = depth_png(images["depth"], size_mm, "carving depth (final)",
-                                 compensated)
+    out["depth.png"] = partial(depth_png, images["depth"], size_mm, "carving depth (final)",
+                               compensated)
     for key, depth in images.items():
         if key.startswith("depth_"):
             stage = key[len("depth_"):]
-            out[f"{key}.png"] = depth_png(depth, size_mm, f"carving depth after '{stage}'",
-                                          compensated if stage == "post" else None)
+            out[f"{key}.png"] = partial(depth_png, depth, size_mm,
+                                        f"carving depth after '{stage}'",
+                                        compensated if stage == "post" else None)
     if "profile" in images:
-        out["profile.png"] = profile_png(images["profile"])
+        out["profile.png"] = partial(profile_png, images["profile"])
     if history:
-        out["convergence.png"] = convergence_png(history)
+        out["convergence.png"] = partial(convergence_png, history)
     return out
+
+
+def preview_files(images: dict, module_size_mm: float, samples_per_module: int,
+                  history: list | None = None) -> dict:
+    """name -> PNG bytes of every preview ``preview_makers`` lists."""
+    makers = preview_makers(images, module_size_mm, samples_per_module, history)
+    return {name: make() for name, make in makers.items()}

@@ -62,7 +62,6 @@ SPACING = 0.5
 
 def make_search(mesh, text, options: Options, prefer_side, avoid,
                  anywhere: bool = True) -> "SpotSearch":
-    options = options.validate()
     if not isinstance(text, str) or text == "":
         raise OptionError("--text must be a non-empty string")
     side = parse_side(prefer_side)

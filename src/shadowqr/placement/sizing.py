@@ -91,7 +91,7 @@ def smallest_auto_size(options: Options) -> float:
     more where ``--min-feature`` asks for it (a module must hold its smallest feature)."""
     for index in range(_FLOOR_INDEX + 1):
         try:
-            replace(options, module_size_mm=_size(index)).validate()
+            replace(options, module_size_mm=_size(index))
         except OptionError:
             continue
         return _size(index)

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..verify import decode
+from ..phone import decode
 from ..code import qr
-from ..verify.camera import PhoneCamera
+from ..phone.camera import PhoneCamera
 from ..datatypes import ModuleGrid, Readability
 
 #: Minimal symbol contrast for robust decoding (§5.1, constraint 1).
@@ -51,7 +51,7 @@ def photograph(image: np.ndarray, samples_per_module: int, gamma: float = 1.0 / 
 
     The grey values are turned back into linear radiance (inverting eq. 4's ``gamma``),
     resampled bilinearly to ``px_per_module`` pixels a module and captured by the
-    verification's default :class:`~shadowqr.verify.camera.PhoneCamera` (defocus blur, auto-exposure,
+    verification's default :class:`~shadowqr.phone.camera.PhoneCamera` (defocus blur, auto-exposure,
     sensor noise from ``seed``, tone curve, 8 bits), so the decoders see soft module edges and
     noise instead of the simulator's flat sample blocks.
     """

@@ -278,7 +278,7 @@ def _cell_modulation(grid: ModuleGrid, cm: np.ndarray, words: _Codewords) -> Par
 
 def _alignment_centres(version: int) -> list[tuple[int, int]]:
     """Centres of the alignment patterns (ISO/IEC 18004 6.3.6, Table E.1)."""
-    pos = qr._ALIGNMENT_POSITIONS[version - 1]
+    pos = qr.alignment_positions(version)
     if not pos:
         return []
     corners = ((pos[0], pos[0]), (pos[0], pos[-1]), (pos[-1], pos[0]))
@@ -421,7 +421,7 @@ def grade_render(photo: np.ndarray, radiance: np.ndarray, report: dict, renderer
     radiance : (H, W) float64 linear render the photo was taken of (sets the auto-exposure)
     report : report.json dict (``payload``, ``qr``)
     renderer : the :class:`~shadowqr.verify.render.Renderer` that rendered it
-    camera : the :class:`~shadowqr.verify.camera.PhoneCamera` that took it
+    camera : the :class:`~shadowqr.phone.camera.PhoneCamera` that took it
     decoded : whether a decoder read the payload
     """
     grid = intended_symbol(report)

@@ -8,8 +8,8 @@ from typing import Callable, Sequence
 
 from ..errors import OptionError
 from ..io.outputs import check_folder, write_files
-from .camera import PhoneCamera
-from .run import Verification, _light_offsets, image_files, run_verification
+from ..phone.camera import PhoneCamera
+from .run import Verification, light_offsets, image_files, run_verification
 
 __all__ = ["DEFAULT_SPP", "DEFAULT_ELEVATION_OFFSETS_DEG", "verify_result",
            "verify_with_progress", "write_verdict"]
@@ -71,7 +71,7 @@ def verify_with_progress(mesh, report: dict, *, seed: int, spp: int,
     after each render (``total`` = light conditions + the ambient photo + the camera tilts +
     the original, whose two renders count as one)."""
     offsets = sorted({float(e) for e in elevation_offsets_deg} | {0.0})
-    total = (len(_light_offsets(offsets, azimuth_offsets_deg)) + 1 + len(tilts_deg)
+    total = (len(light_offsets(offsets, azimuth_offsets_deg)) + 1 + len(tilts_deg)
              + (1 if original_mesh is not None else 0))
     camera = _TickingCamera(tick=_RenderCount(total, progress))
     return run_verification(mesh, report, seed=seed, spp=spp, camera=camera,

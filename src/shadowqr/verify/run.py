@@ -14,8 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .camera import PhoneCamera
-from .decode import decode_opencv, read_zxing
+from ..phone.camera import PhoneCamera
+from ..phone.decode import decode_opencv, read_zxing
 from .grade import grade_render
 from .render import Renderer, RenderSettings
 from .tilt import phone_renderer, tilt_info, tilt_radiance
@@ -103,7 +103,7 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
     images: dict[str, np.ndarray] = {}
     with _timed(timings, "render"):
         ambient_radiance = shot.renderer.render_ambient(seed=seed)
-    offsets = _light_offsets(elevation_offsets_deg, azimuth_offsets_deg)
+    offsets = light_offsets(elevation_offsets_deg, azimuth_offsets_deg)
     conditions = [_lit_condition(shot, index, d_elev, d_azim, ambient_radiance, images)
                   for index, (d_elev, d_azim) in enumerate(offsets)]
     ambient = None
@@ -177,7 +177,7 @@ def _shot(mesh, report: dict, settings: RenderSettings, camera: PhoneCamera, see
                  box=renderer.code_box_px(), quiet_px=quiet_px, timings=timings)
 
 
-def _light_offsets(elevation_offsets_deg, azimuth_offsets_deg) -> list[tuple[float, float]]:
+def light_offsets(elevation_offsets_deg, azimuth_offsets_deg) -> list[tuple[float, float]]:
     """(elevation offset, azimuth offset) of each light condition; the design light first."""
     offsets = [(0.0, 0.0)]
     offsets += [(float(e), 0.0) for e in elevation_offsets_deg if float(e) != 0.0]

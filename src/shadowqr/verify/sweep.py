@@ -15,8 +15,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .camera import PhoneCamera
-from .decode import decode_opencv, decode_zxing
+from ..phone.camera import PhoneCamera
+from ..phone.decode import decode_opencv, decode_zxing
 from .render import Renderer, RenderSettings, camera_axes, frame_from_report
 
 __all__ = ["SweepPlan", "DEFAULT_PLAN", "QUICK_PLAN", "sweep", "decode_window", "describe_window",

@@ -23,9 +23,8 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field
 
-from ..cli.embed import parse_module_size, parse_point
 from ..code import qr
-from ..config import AUTO_MIN_MODULE_MM, Options, is_auto
+from ..config import AUTO_MIN_MODULE_MM, Options, is_auto, parse_module_size, parse_point
 from ..errors import OptionError, PlacementError, ShadowQRError, UserError
 from . import jobs as jobs_module
 from .jobs import JobPool, error_field
@@ -249,9 +248,8 @@ def meshes_router(store: MeshStore) -> APIRouter:
 
 def _code_options(text: str, module_size: str, ecc: str, version, scale: float) -> Options:
     """Options for a spot search, validated, the payload checked against them."""
-    size = parse_module_size(module_size)
-    options = Options(module_size_mm="auto" if size is None else size, ecc=str(ecc).upper(),
-                      version=version, scale=scale).validate()
+    options = Options(module_size_mm=parse_module_size(module_size), ecc=str(ecc).upper(),
+                      version=version, scale=scale)
     _check_text(text, options)
     return options
 
@@ -321,7 +319,7 @@ def _job_options(given: dict) -> Options:
     if unknown:
         raise OptionError(f"unknown option {unknown[0]!r}; the options are: "
                           f"{', '.join(sorted(known))}")
-    return Options(**given).validate()
+    return Options(**given)
 
 
 def _job_at(at):

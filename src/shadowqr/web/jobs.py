@@ -19,15 +19,13 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Callable
 
-from ..config import _FLAGS
+from ..config import FLAGS
 from ..errors import (InputError, PayloadError, PlacementError, ShadowQRError,
                       UnreadableError, UserError)
-from ..io.meshes import mesh_bytes
 from ..io.outputs import write_files
-from ..io.previews import grey_png
 
 STATES = ("queued", "running", "done", "failed")
 #: Relative time of each embed stage (the demo's timings) for the progress bar; a stage runs
@@ -37,7 +35,7 @@ STAGE_WEIGHTS = {"qr": 0.02, "load": 0.02, "search": 3.0, "place": 0.35, "sample
                  "carve": 1.6, "carve_eval": 0.15, "post": 0.02, "check": 0.5,
                  "robustness": 0.05, "window": 0.8, "build": 0.6, "write": 0.6}
 #: Form fields the page has for each command-line flag an error message may name.
-_FIELD_OF_FLAG = {**{flag: name for name, flag in _FLAGS.items() if flag.startswith("--")},
+_FIELD_OF_FLAG = {**{flag: name for name, flag in FLAGS.items() if flag.startswith("--")},
                   "--text": "text", "--at": "at", "--ecc": "ecc", "--method": "method"}
 #: Mitsuba's variant and Dr.Jit's state are process-wide: one verification renders at a time.
 _RENDER_LOCK = threading.Lock()
@@ -283,21 +281,12 @@ def embed_files(result, name: str) -> dict:
     """The files of an embed, name -> bytes, or a function making them on demand: the part as
     STL and 3MF, the report, the grey previews the page shows (``shadowqr embed --preview``
     writes the depth and profile plots too) and, when this shadowqr has it, the scan guide."""
-    report = result.report
-    report["input"]["mesh"] = name
-    files = {"part.stl": mesh_bytes(result.mesh, ".stl"),
-             "part.3mf": lambda: mesh_bytes(result.mesh, ".3mf"),
-             **{f"{key}.png": grey_png(result.images[key]) for key in ("U", "Qa", "Qad")}}
-    try:
-        from ..guide.figure import scan_guide_png
-    except ImportError:
-        scan_guide_png = None
-    if scan_guide_png is not None:
-        files["scan_guide.png"] = lambda: scan_guide_png(result.model, report)
-    report["outputs"] = {"mesh": "part.stl", "report": "report.json",
-                         "previews": [n for n in files if n.endswith(".png")]}
-    files["report.json"] = (json.dumps(report, indent=2) + "\n").encode()
-    return files
+    from .. import results
+
+    result.report["input"]["mesh"] = name
+    made = results.files(result, PurePath("part.stl"), PurePath("report.json"), PurePath("."),
+                         also=(".3mf",))
+    return {str(path): content for path, content in made.items()}
 
 
 def verify_work(embedded: Job, seed: int = 0) -> Work:

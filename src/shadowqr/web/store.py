@@ -15,10 +15,10 @@ from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..cli.demo import bundled_model
+from ..data import bundled_model
 from ..config import AUTO_MIN_MODULE_MM, Options
 from ..errors import InputError, UserError
-from ..io.meshes import _SIGNATURES, mesh_bytes
+from ..io.meshes import looks_like, mesh_bytes
 from ..io.outputs import atomic_write_bytes
 from ..surface.model import Model, prepare
 
@@ -41,7 +41,7 @@ def sniff_format(data: bytes) -> str:
     """The mesh format of ``data`` by its content (``'.stl'``, ``'.ply'``...), whatever the
     file was called; InputError for anything else."""
     for ext in UPLOAD_FORMATS:
-        if _SIGNATURES[ext][0](data):
+        if looks_like(data, ext):
             return ext
     raise InputError("the upload is not a mesh file (not STL, OBJ, PLY, OFF or 3MF by its "
                      "content); export the model again as STL, OBJ, PLY or 3MF")
