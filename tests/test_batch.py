@@ -66,7 +66,7 @@ def test_every_row_is_recorded_and_a_bad_row_does_not_stop_the_others(made):
     assert rows[1]["error"] == "row 2: the payload is empty" and rows[1]["sha256"] == ""
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["01_first.stl", "01_first.stl.report.json", "03_third.stl", "03_third.stl.report.json",
-         manifest.CSV_NAME, manifest.JSON_NAME])
+         manifest.CSV_NAME, manifest.JSON_NAME, "scan_guide.png"])
     for rec in (rows[0], rows[2]):
         assert rec["error"] == "" and rec["decoded"] is True and rec["version"] == 2
         assert manifest.sha256_file(out / rec["file"]) == rec["sha256"]
@@ -95,7 +95,7 @@ def test_a_part_is_the_single_embed_with_the_batch_settings(made, box_file, tmp_
 
 
 @pytest.mark.slow
-def test_resume_keeps_adopts_and_finishes(made, box_file, tmp_path):
+def test_resume_keeps_adopts_and_finishes(made, box_file, tmp_path, capsys):
     """A run killed after row 3 was written but before the manifest said so, and before row 1
     was written: the resumed run adopts row 3, carves row 1 again, loses and doubles nothing."""
     _, out, csv_path = made
@@ -110,7 +110,10 @@ def test_resume_keeps_adopts_and_finishes(made, box_file, tmp_path):
     (resumed / ".03_third.stl.abcd1234.tmp").write_bytes(b"half")
     adopted_mtime = os.stat(resumed / "03_third.stl").st_mtime_ns
     assert main(_batch_args(box_file, csv_path, resumed)) == 2      # it holds a batch
+    capsys.readouterr()
     assert main(_batch_args(box_file, csv_path, resumed, "--resume")) == 1
+    err = capsys.readouterr().err
+    assert "kept 1 from the earlier run, carved 0 again and 1 new" in err
     rows = {r["row"]: r for r in _manifest(resumed)["rows"]}
     assert sorted(rows) == [1, 2, 3]
     for row in (1, 3):
@@ -119,6 +122,31 @@ def test_resume_keeps_adopts_and_finishes(made, box_file, tmp_path):
     assert not list(resumed.glob(".*.tmp"))
     lines = (resumed / manifest.CSV_NAME).read_text().splitlines()
     assert len(lines) == 4
+
+
+@pytest.mark.slow
+def test_the_batch_says_where_lamp_and_phone_go_once_with_one_guide(made, box_file, tmp_path,
+                                                                    capsys):
+    _, out, csv_path = made
+    again = tmp_path / "again"
+    assert main(_batch_args(box_file, csv_path, again)) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n  lamp: ") == 1 and err.count("\n  phone: ") == 1
+    assert f"guide: {again / 'scan_guide.png'}" in err
+    assert (again / "scan_guide.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert _manifest(again)["batch"]["scan"]["lamp"]["words"] in err
+    assert len(list(again.glob("*.png"))) == 1
+
+
+def test_a_resume_with_other_options_names_them(made, box_file, tmp_path, capsys):
+    _, out, csv_path = made
+    resumed = tmp_path / "out"
+    shutil.copytree(out, resumed)
+    assert main(_batch_args(box_file, csv_path, resumed, "--resume", "--min-wall", "1.1",
+                            "--ecc", "Q")) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--min-wall 0.8 then, 1.1 now" in err and "ecc 'M' then, 'Q' now" in err
+    assert "\n" not in err
 
 
 @pytest.mark.slow
@@ -283,10 +311,21 @@ def test_files_in_the_way_are_refused(box_file, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["000002.stl"]
 
 
-def test_options_of_embed_alone_are_refused(box_file, tmp_path, capsys):
-    _one_line_error(capsys, ["batch", str(box_file), "--at", "0,0,10", "-o", str(tmp_path / "o"),
-                             "--text-template", "p{n}", "--count", "2", "--verify"],
-                    "--verify is for shadowqr embed", "--verify-sample K")
+def test_options_of_embed_alone_are_refused_and_not_offered(box_file, tmp_path, capsys):
+    for flag in (["--verify"], ["--report", "r.json"], ["--preview", "p"]):
+        with pytest.raises(SystemExit) as stop:
+            main(["batch", str(box_file), "--at", "0,0,10", "-o", str(tmp_path / "o"),
+                  "--text-template", "p{n}", "--count", "2", *flag])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"shadowqr: error: {flag[0]} is for shadowqr embed") \
+            and "--verify-sample K" in err and "\n" not in err
+    with pytest.raises(SystemExit):
+        main(["batch", "--help"])
+    shown = capsys.readouterr().out
+    assert "--verify-sample" in shown and "--seed" in shown
+    assert not any(f in shown.replace("--verify-sample", "") for f in
+                   ("--report", "--preview", "--verify"))
 
 
 # -- small helpers ---------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from functools import partial
 from pathlib import Path, PurePath
-from typing import Iterable
+from typing import Callable, Iterable
 
 from .guide.figure import scan_guide_png
 from .io.meshes import mesh_bytes
@@ -34,12 +34,14 @@ def guide_png(result) -> bytes:
 
 
 def files(result, mesh: PurePath, report: PurePath, preview_dir: PurePath | None = None, *,
-          also: Iterable[str] = (), input_path: str | None = None) -> dict:
+          also: Iterable[str] = (), input_path: str | None = None,
+          annotate: Callable[[dict, bytes], None] | None = None) -> dict:
     """Every output of ``result``, path -> bytes or a function making them: the mesh in the
     format of ``mesh``'s extension (and in each of ``also``, e.g. ``('.3mf',)``, beside it,
     made on demand), the report at ``report`` and, with ``preview_dir``, the previews and the
     scan guide there (the grey ones at once, the plots on demand). The report's ``outputs``
-    (and ``input.path``, when given) are filled in first, so the report lists them."""
+    (and ``input.path``, when given) are filled in first, so the report lists them;
+    ``annotate(report, mesh_bytes)`` adds a face's own keys (a batch's ``batch`` block)."""
     mesh, report_path = PurePath(mesh), PurePath(report)
     out = {mesh: mesh_bytes(result.mesh, mesh.suffix)}
     for suffix in also:
@@ -53,6 +55,8 @@ def files(result, mesh: PurePath, report: PurePath, preview_dir: PurePath | None
         out.update({PurePath(preview_dir) / name: make for name, make in previews.items()})
         document["outputs"]["preview_dir"] = str(preview_dir)
         document["outputs"]["previews"] = list(previews)
+    if annotate is not None:
+        annotate(document, out[mesh])
     out[report_path] = report_bytes(document)
     return out
 

@@ -18,9 +18,10 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import Options, is_auto, options_with, parse_point
+from ..config import FLAGS, Options, is_auto, options_with, parse_point
 from ..errors import MissingDependencyError, OptionError, OutputError, UserError
 from ..io.outputs import check_folder, write_files
+from ..io.previews import SCAN_GUIDE
 from ..pipeline import Embedder, placement_summary, resolve
 from ..report import jsonable
 from ..surface.model import prepare
@@ -117,6 +118,9 @@ def batch(mesh, payloads, at, out, options: Options | None = None, *,
         sampled = _sample(job.parts, verify_sample)
         tasks = [Task(p.row, p.payload, p.name, p.report_name, p.row in sampled)
                  for p in job.plan.carve]
+        if tasks and (overwrite or not (out / SCAN_GUIDE).exists()):
+            tasks[0] = replace(tasks[0], guide=True)     # one guide serves every part
+        settings.document["run"] = _run_counts(job)
         shared = None
         if tasks:
             shared = Shared(Embedder(model, settings.at, settings.options), job.key,
@@ -146,6 +150,8 @@ class _Job:
     plan: manifest.Plan
     options: Options
     records: dict
+    earlier: frozenset = frozenset()
+    """The rows the earlier run's manifest records (resumed), made or failed."""
 
 
 def _plan(model, payloads, at, out: Path, options: Options, names: str, resume: bool,
@@ -171,7 +177,16 @@ def _plan(model, payloads, at, out: Path, options: Options, names: str, resume: 
     records = {p.row: manifest.failed(p.row, p.payload, p.name, p.error)
                for p in parts if p.error is not None}
     records.update(plan.keep)
-    return _Job(parts, request, key, before, plan, replace(options, version=version), records)
+    earlier = frozenset(previous[1]) if resume and previous else frozenset()
+    return _Job(parts, request, key, before, plan, replace(options, version=version), records,
+                earlier)
+
+
+def _run_counts(job: _Job) -> dict:
+    """What this run does with the parts: kept from the earlier run, carved again (the
+    earlier run failed them or left them unfinished), carved for the first time."""
+    again = sum(1 for p in job.plan.carve if p.row in job.earlier)
+    return {"kept": len(job.plan.keep), "recarved": again, "new": len(job.plan.carve) - again}
 
 
 def _check_request(out: Path, executor: str, workers, scheduler, verify_sample) -> None:
@@ -236,12 +251,27 @@ def _resumable(previous, request: dict, key: str, out: Path, resume: bool,
     if settings.get("pinned") is None:
         return None                  # nothing was settled (no row could be carved)
     if settings.get("key") != key:
-        asked = settings.get("request") or {}
-        differ = [k for k in request if asked.get(k) != request[k]]
         raise OptionError(f"{out / manifest.JSON_NAME} is of a batch with other settings "
-                          f"({', '.join(differ) or 'the request'} differ); resume with the "
-                          "command that started it, or choose another OUTDIR")
+                          f"({_differences(settings.get('request') or {}, request)}); resume "
+                          "with the command that started it, or choose another OUTDIR")
     return settings
+
+
+def _differences(asked: dict, request: dict) -> str:
+    """How ``request`` differs from the earlier run's ``asked``, flag by flag where it can."""
+    before, now = asked.get("options") or {}, request.get("options") or {}
+    named = [f"{FLAGS.get(k, k)} {_shown(before.get(k))} then, {_shown(now.get(k))} now"
+             for k in now if before.get(k) != now[k]]
+    others = [k for k in request if k != "options" and asked.get(k) != request[k]]
+    names = {"mesh_sha256": "the mesh file's content", "faces": "the mesh's faces",
+             "names": "--name-template", "at": "--at", "mesh": "the mesh's name"}
+    return "; ".join(named + [f"{names.get(k, k)} differs" for k in others]) or \
+        "the request differs"
+
+
+def _shown(value) -> str:
+    return "unset" if value is None else repr(value) if isinstance(value, str) else f"{value:g}" \
+        if isinstance(value, float) else str(value)
 
 
 def _settle(model, at, options: Options, parts: list, request: dict, key: str,
@@ -301,6 +331,8 @@ def _collect(stream, out: Path, document: dict, records: dict, replacing: set, t
             progress(len(records), total, None)
         for task, result in stream:
             records[task.row] = _store(out, task, result, task.row in replacing)
+            if getattr(result, "scan", None) is not None and "scan" not in document:
+                document["scan"] = result.scan
             if time.monotonic() - last >= MANIFEST_EVERY_S:
                 manifest.write(out, document, records)
                 last = time.monotonic()

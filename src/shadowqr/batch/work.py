@@ -5,7 +5,6 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
-import json
 import os
 import sys
 import time
@@ -14,8 +13,9 @@ from pathlib import PurePath
 
 import numpy as np
 
+from .. import results
 from ..errors import ShadowQRError
-from ..io.meshes import mesh_bytes
+from ..io.previews import SCAN_GUIDE
 from ..pipeline import Embedder
 from . import manifest
 
@@ -40,6 +40,8 @@ class Task:
     name: str
     report_name: str
     verify: bool = False
+    guide: bool = False
+    """Also draw the batch's one ``scan_guide.png`` on this part."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,6 +52,8 @@ class Done:
     row: int
     record: dict
     files: tuple = ()
+    scan: dict | None = None
+    """The part's ``scan`` block (where the lamp and the phone go: the batch's, pinned)."""
 
 
 def carve_part(shared: Shared, task: Task) -> Done:
@@ -60,20 +64,24 @@ def carve_part(shared: Shared, task: Task) -> Done:
         result = shared.carver.embed(task.payload)
         if task.verify:
             _verify(result, shared.carver)
-        mesh = mesh_bytes(result.mesh, PurePath(task.name).suffix)
-        report = result.report
-        if shared.input_path is not None:
-            report["input"]["path"] = shared.input_path
-        report["outputs"] = {"mesh": task.name, "report": task.report_name}
-        report["batch"] = {"row": task.row, "key": shared.key,
-                           "mesh_sha256": hashlib.sha256(mesh).hexdigest(),
-                           "largest_step_mm": largest_step_mm(result.images["depth"]),
-                           "seconds": round(time.perf_counter() - start, 3),
-                           "cpu_seconds": round(time.process_time() - cpu, 3),
-                           "manifest": manifest.CSV_NAME}
-        text = (json.dumps(report, indent=2) + "\n").encode()
-        record = manifest.record(task.row, task.payload, task.name, task.report_name, report)
-        return Done(task.row, record, ((task.report_name, text), (task.name, mesh)))
+
+        def annotate(report: dict, mesh: bytes) -> None:
+            report["batch"] = {"row": task.row, "key": shared.key,
+                               "mesh_sha256": hashlib.sha256(mesh).hexdigest(),
+                               "largest_step_mm": largest_step_mm(result.images["depth"]),
+                               "seconds": round(time.perf_counter() - start, 3),
+                               "cpu_seconds": round(time.process_time() - cpu, 3),
+                               "manifest": manifest.CSV_NAME}
+
+        made = results.files(result, PurePath(task.name), PurePath(task.report_name),
+                             input_path=shared.input_path, annotate=annotate)
+        files = [(task.report_name, made[PurePath(task.report_name)]),
+                 (task.name, made[PurePath(task.name)])]
+        if task.guide:
+            files.append((SCAN_GUIDE, results.guide_png(result)))
+        record = manifest.record(task.row, task.payload, task.name, task.report_name,
+                                 result.report)
+        return Done(task.row, record, tuple(files), result.report.get("scan"))
     except ShadowQRError as exc:
         error = str(exc)
     except Exception as exc:  # a bug in one part must not stop the other thousands

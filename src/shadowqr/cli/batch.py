@@ -12,7 +12,8 @@ from ..batch import manifest, payloads
 from ..batch.executors import EXECUTORS
 from ..config import AUTO, is_auto, parse_point
 from ..errors import OptionError
-from .embed import add_code_args, options_from
+from ..io.previews import SCAN_GUIDE
+from .embed import add_code_args, options_from, scan_lines
 from .progress import interactive
 
 HELP = ("carve a unique QR code into each of many copies of a mesh (payloads from a CSV or a "
@@ -51,7 +52,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="carve payloads that appear more than once")
     parser.add_argument("--verify-sample", type=int, default=0, metavar="K",
                         help="path-trace K parts spread over the batch (shadowqr[verify])")
-    add_code_args(parser)
+    add_code_args(parser, single=False)
 
 
 def _rows(args) -> list:
@@ -69,17 +70,7 @@ def _rows(args) -> list:
                                   1 if args.start is None else args.start)
 
 
-def _refuse_embed_only(args) -> None:
-    for flag, value in (("--report", args.report), ("--preview", args.preview),
-                        ("--verify", args.verify)):
-        if value:
-            raise OptionError(f"{flag} is for shadowqr embed: a batch writes each part's report "
-                              "beside it (NAME.report.json) and checks a sample with "
-                              "--verify-sample K")
-
-
 def run(args) -> int:
-    _refuse_embed_only(args)
     options = options_from(args)
     rows = _rows(args)
     at = AUTO if is_auto(args.at) else parse_point(args.at)
@@ -98,8 +89,8 @@ def run(args) -> int:
         return 130
     failures = [r for r in records if manifest.is_failure(r)]
     made = sum(1 for r in records if not r["error"])
-    print(f"{made} of {len(records)} parts are in {out}/ ({out / manifest.CSV_NAME})",
-          file=sys.stderr)
+    print(f"{made} of {len(records)} parts are in {out}/ ({out / manifest.CSV_NAME})"
+          f"{_run_words(out, args.resume)}", file=sys.stderr)
     if failures:
         rows_text = ", ".join(str(r["row"]) for r in failures[:10])
         more = ", ..." if len(failures) > 10 else ""
@@ -107,6 +98,23 @@ def run(args) -> int:
               f"error and verify columns of {out / manifest.CSV_NAME}", file=sys.stderr)
         return 1
     return 0
+
+
+def _run_words(out: Path, resumed: bool) -> str:
+    """What this run kept and carved (resumed), and the lamp and phone lines of the batch's
+    one scan guide, from the manifest ``batch`` wrote."""
+    written = manifest.read(out)
+    document = written[0] if written else {}
+    counts, words = document.get("run") or {}, ""
+    if resumed and counts:
+        words = (f"; kept {counts['kept']} from the earlier run, carved {counts['recarved']} "
+                 f"again and {counts['new']} new")
+    guide = out / SCAN_GUIDE
+    if document.get("scan"):
+        words += scan_lines(document["scan"])
+        if guide.exists():
+            words += f"\n  guide: {guide} (one for every part)"
+    return words
 
 
 @contextmanager

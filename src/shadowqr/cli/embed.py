@@ -29,12 +29,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     add_code_args(parser)
 
 
-def add_code_args(parser: argparse.ArgumentParser) -> None:
-    """Options shared by every command that makes a code, in three groups of ``--help``."""
+def add_code_args(parser: argparse.ArgumentParser, single: bool = True) -> None:
+    """Options shared by every command that makes a code, in three groups of ``--help``;
+    ``single``: the outputs of one part (``--report``, ``--preview``, ``--verify``), which a
+    batch refuses (it writes each part's report beside it and verifies a sample)."""
     defaults = Options()
     _add_symbol_args(parser.add_argument_group("the code and its light"), defaults)
     _add_carving_args(parser.add_argument_group("the carving"), defaults)
-    _add_output_args(parser.add_argument_group("outputs and checks"))
+    _add_output_args(parser.add_argument_group("outputs and checks"), single)
 
 
 def _add_symbol_args(parser, defaults: Options) -> None:
@@ -109,22 +111,38 @@ def _add_carving_args(parser, defaults: Options) -> None:
                         "%(default)s mm)")
 
 
-def _add_output_args(parser) -> None:
-    parser.add_argument("--report", default=None, metavar="FILE",
-                        help="report JSON (default: OUTPUT's name + .report.json, e.g. "
-                             "part.stl.report.json)")
-    parser.add_argument("--preview", default=None, metavar="DIR",
-                        help="write U.png, Qa.png, Qad.png and depth.png into DIR")
+def _add_output_args(parser, single: bool) -> None:
+    if single:
+        parser.add_argument("--report", default=None, metavar="FILE",
+                            help="report JSON (default: OUTPUT's name + .report.json, e.g. "
+                                 "part.stl.report.json)")
+        parser.add_argument("--preview", default=None, metavar="DIR",
+                            help="write the previews (U.png, Qa.png, Qad.png, depth.png...) "
+                                 "and scan_guide.png into DIR")
+    else:
+        for flag in ("--report", "--preview", "--verify"):
+            parser.add_argument(flag, action=_BatchRefuses, nargs="?", help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--write-unreadable", action="store_true",
                         help="write the result even when the checks say it will not read")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace existing output files (mesh, report, previews)")
     parser.add_argument("--force", action=_Renamed, nargs=0, help=argparse.SUPPRESS)
+    if not single:
+        return
     parser.add_argument("--verify", action="store_true",
                         help="render the result with the independent physically based check "
                              "(design light and +-2.5 degrees, ambient only) and add its verdict "
                              "to the report; exit 1 when it fails")
+
+
+class _BatchRefuses(argparse.Action):
+    """A flag of ``embed`` given to ``batch``: say what the batch does instead."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error(f"{option_string} is for shadowqr embed: a batch writes each part's "
+                     "report beside it (NAME.report.json) and one scan_guide.png, and checks "
+                     "a sample with --verify-sample K")
 
 
 class _Renamed(argparse.Action):
@@ -179,10 +197,10 @@ def summary(report: dict) -> str:
             f"{light['elevation_deg']:.1f}° elevation, {light['azimuth_deg']:.0f}° azimuth; "
             f"mean depth {m['mean_depth_mm']:.3f} mm (max in {m['max_inward_mm']:.2f}, "
             f"out {m['max_outward_mm']:.2f}); contrast {m['symbol_contrast']:.2f}; "
-            f"decodes: {'yes' if m['decoded'] else 'NO'}" + _scan_lines(report.get("scan")))
+            f"decodes: {'yes' if m['decoded'] else 'NO'}" + scan_lines(report.get("scan")))
 
 
-def _scan_lines(scan: dict | None) -> str:
+def scan_lines(scan: dict | None) -> str:
     """The scan guidance as two more lines (lamp; phone), or nothing for a report without it."""
     if not scan:
         return ""
