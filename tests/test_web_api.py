@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import json
 import re
-import threading
 import time
 from pathlib import Path
 
@@ -18,8 +17,8 @@ pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from shadowqr.web import Settings, create_app  # noqa: E402
-from shadowqr.web.jobs import JobPool  # noqa: E402
-from shadowqr.web.store import NotFoundError  # noqa: E402
+
+from test_web_jobs import fine as jobs_fine, sleeps as jobs_sleep  # noqa: E402
 
 from conftest import SHORT_PAYLOAD, box_mesh  # noqa: E402
 
@@ -175,98 +174,60 @@ def test_json_bodies_are_capped(client):
     assert answer.status_code == 413
 
 
-def test_a_crashing_job_leaves_the_pool_serving(tmp_path):
-    pool = JobPool(tmp_path, workers=1)
+def test_the_defaults_served_are_the_library_defaults(client):
+    from shadowqr.config import Options
 
-    def crash(progress):
-        raise RuntimeError("boom")
-
-    def fine(progress):
-        progress.stage("qr")
-        return {"ok": True}, {"report.json": b"{}"}, None
-
-    crashed = pool.submit("embed", crash)
-    after = pool.submit("embed", fine)
-    after.future.result(timeout=30)
-    assert crashed.state == "failed" and "internal error: RuntimeError: boom" in crashed.error
-    assert after.state == "done" and after.snapshot()["files"] == ["report.json"]
-    assert (after.folder / "report.json").read_bytes() == b"{}"
-    pool.shutdown()
+    served = client.get("/api/defaults").json()
+    assert Options(**served["options"]) == Options()
+    assert served["options"]["module_size_mm"] == Options().module_size_mm
+    assert served["options"]["ecc"] == Options().ecc
+    assert served["limits"]["max_queue"] == Settings().max_queue
+    # The page starts from them rather than numbers of its own.
+    page = (STATIC / "index.html").read_text()
+    assert 'id="module-size" type="number" value=' not in page and "selected" not in page
 
 
-def test_cancel_a_queued_and_a_running_job(tmp_path):
-    pool = JobPool(tmp_path, workers=1)
-    started, release = threading.Event(), threading.Event()
-
-    def running(progress):
-        started.set()
-        while not release.wait(0.01):
-            progress.stage("carve")            # where a cancel takes effect
-        return {}, {}, None
-
-    first = pool.submit("embed", running)
-    second = pool.submit("embed", running)
-    assert started.wait(10)
-    assert pool.cancel(second.id).state == "failed" and second.error == "cancelled"
-    pool.cancel(first.id)
-    first.future.result(timeout=10)
-    assert first.state == "failed" and first.error == "cancelled"
-    # Deleting a finished job removes it and its folder.
-    pool.cancel(first.id)
-    with pytest.raises(NotFoundError):
-        pool.get(first.id)
-    pool.shutdown()
+def test_a_full_queue_answers_429_with_retry_after(tmp_path):
+    with TestClient(create_app(Settings(root=tmp_path, workers=1, max_queue=0))) as small:
+        pool = small.app.state.pool
+        running = pool.submit("embed", jobs_sleep)          # the one worker is busy
+        mesh_id = upload(small, stl_bytes(box_mesh())).json()["id"]
+        deadline = time.monotonic() + 20
+        while running.state != "running" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        refused = post_job(small, mesh_id)
+        assert refused.status_code == 429, refused.text
+        assert int(refused.headers["Retry-After"]) >= 1
+        error = refused.json()["error"]
+        assert "queue is full" in error and "--max-queue" in error and "\n" not in error
+        assert small.delete(f"/api/jobs/{running.id}").json()["error"] == "cancelled"
 
 
-def test_finished_jobs_expire_with_their_files(tmp_path):
-    pool = JobPool(tmp_path, workers=1, ttl_s=60.0)
-    job = pool.submit("embed", lambda progress: ({}, {"report.json": b"{}"}, None))
-    job.future.result(timeout=30)
-    assert job.folder.is_dir()
-    pool.expire(now=job.finished + 30.0)
-    assert pool.get(job.id) is job
-    pool.expire(now=job.finished + 61.0)
-    with pytest.raises(NotFoundError):
-        pool.get(job.id)
+def test_delete_removes_a_finished_job_and_its_files(client):
+    pool = client.app.state.pool
+    job = pool.submit("embed", jobs_fine)
+    job.future.result(timeout=60)
+    assert job.folder.is_dir() and client.get(f"/api/jobs/{job.id}").json()["state"] == "done"
+    assert client.delete(f"/api/jobs/{job.id}").status_code == 200
     assert not job.folder.exists()
-    pool.shutdown()
+    assert client.get(f"/api/jobs/{job.id}").status_code == 404
 
 
-def test_files_made_on_demand_are_made_once_and_a_failure_is_reported(tmp_path):
-    from shadowqr.errors import ShadowQRError
-
-    pool = JobPool(tmp_path, workers=1)
-    made = []
-
-    def work(progress):
-        def late():
-            made.append(1)
-            return b"late"
-
-        def broken():
-            raise ValueError("bad figure")
-
-        return {}, {"report.json": b"{}", "late.png": late, "broken.png": broken}, None
-
-    job = pool.submit("embed", work)
-    job.future.result(timeout=30)
-    assert sorted(job.snapshot()["files"]) == ["broken.png", "late.png", "report.json"]
-    assert not (job.folder / "late.png").exists()
-    assert pool.file(job, "late.png").read_bytes() == b"late"
-    assert pool.file(job, "late.png").read_bytes() == b"late" and made == [1]
-    with pytest.raises(ShadowQRError, match="internal error making broken.png: ValueError"):
-        pool.file(job, "broken.png")
-    with pytest.raises(NotFoundError):
-        pool.file(job, "../report.json")
-    pool.shutdown()
+def test_meshes_over_the_face_limit_are_refused(tmp_path):
+    with TestClient(create_app(Settings(root=tmp_path, max_faces=100))) as small:
+        answer = upload(small, stl_bytes(trimesh.creation.icosphere(subdivisions=2)))
+        assert answer.status_code == 413
+        assert "--max-faces" in answer.json()["error"] and "320 triangles" in \
+            answer.json()["error"]
 
 
-def test_workers_are_at_most_the_core_count(tmp_path):
-    import os
+def test_faces_are_named_from_the_normal():
+    from shadowqr.web.app import face_words
 
-    pool = JobPool(tmp_path, workers=1000)
-    assert pool.workers == (os.cpu_count() or 1)
-    pool.shutdown()
+    assert face_words([0, 0, 1]) == "top face (+Z)"
+    assert face_words([0, 0.1, -0.99]) == "bottom face (−Z)"
+    assert face_words([-1, 0, 0]) == "side facing −X"
+    assert face_words([0.7, -0.6, 0.1]) == "side facing +X/−Y"
 
 
 # ---- the page and the command -------------------------------------------------------------
@@ -363,6 +324,8 @@ def test_a_verify_job_path_traces_the_part(embedded):
 
 @pytest.mark.slow
 def test_spots_rank_the_box_faces(embedded):
+    from shadowqr.config import Options
+
     client, mesh_id, _ = embedded
     answer = client.get(f"/api/meshes/{mesh_id}/spots",
                         params={"text": SHORT_PAYLOAD, "module_size": "1.5", "count": 2})
@@ -372,6 +335,9 @@ def test_spots_rank_the_box_faces(embedded):
     for spot in found["spots"]:
         assert abs(abs(spot["at"][2]) - 10.0) < 1e-6       # on the top or the bottom face
         assert {"at", "min_elevation_deg", "predicted_mean_depth_mm", "u", "v"} <= set(spot)
+        # The face is named, and the lamp is the one embed would use: the floor at least.
+        assert spot["face"] in ("top face (+Z)", "bottom face (−Z)")
+        assert spot["elevation_deg"] >= Options().elevation_floor_deg
     assert [s["rank"] for s in found["spots"]] == [1, 2]
     checked = client.get(f"/api/meshes/{mesh_id}/check",
                          params={"text": SHORT_PAYLOAD, "at": "0,0,10"}).json()["spot"]

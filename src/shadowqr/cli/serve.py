@@ -24,6 +24,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="jobs run at once (default and at most: the core count, "
                              f"{os.cpu_count() or 1} here)")
+    parser.add_argument("--max-faces", type=int, default=2_000_000, metavar="N",
+                        help="most triangles a mesh may have (default %(default)d)")
+    parser.add_argument("--job-timeout", type=float, default=900.0, metavar="S",
+                        help="a job running longer than this is stopped and fails "
+                             "(default %(default)g s)")
+    parser.add_argument("--max-queue", type=int, default=16, metavar="N",
+                        help="jobs that may wait for a worker; more are refused with HTTP 429 "
+                             "and a Retry-After (default %(default)d)")
     parser.add_argument("--expire-minutes", type=float, default=60.0, metavar="MIN",
                         help="finished jobs and unused uploads are deleted after this long "
                              "(default %(default)g)")
@@ -52,6 +60,13 @@ def run(args) -> int:
         raise OptionError(f"--max-upload-mb must be positive, got {args.max_upload_mb:g}")
     if args.workers is not None and args.workers < 1:
         raise OptionError(f"--workers must be at least 1, got {args.workers}")
+    if args.max_faces < 1:
+        raise OptionError(f"--max-faces must be at least 1, got {args.max_faces}")
+    if not args.job_timeout > 0:
+        raise OptionError(f"--job-timeout must be a positive number of seconds, got "
+                          f"{args.job_timeout:g}")
+    if args.max_queue < 0:
+        raise OptionError(f"--max-queue must be 0 or more, got {args.max_queue}")
     if not args.expire_minutes > 0:
         raise OptionError(f"--expire-minutes must be positive, got {args.expire_minutes:g}")
     if not is_loopback(args.host):
@@ -60,7 +75,8 @@ def run(args) -> int:
               "--host 127.0.0.1 to keep it to this computer", file=sys.stderr)
     ttl = 60.0 * args.expire_minutes
     app = create_app(Settings(max_upload_mb=args.max_upload_mb, workers=args.workers,
-                              job_ttl_s=ttl, mesh_ttl_s=ttl))
+                              job_ttl_s=ttl, mesh_ttl_s=ttl, max_faces=args.max_faces,
+                              job_timeout_s=args.job_timeout, max_queue=args.max_queue))
     shown = f"[{args.host}]" if ":" in args.host else args.host
     url = f"http://{'127.0.0.1' if args.host in ('0.0.0.0', '::') else shown}:{args.port}/"
     print(f"shadowqr serve: open {url} (Ctrl+C stops)", file=sys.stderr)

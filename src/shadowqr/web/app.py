@@ -25,9 +25,11 @@ from pydantic import BaseModel, Field
 
 from ..code import qr
 from ..config import AUTO_MIN_MODULE_MM, Options, is_auto, parse_module_size, parse_point
+from ..data import DEMO_TEXT
 from ..errors import OptionError, PlacementError, ShadowQRError, UserError
-from . import jobs as jobs_module
-from .jobs import JobPool, error_field
+from ..guide.scan import axis_words
+from . import worker
+from .jobs import JobPool, QueueFullError, error_field
 from .store import MeshStore, NotFoundError, TooLargeError
 
 STATIC = Path(__file__).parent / "static"
@@ -39,6 +41,12 @@ EVENT_POLL_S = 0.2
 KEEPALIVE_S = 15.0
 #: Body limit of every request but an upload (JSON: a payload, a point, options).
 JSON_BODY_BYTES = 1 << 20
+#: The library's defaults: every default of the API and the page comes from here.
+DEFAULTS = Options()
+#: The stages an embed runs, for the progress bar's total (the search only with 'auto').
+EMBED_STAGES = ("qr", "load", "place", "sample", "initial_carve", "shade", "modules",
+                "modules_eval", "carve", "carve_eval", "post", "check", "window", "build",
+                "write")
 
 
 @dataclass(frozen=True)
@@ -47,6 +55,12 @@ class Settings:
 
     max_upload_mb: float = 200.0
     """Largest mesh file accepted (HTTP 413 above)."""
+    max_faces: int = 2_000_000
+    """Most triangles a mesh may have (HTTP 413 above)."""
+    job_timeout_s: float = 900.0
+    """A job running longer is stopped and fails."""
+    max_queue: int = 16
+    """Jobs that may wait for a worker; one more is refused (HTTP 429 with Retry-After)."""
     workers: int | None = None
     """Jobs running at once; at most (and by default) the core count."""
     job_ttl_s: float = 3600.0
@@ -103,8 +117,10 @@ def create_app(settings: Settings = Settings()) -> FastAPI:
     """The app: the API under /api and the page at /."""
     own_root = settings.root is None
     root = Path(tempfile.mkdtemp(prefix="shadowqr-web-")) if own_root else Path(settings.root)
-    store = MeshStore(root, int(settings.max_upload_mb * 2**20), ttl_s=settings.mesh_ttl_s)
-    pool = JobPool(root, settings.workers, ttl_s=settings.job_ttl_s)
+    store = MeshStore(root, int(settings.max_upload_mb * 2**20), ttl_s=settings.mesh_ttl_s,
+                      max_faces=settings.max_faces)
+    pool = JobPool(root, settings.workers, ttl_s=settings.job_ttl_s,
+                   max_queue=settings.max_queue, timeout_s=settings.job_timeout_s)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -122,6 +138,7 @@ def create_app(settings: Settings = Settings()) -> FastAPI:
     app.state.store, app.state.pool, app.state.settings = store, pool, settings
     app.add_middleware(BodyLimit, upload_bytes=store.max_bytes + (1 << 20))
     _error_handlers(app)
+    app.include_router(defaults_router(settings, pool))
     app.include_router(meshes_router(store))
     app.include_router(jobs_router(store, pool))
     app.mount("/", StaticFiles(directory=STATIC, html=True), name="page")
@@ -140,6 +157,12 @@ def _error(exc: Exception, status: int) -> JSONResponse:
 
 
 def _error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(QueueFullError)
+    async def queue_full(request: Request, exc: QueueFullError):
+        response = _error(exc, 429)
+        response.headers["Retry-After"] = str(exc.retry_after_s)
+        return response
+
     @app.exception_handler(UserError)
     async def user_error(request: Request, exc: UserError):
         status = 413 if isinstance(exc, TooLargeError) else \
@@ -188,6 +211,43 @@ class BodyLimit:
         await response(scope, receive, send)
 
 
+def defaults_router(settings: Settings, pool: JobPool) -> APIRouter:
+    router = APIRouter(prefix="/api", tags=["page"])
+
+    @router.get("/defaults")
+    def defaults():
+        """The settings the page starts with (``Options()``, None meaning 'auto') and this
+        server's limits, so that the page and the command line start alike."""
+        return {"text": DEMO_TEXT, "options": default_options(),
+                "limits": {"max_upload_mb": settings.max_upload_mb,
+                           "max_faces": settings.max_faces,
+                           "job_timeout_s": settings.job_timeout_s,
+                           "max_queue": settings.max_queue, "workers": pool.workers}}
+
+    return router
+
+
+def default_options() -> dict:
+    """``Options()``'s fields as JSON (the shading model's settings left out)."""
+    return {f.name: getattr(DEFAULTS, f.name) for f in fields(Options) if f.name != "shade"}
+
+
+def face_words(normal) -> str:
+    """Which face of the model a spot is on, from its normal in model axes: 'top face
+    (+Z)', 'bottom face (−Z)', 'side facing −X' (the scan guide's ``axis_words``)."""
+    axes = axis_words(normal)
+    main = axes.split("/")[0]
+    if main == "+Z":
+        return f"top face ({axes})"
+    if main == "−Z":
+        return f"bottom face ({axes})"
+    return f"side facing {axes}"
+
+
+def _named(spot: dict) -> dict:
+    return {**spot, "face": face_words(spot["normal"])} if spot.get("normal") else spot
+
+
 def meshes_router(store: MeshStore) -> APIRouter:
     router = APIRouter(prefix="/api/meshes", tags=["meshes"])
 
@@ -214,7 +274,8 @@ def meshes_router(store: MeshStore) -> APIRouter:
         return Response(data, media_type=MEDIA_TYPES[".stl"])
 
     @router.get("/{mesh_id}/spots", response_model=SpotList)
-    def spots(mesh_id: str, text: str, module_size: str = "1.5", ecc: str = "M",
+    def spots(mesh_id: str, text: str, module_size: str = str(DEFAULTS.module_size_mm),
+              ecc: str = DEFAULTS.ecc,
               version: int | None = None, count: int = Query(5, ge=1, le=20),
               scale: float = 1.0):
         stored = store.get(mesh_id)
@@ -222,10 +283,12 @@ def meshes_router(store: MeshStore) -> APIRouter:
         found, seconds = store.spots(stored, text, options, count,
                                      module_size_auto=options.module_size_auto)
         size = AUTO_MIN_MODULE_MM if options.module_size_auto else options.module_size_mm
-        return {"spots": found, "seconds": round(seconds, 3), "module_size_mm": size}
+        return {"spots": [_named(s) for s in found], "seconds": round(seconds, 3),
+                "module_size_mm": size}
 
     @router.get("/{mesh_id}/check", response_model=CheckedSpot)
-    def check(mesh_id: str, at: str, text: str, module_size: str = "1.5", ecc: str = "M",
+    def check(mesh_id: str, at: str, text: str,
+              module_size: str = str(DEFAULTS.module_size_mm), ecc: str = DEFAULTS.ecc,
               version: int | None = None, scale: float = 1.0):
         from ..placement import check_spots
 
@@ -241,7 +304,7 @@ def meshes_router(store: MeshStore) -> APIRouter:
                 "too near an edge or too thin for a "
                 f"{_modules(text, options) * options.module_size_mm:.0f} mm code; click a "
                 "flatter spot, use smaller modules, or Find spots")
-        return {"spot": spot}
+        return {"spot": _named(spot)}
 
     return router
 
@@ -275,9 +338,12 @@ def jobs_router(store: MeshStore, pool: JobPool) -> APIRouter:
         options = _job_options(request.options)
         at = _job_at(request.at)
         _check_text(request.text, options)
-        model = store.model(stored, options.scale)
-        work = jobs_module.embed_work(model, request.text, at, options, stored.name)
-        job = pool.submit("embed", work, jobs_module.embed_expected(at, options))
+        store.model(stored, options.scale)        # a mesh that cannot be read fails here
+        search = ("search",) if at == "auto" or options.module_size_auto else ()
+        job = pool.submit("embed", worker.embed_task,
+                          (str(stored.path), request.text, at, options, stored.name),
+                          EMBED_STAGES[:2] + search + EMBED_STAGES[2:],
+                          source={"mesh_id": stored.id, "scale": options.scale})
         return {"id": job.id}
 
     @router.get("/{job_id}", response_model=JobState)
@@ -306,7 +372,13 @@ def jobs_router(store: MeshStore, pool: JobPool) -> APIRouter:
         if embedded.kind != "embed" or embedded.state != "done":
             raise OptionError(f"job {job_id} is not a finished embed ({embedded.kind}, "
                               f"{embedded.state}); verify a part once its embed is done")
-        job = pool.submit("verify", jobs_module.verify_work(embedded, seed))
+        from ..verify.render import require_mitsuba
+
+        require_mitsuba()
+        stored = store.get(embedded.source["mesh_id"])
+        job = pool.submit("verify", worker.verify_task,
+                          (str(embedded.folder), str(stored.path), embedded.source["scale"],
+                           seed))
         return {"id": job.id}
 
     return router

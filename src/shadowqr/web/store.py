@@ -64,6 +64,8 @@ class StoredMesh:
     spots: OrderedDict = field(default_factory=OrderedDict)
     """search key -> (spots, seconds)."""
     lock: threading.Lock = field(default_factory=threading.Lock)
+    searching: threading.Lock = field(default_factory=threading.Lock)
+    """Held during a spot search: the same search asked twice at once runs once."""
 
     def describe(self, scale: float = 1.0) -> dict:
         mesh = self.models[scale].mesh
@@ -78,9 +80,10 @@ class MeshStore:
     recently used one goes first), each dropped ``ttl_s`` seconds after its last use."""
 
     def __init__(self, root: Path, max_bytes: int, *, max_meshes: int = 16,
-                 ttl_s: float = 3600.0, spots_cached: int = 8):
+                 ttl_s: float = 3600.0, spots_cached: int = 8, max_faces: int = 2_000_000):
         self.root = Path(root)
         self.max_bytes = int(max_bytes)
+        self.max_faces = int(max_faces)
         self.max_meshes = int(max_meshes)
         self.ttl_s = float(ttl_s)
         self.spots_cached = int(spots_cached)
@@ -145,7 +148,14 @@ class MeshStore:
             raise InputError(f"--scale must be a positive number, got {scale:g}")
         with stored.lock:
             if scale not in stored.models:
-                stored.models[scale] = prepare(stored.path, scale)
+                model = prepare(stored.path, scale)
+                faces = len(model.mesh.faces)
+                if faces > self.max_faces:
+                    raise TooLargeError(
+                        f"the mesh has {faces:,} triangles, over this server's limit of "
+                        f"{self.max_faces:,}; simplify (decimate) it, or restart shadowqr "
+                        "serve with a larger --max-faces")
+                stored.models[scale] = model
             return stored.models[scale]
 
     def display_stl(self, stored: StoredMesh, scale: float = 1.0) -> bytes:
@@ -166,19 +176,20 @@ class MeshStore:
         if module_size_auto:
             options = replace(options, module_size_mm=AUTO_MIN_MODULE_MM)
         key = (text, repr(options), int(count))
-        with stored.lock:
-            if key in stored.spots:
-                stored.spots.move_to_end(key)
-                return stored.spots[key]
-        model = self.model(stored, options.scale)
-        started = time.perf_counter()
-        found = find_spots(model, text, options=options, count=count, seed=options.seed)
-        answer = (found, time.perf_counter() - started)
-        with stored.lock:
-            stored.spots[key] = answer
-            while len(stored.spots) > self.spots_cached:
-                stored.spots.popitem(last=False)
-        return answer
+        with stored.searching:
+            with stored.lock:
+                if key in stored.spots:
+                    stored.spots.move_to_end(key)
+                    return stored.spots[key]
+            model = self.model(stored, options.scale)
+            started = time.perf_counter()
+            found = find_spots(model, text, options=options, count=count, seed=options.seed)
+            answer = (found, time.perf_counter() - started)
+            with stored.lock:
+                stored.spots[key] = answer
+                while len(stored.spots) > self.spots_cached:
+                    stored.spots.popitem(last=False)
+            return answer
 
     def expire(self, now: float | None = None) -> None:
         """Drop the uploads unused for ``ttl_s`` and the oldest beyond ``max_meshes``."""

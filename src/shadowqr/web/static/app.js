@@ -151,7 +151,7 @@ async function findSpots() {
   status('ranking spots…');
   try {
     const found = await api('GET', `/api/meshes/${state.mesh.id}/spots?${codeQuery()}`);
-    state.spots = found.spots.map((s) => ({ ...s, label: `#${s.rank}: lamp ≥ ${fmt(s.min_elevation_deg)}°` }));
+    state.spots = found.spots.map((s) => ({ ...s, label: `#${s.rank} ${s.face}` }));
     $('spots-time').textContent = `ranked in ${fmt(found.seconds)} s`;
     state.spotSeconds = found.seconds;
     const list = $('spot-list');
@@ -159,11 +159,12 @@ async function findSpots() {
     for (const spot of state.spots) {
       const li = document.createElement('li');
       li.className = 'spot';
-      li.innerHTML = `<span class="rank">#${spot.rank}</span><span>lamp ≥ ${fmt(spot.min_elevation_deg)}°</span>` +
-        `<span>depth ≈ ${fmt(spot.predicted_mean_depth_mm, 2)} mm</span>`;
-      li.title = `at ${point(spot.at)}; the lamp must be at least this high above the surface; ` +
-        'the depth is the predicted mean carving (the optimized one is shallower)';
-      li.onclick = () => chooseSpot(spot);
+      li.innerHTML = `<span class="rank">#${spot.rank}</span><span class="face">${escape(spot.face)}</span>` +
+        `<span>lamp ${fmt(lampFor(spot))}°</span><span>depth ≈ ${fmt(spot.predicted_mean_depth_mm, 2)} mm</span>`;
+      li.title = `at ${point(spot.at)}; the lamp embed would use, in degrees above the surface ` +
+        `(every white module is lit from ${fmt(spot.min_elevation_deg)}°); ` +
+        'the depth is the predicted mean carving (the optimized one is shallower); click to look at it';
+      li.onclick = () => { chooseSpot(spot); viewer.lookAtSpot(spot); };
       spot.row = li;
       list.append(li);
     }
@@ -176,6 +177,12 @@ async function findSpots() {
   }
 }
 
+// The lamp elevation embed would use at a spot: the one given, or the automatic one (the
+// spot's minimum plus the margin, at least the floor: the server's spot.elevation_deg).
+function lampFor(spot) {
+  return $('elevation-auto').checked ? spot.elevation_deg : Number($('elevation').value);
+}
+
 function chooseSpot(spot) {
   state.spot = spot;
   state.at = spot ? spot.at : null;
@@ -184,8 +191,9 @@ function chooseSpot(spot) {
   viewer.showOutline(spot);
   $('at-readout').innerHTML = !spot ? 'Spot: automatic (Embed searches the best one)' :
     `Spot ${spot.rank ? '#' + spot.rank : '(clicked)'} at ${point(spot.at)}` +
-    (spot.min_elevation_deg !== undefined ? `: the lamp must be ≥ <b>${fmt(spot.min_elevation_deg)}°</b> above ` +
-      `the surface; predicted depth ${fmt(spot.predicted_mean_depth_mm, 2)} mm; code ${fmt(spot.region_size_mm)} mm wide` : '');
+    (spot.min_elevation_deg !== undefined ? ` on the ${escape(spot.face)}: the lamp goes <b>${fmt(lampFor(spot))}°</b> ` +
+      `above the surface (every white module is lit from ${fmt(spot.min_elevation_deg)}°); ` +
+      `predicted depth ${fmt(spot.predicted_mean_depth_mm, 2)} mm; code ${fmt(spot.region_size_mm)} mm wide` : '');
 }
 
 async function placeAt(at) {
@@ -196,7 +204,7 @@ async function placeAt(at) {
     const query = codeQuery();
     query.set('at', at.join(','));
     const found = await api('GET', `/api/meshes/${state.mesh.id}/check?${query}`);
-    if (state.spot === clicked) chooseSpot({ ...found.spot, rank: 0, label: `here: lamp ≥ ${fmt(found.spot.min_elevation_deg)}°` });
+    if (state.spot === clicked) chooseSpot({ ...found.spot, rank: 0, label: `here: ${found.spot.face}` });
   } catch (error) {
     showError(error.field || 'at', error.message);
   }
@@ -389,6 +397,24 @@ async function verify() {
   $('results').scrollLeft = 0;
 }
 
+// ---- defaults -----------------------------------------------------------------------------
+
+// The controls start at the library's defaults (shadowqr.Options()), as the server gives them.
+async function loadDefaults() {
+  const { text, options } = await api('GET', '/api/defaults');
+  $('text').value = text;
+  const autoSize = options.module_size_mm === 'auto';
+  $('module-auto').checked = autoSize;
+  $('module-size').value = autoSize ? 1.2 : options.module_size_mm;
+  $('module-size').disabled = autoSize;
+  $('ecc').value = options.ecc;
+  const autoLamp = options.light_elevation_deg === null;
+  $('elevation-auto').checked = autoLamp;
+  $('elevation').value = autoLamp ? options.elevation_floor_deg + options.elevation_margin_deg : options.light_elevation_deg;
+  $('elevation').disabled = autoLamp;
+  state.defaults = options;
+}
+
 // ---- wiring ------------------------------------------------------------------------------
 
 function escape(text) {
@@ -442,7 +468,7 @@ function wireClicks() {
     if (viewer.justDragged) { viewer.justDragged = false; return; }
     if (!click || !state.mesh || state.job || !viewer.mesh) return;
     const marker = viewer.hit(e, viewer.markers.children);
-    if (marker) { chooseSpot(marker.object.userData.spot); return; }
+    if (marker) { chooseSpot(marker.object.userData.spot); viewer.lookAtSpot(marker.object.userData.spot); return; }
     const hit = viewer.hit(e, [viewer.mesh]);
     if (hit) placeAt(hit.point.toArray().map((c) => Math.round(c * 100) / 100));
   });
@@ -456,5 +482,6 @@ function wireClicks() {
 
 wire();
 enableSteps();
+await loadDefaults().catch((error) => showError('text', `the server's defaults did not load: ${error.message}`));
 window.shadowqr = { state, viewer, readyAt: performance.now(), measureFps: (ms) => viewer.measureFps(ms) };
 document.body.dataset.ready = '1';

@@ -190,19 +190,36 @@ export class Viewer {
     this.markOccluded();
   }
 
-  // Fade the labels of markers the model hides from the camera.
+  // Hide the labels of markers the model hides from the camera: on a face turned away from
+  // it, or with the model in between.
   markOccluded() {
     if (!this.mesh) return;
     this.camera.updateMatrixWorld();
     for (const marker of this.markers.children) {
       const to = marker.position.clone().sub(this.camera.position);
       const distance = to.length();
+      const normal = marker.userData.spot.normal;
+      const away = normal && new THREE.Vector3().fromArray(normal).dot(to) > 0;
       this.raycaster.set(this.camera.position, to.normalize());
-      const hit = this.raycaster.intersectObject(this.mesh, false)[0];
-      const behind = hit && hit.distance < distance - 2 * marker.geometry.parameters.radius;
+      const hit = away ? null : this.raycaster.intersectObject(this.mesh, false)[0];
+      const behind = away || (hit && hit.distance < distance - 2 * marker.geometry.parameters.radius);
       marker.userData.label.el.classList.toggle('behind', Boolean(behind));
     }
     this.request();
+  }
+
+  // Turn the view to look at a spot ({at, normal, region_size_mm}) from outside its face.
+  lookAtSpot(spot) {
+    const at = new THREE.Vector3().fromArray(spot.at);
+    const dir = spot.normal ? new THREE.Vector3().fromArray(spot.normal).normalize()
+      : this.camera.position.clone().sub(at).normalize();
+    // Straight along the up axis the orbit controls cannot turn: lean toward the viewer (-Y).
+    if (Math.abs(dir.dot(this.camera.up)) > 0.95) dir.add(new THREE.Vector3(0, -0.35, 0)).normalize();
+    const distance = Math.max(3 * (spot.region_size_mm || 0), 0.6 * this.diag);
+    this.controls.target.copy(at);
+    this.camera.position.copy(at).addScaledVector(dir, distance);
+    this.controls.update();
+    this.markOccluded();
   }
 
   // The code's square on the surface (centre, normal, u, v, side in mm), or null.
