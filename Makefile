@@ -18,7 +18,7 @@ comma := ,
 empty :=
 space := $(empty) $(empty)
 
-.PHONY: demo test test-fast bench lock check-latest clean
+.PHONY: demo verify test test-fast bench lock check-latest clean
 
 # make demo: the core set only. The lock already holds every dependency, so pip resolves
 # nothing (--no-deps) and `pip check` proves the set complete.
@@ -39,6 +39,11 @@ $(VENV)/.test: $(VENV)/.core
 
 demo: $(VENV)/.core
 	$(VENV)/bin/shadowqr demo --out out/demo --overwrite
+
+# make verify: the demo's set plus the verifier (Mitsuba 3) and the other extras, from the
+# lock, without running the tests.
+verify: $(VENV)/.test
+	@echo "installed the verify extra: .venv/bin/shadowqr verify out/demo/bunny_qr.stl --report out/demo/report.json"
 
 test: $(VENV)/.test
 	$(PY) -m pytest -q

@@ -110,7 +110,8 @@ def mitsuba_missing() -> str | None:
         import mitsuba  # noqa: F401
     except ImportError:
         return ("the physically based check needs Mitsuba 3, which is not installed: "
-                "pip install 'shadowqr[verify]'")
+                "run 'make verify' in a checkout (the locked set), or pip install "
+                "'shadowqr[verify]'")
     return None
 
 
