@@ -12,7 +12,6 @@ import math
 from dataclasses import replace
 
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from ..carving import carve, layouts
@@ -73,7 +72,8 @@ def make_search(mesh, text, options: Options, prefer_side, avoid,
         # Before the layout search (minutes for the largest versions): is there room anywhere?
         first = qr.encode(text, version=options.version, ecc=options.ecc, mask=options.mask)
         code = fit.Code(first.version, first.ecc, options.module_size_mm, first.quiet_zone)
-        fit.check_fits_somewhere(model.mesh, code, text, seed=options.seed)
+        fit.check_fits_somewhere(model.mesh, code, text, seed=options.seed,
+                                 scale=options.scale)
     grid, rotate = layouts.choose_symbol(text, options)
     return SpotSearch(model, grid, rotate, options, side, boxes)
 
@@ -102,7 +102,7 @@ class SpotSearch:
     def run(self, count: int, seed: int, n_candidates: int, refine: bool = True,
             keep_internal: bool = False) -> list[dict]:
         # Tier 0: even candidates, cheap filters, the flattest go on.
-        points, faces = trimesh.sample.sample_surface_even(self.mesh, n_candidates, seed=seed)
+        points, faces = fit.sample_surface_even(self.mesh, n_candidates, seed)
         if len(points) == 0:
             raise PlacementError("the model has no surface to place a code on")
         normals, spread, folded = self.neighbourhoods(points,
@@ -529,7 +529,9 @@ class SpotSearch:
             text += f", but every spot tried was refused (last refusal: {error})" \
                 if room >= side else f" (last refusal: {error})"
         smaller = "" if self.m <= SMALLEST_MODULE_MM + 1e-9 else "a smaller --module-size or "
-        return text + f"; try {smaller}a lower --version or --ecc, or a larger --scale"
+        code = fit.Code(self.grid.version, self.grid.ecc, self.m, self.grid.quiet_zone)
+        return text + f"; try {smaller}a lower --version or --ecc, or a larger --scale" + \
+            fit.units_hint(self.mesh, code, self.options.scale, seed=self.options.seed)
 
 
 def _spread_apart(items: list[dict], distance: float) -> list[dict]:

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..config import AUTO_MIN_MODULE_MM, Options
 from ..errors import OptionError, PlacementError
+from ..surface import fit, orient
 from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import prepare
 from .find import resolve_auto_at
@@ -73,7 +74,8 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
     if best is None:
         raise PlacementError(f"even {_size(lo_index):g} mm modules do not fit at "
                              f"{tuple(round(float(c), 2) for c in at)}: "
-                             f"{trials.refusals[lo_index]}; choose another --at (or --at auto)")
+                             f"{trials.refusals[lo_index]}; choose another --at (or --at auto)"
+                             f"{_units_hint(trials.search, lo_index, at)}")
     trials.limit_deg = max(float(max_elevation_deg), best["min_elevation_deg"])
     if lo_index == _FLOOR_INDEX:
         lo_index, best, refused = _largest_accepted(trials.attempt, lo_index, best, hi_index)
@@ -84,6 +86,18 @@ def largest_module_size(mesh, text: str, at, options: Options | None = None, *,
                   "limit": "cap" if refused is None else trials.refusals[refused],
                   "max_elevation_deg": round(trials.limit_deg, 3), "tried": trials.tried,
                   "spot": best}
+
+
+def _units_hint(search, index: int, at) -> str:
+    """``fit.units_hint`` for the code of size ``index`` at ``at`` (refused there)."""
+    grid, model = search.grid, search.model
+    code = fit.Code(grid.version, grid.ecc, _size(index), grid.quiet_zone)
+    try:
+        origin, face = orient.snap_to_surface(model.flat, at, _size(index))
+    except PlacementError:
+        return ""       # not near the surface at all: units are not what is wrong
+    normal = model.topology.face_normals[face]
+    return fit.units_hint(model.mesh, code, model.scale, origin, normal, int(search.options.seed))
 
 
 def smallest_auto_size(options: Options) -> float:

@@ -9,7 +9,11 @@ for a large code.
 """
 from __future__ import annotations
 
+import collections
+import logging
 import math
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +34,11 @@ SMALLEST_MODULE_MM = 0.8
 #: A suggested code fills at most this share of the room found: the sampling needs a margin
 #: around the region, and the room is measured between rays.
 ROOM_SHARE = 0.9
+#: A model is taken for a part drawn in metres or inches (``units_hint``) when, read in those
+#: units, it is at most this large (mm, a large printer's bed) and the code fits it: a 30 mm
+#: part in mm would be 762 mm in inches, no part anyone prints, so it gets no such advice.
+UNIT_PART_MAX_MM = 500.0
+UNIT_FACTORS = ((1000.0, "metres"), (25.4, "inches"))
 
 
 @dataclass(frozen=True)
@@ -128,15 +137,17 @@ def _bad_rays(mesh, origins, normals, reach, gx, gy) -> np.ndarray:
     return verdicts[0] & verdicts[1]
 
 
-def check_fits_at(mesh, origin, normal, code: Code, payload: str) -> None:
-    """PlacementError, with sizes and what would fit, when ``code`` cannot fit at ``origin``."""
+def check_fits_at(mesh, origin, normal, code: Code, payload: str, scale: float = 1.0) -> None:
+    """PlacementError, with sizes and what would fit, when ``code`` cannot fit at ``origin``
+    (``scale``: the one already applied, for the advice of a model in other units)."""
     lower, upper = (float(r[0]) for r in room_mm(mesh, origin, normal, 1.02 * code.side_mm))
     if upper >= code.side_mm:
         return
     raise PlacementError(
         f"the code does not fit here: it is {code.describe()}, but the surface around --at "
         f"ends or turns away within a square of {lower:.0f}-{upper:.0f} mm (in its best "
-        f"turn); {what_fits(payload, code, ROOM_SHARE * lower)}")
+        f"turn); {what_fits(payload, code, ROOM_SHARE * lower)}"
+        f"{units_hint(mesh, code, scale, origin, normal)}")
 
 
 def roomiest(mesh, limit_mm: float, seed: int = 0, candidates: int = 200,
@@ -145,7 +156,7 @@ def roomiest(mesh, limit_mm: float, seed: int = 0, candidates: int = 200,
     its best turn) with surface facing the scanner under it, over ``candidates`` seeded points,
     measured up to ``limit_mm`` (``room_mm``, refined for the best 8); None without surface.
     A coarse estimate reaching ``enough_mm`` is returned at once."""
-    points, faces = trimesh.sample.sample_surface_even(mesh, candidates, seed=seed)
+    points, faces = sample_surface_even(mesh, candidates, seed)
     if len(points) == 0:
         return None
     normals = np.asarray(mesh.face_normals)[faces]
@@ -160,8 +171,9 @@ def roomiest(mesh, limit_mm: float, seed: int = 0, candidates: int = 200,
 
 
 def check_fits_somewhere(mesh, code: Code, payload: str, seed: int = 0,
-                         candidates: int = 200) -> None:
-    """PlacementError when no surface point of ``mesh`` has room for ``code``'s square."""
+                         candidates: int = 200, scale: float = 1.0) -> None:
+    """PlacementError when no surface point of ``mesh`` has room for ``code``'s square
+    (``scale``: the one already applied, for the advice of a model in other units)."""
     found = roomiest(mesh, 1.02 * code.side_mm, seed, candidates, enough_mm=code.side_mm)
     if found is None:
         raise PlacementError("the model has no surface to place a code on")
@@ -172,7 +184,35 @@ def check_fits_somewhere(mesh, code: Code, payload: str, seed: int = 0,
     raise PlacementError(
         f"no spot on this model has room for the code: it is {code.describe()}; the roomiest "
         f"surface found (near {where}) holds about a {room:.1f} mm square; "
-        f"{what_fits(payload, code, ROOM_SHARE * room)}")
+        f"{what_fits(payload, code, ROOM_SHARE * room)}{units_hint(mesh, code, scale, seed=seed)}")
+
+
+def units_hint(mesh, code: Code, scale: float = 1.0, at=None, normal=None,
+               seed: int = 0) -> str:
+    """The end of a "does not fit" refusal for a model drawn in metres or inches: "; the model
+    is only N mm across: if it was drawn in inches, pass --scale 25.4" (with ``at``, the point
+    scaled too), or "" when the model is no such part.
+
+    It is one when its largest extent, read in those units, is at most ``UNIT_PART_MAX_MM``
+    and ``code`` would fit it at that scale: at ``at`` (facing ``normal``), or anywhere."""
+    across = float(np.max(mesh.extents))
+    for factor, unit in UNIT_FACTORS:
+        if across * factor > UNIT_PART_MAX_MM:
+            continue
+        side = code.side_mm / factor
+        if normal is None:
+            found = roomiest(mesh, 1.02 * side, seed, enough_mm=side)
+            fits = found is not None and found[0] >= side
+        else:
+            fits = float(room_mm(mesh, at, normal, 1.02 * side)[1][0]) >= side
+        if not fits:
+            continue
+        flags = f"--scale {scale * factor:g}"
+        if at is not None:
+            flags += " --at " + ",".join(f"{factor * c:.2f}" for c in np.asarray(at).ravel())
+        return f"; the model is only {across:.3g} mm across: if it was drawn in {unit}, " \
+            f"pass {flags}"
+    return ""
 
 
 def what_fits(payload: str, code: Code, side_mm: float) -> str:
@@ -206,6 +246,50 @@ def what_fits(payload: str, code: Code, side_mm: float) -> str:
     return (f"no code holding this text fits: the smallest, version {version}-L, is "
             f"{smallest.side_mm:.1f} mm square at {AUTO_MIN_MODULE_MM} mm modules; choose a "
             "larger surface (or --scale), or a shorter text")
+
+
+def sample_surface_even(mesh, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """trimesh's even sampling (points, faces), without its "only got n/m samples!" warning:
+    rejection sampling comes short on thin parts (a trophy's stem), which is expected and
+    harmless here (the searches use the points they get), and the user can do nothing about."""
+    with _quiet_short_samples():
+        return trimesh.sample.sample_surface_even(mesh, count, seed=seed)
+
+
+class _ShortSampleFilter(logging.Filter):
+    """Drops trimesh's short-sample warning in the threads sampling for shadowqr (counted, so
+    nested calls nest), and nothing else: the user's own sampling elsewhere still warns."""
+
+    def __init__(self):
+        super().__init__()
+        self.threads: collections.Counter = collections.Counter()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return threading.get_ident() not in self.threads or \
+            not record.getMessage().lower().startswith("only got")
+
+
+_SAMPLE_LOGGER = logging.getLogger("trimesh.sample")
+_SHORT_FILTER = _ShortSampleFilter()
+_SHORT_LOCK = threading.Lock()
+
+
+@contextmanager
+def _quiet_short_samples():
+    thread = threading.get_ident()
+    with _SHORT_LOCK:
+        if not _SHORT_FILTER.threads:
+            _SAMPLE_LOGGER.addFilter(_SHORT_FILTER)
+        _SHORT_FILTER.threads[thread] += 1
+    try:
+        yield
+    finally:
+        with _SHORT_LOCK:
+            _SHORT_FILTER.threads[thread] -= 1
+            if _SHORT_FILTER.threads[thread] <= 0:
+                del _SHORT_FILTER.threads[thread]
+            if not _SHORT_FILTER.threads:
+                _SAMPLE_LOGGER.removeFilter(_SHORT_FILTER)
 
 
 def _tangent_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
