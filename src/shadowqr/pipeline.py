@@ -429,7 +429,7 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
             azimuth_window = judge.azimuth_window(outcome.plan, outcome.carving)
     with timer.stage("build"):
         carved, mesh_check, warnings, marked = _build_checked(
-            model, judge.spot, outcome.carving, grid, options, judge.lamp)
+            model, judge.spot, outcome.carving, grid, options, judge.lamp, rotate)
     thinnest = float(np.min(judge.inward_limit)) + options.min_wall_mm
     result = report.LayoutResult(
         model=model, grid=grid, rotate=rotate, options=options, spot=judge.spot,
@@ -442,10 +442,12 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
     return EmbedResult(mesh=carved, report=built, images=report.images(result), model=model)
 
 
-def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Options, lamp):
+def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Options, lamp,
+                   rotate: float):
     """The carved mesh (with the alignment mark when asked: the ``mark.Mark``, else None),
-    its printability check (and a warning when the input already crossed itself there); an
-    invalid mesh is an internal error: nothing is written."""
+    its printability check (and a warning when the input already crossed itself where it was
+    carved); an invalid mesh is an internal error naming the ``embed`` flags that carve it
+    again (``rotate``: the code's turn): nothing is written."""
     field, frame = located.field, located.frame
     m = options.module_size_mm
     carved = build.build(model.mesh, frame, field, carving.vertex_heights_mm,
@@ -463,18 +465,32 @@ def _build_checked(model: Model, located, carving, grid: ModuleGrid, options: Op
     mesh_check = printability.check_mesh(carved, watertight_in, crossing_faces=crossing)
     warnings = []
     if mesh_check["self_intersections"]:
-        # Scanned models may cross themselves there already: only added crossings count.
-        before = printability.self_intersections(
-            model.mesh.vertices, model.mesh.faces[model.topology.faces_near(frame.origin, reach)])
-        mesh_check["input_self_intersections"] = int(before)
-        mesh_check["ok"] = printability.is_ok(mesh_check, watertight_in, before)
-        if mesh_check["ok"]:
-            warnings.append(f"the input mesh already intersects itself near the code "
-                            f"({before} crossing edges); the carving adds none")
+        # Scanned models may cross themselves there already: only added crossings count, the
+        # input's counted on the same faces (those the edit replaced for the new ones).
+        crossings = printability.edit_crossings(model.mesh, carved, crossing)
+        mesh_check["input_self_intersections"] = crossings["inherited"]
+        mesh_check["ok"] = printability.is_ok(mesh_check, watertight_in, crossings["inherited"])
+        if mesh_check["ok"] and crossings["in_edit"]:
+            # (Crossings of faces the carving left alone are the input's, wherever they are.)
+            warnings.append(
+                f"the input mesh already crosses itself where the code is carved "
+                f"({crossings['in_edit']} crossing edges there, all the input's: the carving "
+                "adds none); nothing to do if the uncarved model prints well, else repair the "
+                "input there (e.g. a union of its overlapping parts) and carve again")
     if not mesh_check["ok"]:
+        x, y, z = frame.origin
+        flags = (f"--at {x:.2f},{y:.2f},{z:.2f} --module-size {m:g} --version {grid.version} "
+                 f"--ecc {grid.ecc} --mask {grid.mask} --rotate {rotate:g} --light-elevation "
+                 f"{lamp.elevation_deg:.2f} --light-azimuth {lamp.azimuth_deg:.2f} --method "
+                 f"{options.method}")
+        usual = Options()
+        for flag, name in (("scale", "scale"), ("mark", "mark"),
+                           ("azimuth-tolerance", "azimuth_tolerance_deg")):
+            if getattr(options, name) != getattr(usual, name):
+                flags += f" --{flag} {getattr(options, name)}"
         raise ShadowQRError(f"internal error: the carved mesh failed its validity check "
                             f"({_check_summary(mesh_check)}); nothing was written; please "
-                            "report this model and --at")
+                            f"report this model with the flags that carve it again: {flags}")
     return carved, mesh_check, warnings, marked
 
 

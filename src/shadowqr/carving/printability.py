@@ -156,10 +156,37 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     int
         Edges with at least one crossing (a lower bound of crossing pairs).
     """
+    edges, _, pierced = _crossing_edges(vertices, faces)
+    return int(np.count_nonzero(pierced >= 0))
+
+
+def crossing_pairs(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(p, 3) int64: the crossings ``self_intersections`` counts, one row per face owning a
+    crossing edge: (the edge's number, 0 to the count - 1; the owning face; the face the edge
+    pierces first), faces as rows of ``faces``."""
+    edges, canon_faces, pierced = _crossing_edges(vertices, faces)
+    crossing = np.flatnonzero(pierced >= 0)
+    if len(crossing) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    width = int(canon_faces.max()) + 1
+    key = edges[crossing, 0] * width + edges[crossing, 1]          # unique, as edges are
+    sides = np.sort(canon_faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    side_key = sides[:, 0] * width + sides[:, 1]
+    order = np.argsort(key)
+    at = np.minimum(np.searchsorted(key[order], side_key), len(key) - 1)
+    owned = key[order][at] == side_key
+    number = order[at[owned]]
+    return np.stack([number, np.flatnonzero(owned) // 3, pierced[crossing[number]]], axis=1)
+
+
+def _crossing_edges(vertices, faces) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(unique edges (k, 2) as canonical vertex ids, the faces in canonical ids, (k,) the row
+    of ``faces`` each edge pierces first or -1): ``self_intersections``' work."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
+    none = (np.zeros((0, 2), dtype=np.int64), faces, np.zeros(0, dtype=np.int64))
     if len(faces) < 2:
-        return 0
+        return none
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
@@ -171,14 +198,81 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     lo = positions.min(axis=0)
     extent = float(np.max(positions.max(axis=0) - lo))
     if not np.isfinite(extent) or extent <= 0:
-        return 0
+        return none
     scale = _SCALED_EXTENT / extent
     scaled = ((positions - lo) * scale).astype(np.float32)
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene=scene, vertices=scaled, indices=canon_faces.astype(np.int32))
     rays = _edge_rays(canon_faces, scaled, int(ids.max()) + 1)
-    crossing = _cast_edge_rays(scene, rays, canon_faces, positions)
-    return int(np.count_nonzero(crossing))
+    return rays.edges, canon_faces, _cast_edge_rays(scene, rays, canon_faces, positions)
+
+
+def edit_crossings(original: trimesh.Trimesh, edited: trimesh.Trimesh,
+                   tested: np.ndarray) -> dict:
+    """How many of the crossing edges among the ``tested`` faces of ``edited`` (``original``
+    with some faces replaced, the others unchanged) the input already had.
+
+    Like is compared with like: the input's crossings are counted among the same unchanged
+    faces plus the faces the edit replaced (matched by their corners' positions), and a
+    crossing of the edit's new faces is the input's when an unchanged face party to it crossed
+    a replaced face (the finer new triangles cross it with more edges than the old did).
+    Crossings between unchanged faces are the input's by construction.
+
+    Returns
+    -------
+    dict
+        ``crossings`` (edges, as ``self_intersections`` counts them), ``inherited`` (of them,
+        the input's), ``in_edit`` (of those, the ones a new face is party to: the input
+        crossed itself where it was edited).
+    """
+    vertices, faces = np.asarray(edited.vertices), np.asarray(edited.faces)[tested]
+    after = crossing_pairs(vertices, faces)
+    count = int(after[:, 0].max()) + 1 if len(after) else 0
+    if count == 0:
+        return {"crossings": 0, "inherited": 0, "in_edit": 0}
+    lo, hi = vertices[faces].min(axis=(0, 1)), vertices[faces].max(axis=(0, 1))
+    old = np.asarray(original.vertices)[np.asarray(original.faces)]
+    near = np.flatnonzero(np.all((old.min(axis=1) <= hi) & (old.max(axis=1) >= lo), axis=1))
+    new_all = np.asarray(edited.triangles)
+    boxed = np.all((new_all.min(axis=1) <= hi) & (new_all.max(axis=1) >= lo), axis=1)
+    k_old, k_box, k_tested = np.split(
+        _triangle_ids(np.concatenate([old[near], new_all[boxed], vertices[faces]])),
+        [len(near), len(near) + int(np.count_nonzero(boxed))])
+    replaced = ~np.isin(k_old, k_box)
+    base = near[replaced | np.isin(k_old, k_tested)]
+    before = crossing_pairs(original.vertices, np.asarray(original.faces)[base])
+    was_replaced = replaced[np.searchsorted(near, base)]
+    with_replaced = _per_edge(before, was_replaced)
+    # Unchanged faces that crossed a replaced one: the input's crossings in the edited area.
+    crossed = k_old[np.searchsorted(near, base[_faces_of(before, with_replaced)])]
+    unchanged = np.isin(k_tested, k_old)
+    has_new = _per_edge(after, ~unchanged)
+    has_crossed = _per_edge(after, unchanged & np.isin(k_tested, crossed))
+    inherited = ~has_new | has_crossed
+    return {"crossings": count, "inherited": int(np.count_nonzero(inherited)),
+            "in_edit": int(np.count_nonzero(inherited & has_new))}
+
+
+def _per_edge(pairs: np.ndarray, flag: np.ndarray) -> np.ndarray:
+    """(edges,) bool: some face party to each crossing edge of ``pairs`` (an owner or the
+    pierced face) has ``flag``."""
+    count = int(pairs[:, 0].max()) + 1 if len(pairs) else 0
+    hit = np.zeros(count, dtype=bool)
+    np.logical_or.at(hit, pairs[:, 0], flag[pairs[:, 1]] | flag[pairs[:, 2]])
+    return hit
+
+
+def _faces_of(pairs: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The faces (owners and pierced) party to the crossing edges flagged in ``edges``."""
+    rows = pairs[edges[pairs[:, 0]]] if len(pairs) else pairs
+    return np.unique(rows[:, 1:])
+
+
+def _triangle_ids(triangles: np.ndarray) -> np.ndarray:
+    """(k,) int64: one id per distinct triangle (its corner positions, in any order)."""
+    flat = np.asarray(triangles, dtype=np.float64).reshape(-1, 3) + 0.0
+    corner = _row_ids(flat).reshape(-1, 3)
+    return _row_ids(np.sort(corner, axis=1))
 
 
 @dataclass(frozen=True)
@@ -217,13 +311,14 @@ def _edge_rays(canon_faces: np.ndarray, scaled: np.ndarray, id_count: int) -> _E
 
 def _cast_edge_rays(scene, rays: _EdgeRays, canon_faces: np.ndarray,
                     positions: np.ndarray) -> np.ndarray:
-    """(k,) bool: the edges whose ray confirmedly crosses a face they do not touch."""
+    """(k,) int64: the face each edge's ray confirmedly crosses first among those it does
+    not touch, -1 where none."""
     edges, a, direction, length, trim = rays.edges, rays.start, rays.direction, rays.length, \
         rays.trim
     start = trim.copy()          # current ray start, distance from a
     stop = length - trim
     live = np.arange(len(edges))
-    crossing = np.zeros(len(edges), dtype=bool)
+    crossing = np.full(len(edges), -1, dtype=np.int64)
     for _ in range(_MAX_RECASTS):
         if len(live) == 0:
             break
@@ -244,7 +339,7 @@ def _cast_edge_rays(scene, rays: _EdgeRays, canon_faces: np.ndarray,
         real[real] = _segment_crosses(positions[edges[cast[real], 0]],
                                       positions[edges[cast[real], 1]],
                                       positions[tri[real]], trim[cast[real]] / length[cast[real]])
-        crossing[cast[real]] = True
+        crossing[cast[real]] = prim[got][real]
         # Recast the other rays just past their hit.
         again = cast[~real]
         start[again] = start[again] + tfar[got][~real] + trim[again]
