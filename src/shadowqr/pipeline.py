@@ -123,12 +123,8 @@ class Request:
     """What ``at='auto'`` chose (the spot's score, normal, light...), else None."""
     module_size: dict | None = None
     """What ``module_size_mm='auto'`` chose, else None."""
-    times: dict = None
+    times: dict | None = None
     """Seconds spent loading (``load``) and searching (``search``)."""
-
-    @property
-    def auto(self) -> bool:
-        return self.placement is not None or self.module_size is not None
 
 
 def resolve(mesh, text: str, at, options: Options | None = None,
@@ -238,7 +234,7 @@ class Embedder:
         model, (origin, seed_face) = self.model, self.snapped
         code = fit.Code(first.version, first.ecc, self.options.module_size_mm, first.quiet_zone)
         fit.check_fits_at(model.mesh, origin, _rough_normal(model, origin, seed_face, code),
-                          code, text)
+                          code, text, self.options.scale)
         self._fits.add(key)
 
     def warm(self, text: str) -> None:

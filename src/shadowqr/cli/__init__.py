@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     except ShadowQRError as exc:
         # A refusal shadowqr did not expect (an internal limit, not a user error): still one
         # line and nothing written, but a distinct exit code so it can be reported.
-        print(f"shadowqr: internal error: {exc}", file=sys.stderr)
+        message = str(exc)
+        prefix = "" if message.startswith("internal error") else "internal error: "
+        print(f"shadowqr: {prefix}{message}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
         print("shadowqr: interrupted; nothing was written", file=sys.stderr)
