@@ -14,6 +14,11 @@ import trimesh
 from ..errors import ShadowQRError
 from ..datatypes import Frame, Heightfield
 
+#: Outer-loop vertices within this doubled triangle area (times the seam's squared extent) of
+#: the line through their neighbours are collinear for the ear clipper: far above its rounding
+#: (1e-16), far below any real corner.
+SLIVER_CROSS = 1e-10
+
 
 def lattice_faces(rows: int, cols: int) -> np.ndarray:
     """(2 (rows-1) (cols-1), 3) int64 triangles of a row-major vertex grid, facing +N.
@@ -78,26 +83,57 @@ def _annulus(outer_xy: np.ndarray, inner_xy: np.ndarray, outer_ids: np.ndarray,
     points = np.vstack([outer_xy, inner_xy]).astype(np.float64)
     ids = np.concatenate([outer_ids, inner_ids])
     n_outer = len(outer_xy)
-    ends = np.array([n_outer, len(points)], dtype=np.uint32)
-    tri = np.asarray(mapbox_earcut.triangulate_float64(points, ends), dtype=np.int64).reshape(-1, 3)
+    scale = float(np.ptp(points, axis=0).max()) ** 2
+    # A coarse mesh's loop has long (nearly) collinear runs (rims, meridians seen edge-on):
+    # ear clipping cuts zero-area ears there, so those vertices are put back as fans instead.
+    corners = _loop_corners(points[:n_outer], SLIVER_CROSS * scale)
+    kept = np.concatenate([corners, np.arange(n_outer, len(points))])
+    ends = np.array([len(corners), len(kept)], dtype=np.uint32)
+    tri = np.asarray(mapbox_earcut.triangulate_float64(points[kept], ends), dtype=np.int64)
+    tri = kept[tri.reshape(-1, 3)]
     if len(tri) == 0:
         raise ShadowQRError("could not triangulate the seam around the code (ear clipping "
                             "returned nothing); please report this mesh")
-    rings = [np.arange(n_outer), np.arange(n_outer, len(points))]
-    tri = _restore_dropped(tri, rings, points)
-    scale = float(np.ptp(points, axis=0).max()) ** 2
     cross = _orient(points, tri)
     if np.any(np.abs(cross) <= 1e-14 * scale):
         raise ShadowQRError("the seam around the code has a degenerate triangle; please report "
                             "this mesh")
-    flip = cross < 0
-    tri[flip] = tri[flip][:, [0, 2, 1]]
+    # Ear clipping emits every triangle in its polygon's traversal order, so one turn for all
+    # keeps neighbours consistent; a per-triangle turn by its own sign would not where a fan
+    # below folds over a loop that doubles back on itself.
+    if cross.sum() < 0:
+        tri = tri[:, [0, 2, 1]]
+    rings = [np.arange(n_outer), np.arange(n_outer, len(points))]
+    tri = _restore_dropped(tri, rings, points)
     # Ear clipping and the fans above leave long slivers that cut under a curved surface;
     # Lawson flips turn them into the constrained Delaunay triangulation: short edges between
     # neighbouring ring and loop vertices, so the seam hugs the original surface.
     tri = _delaunay_flips(points, tri)
     # Face +N: clockwise in the (x, y) frame plane (y runs down).
     return ids[tri[:, [0, 2, 1]]]
+
+
+def _loop_corners(xy: np.ndarray, tolerance: float) -> np.ndarray:
+    """Indices (ascending) of the closed polygon ``xy``'s vertices that are kept as corners:
+    a vertex whose doubled triangle area with the last kept corner and its next vertex is at
+    most ``tolerance`` lies on that line (or repeats a point) and is left out."""
+    k = len(xy)
+    if k <= 3:
+        return np.arange(k)
+    prev, nxt = np.roll(xy, 1, axis=0), np.roll(xy, -1, axis=0)
+    turn = np.abs((xy[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1])
+                  - (xy[:, 1] - prev[:, 1]) * (nxt[:, 0] - prev[:, 0]))
+    start = int(np.argmax(turn))            # the sharpest corner is surely kept
+    kept = [start]
+    for step in range(1, k):
+        i, j = (start + step) % k, (start + step + 1) % k
+        a, p, b = xy[kept[-1]], xy[i], xy[j]
+        area = (p[0] - a[0]) * (b[1] - a[1]) - (p[1] - a[1]) * (b[0] - a[0])
+        if abs(area) > tolerance:
+            kept.append(i)
+    if len(kept) < 3:
+        return np.arange(k)
+    return np.sort(np.asarray(kept, dtype=np.int64))
 
 
 def _orient(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -170,12 +206,25 @@ def _delaunay_flips(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
     return np.asarray(triangles, dtype=np.int64)
 
 
+def _runs_along(t: tuple, a: int, b: int) -> bool:
+    """Whether triangle ``t`` traverses its edge from ``a`` to ``b`` (not from ``b`` to ``a``)."""
+    return any(t[i] == a and t[(i + 1) % 3] == b for i in range(3))
+
+
+def _fan(chain: list[int], c: int, forward: bool) -> list[tuple[int, int, int]]:
+    """Triangles from ``c`` over the path ``chain``, wound as a triangle traversing the path's
+    ends ``forward`` (first to last) or backward: the winding comes from the neighbours, not
+    from each triangle's own sign, which a path doubling back on itself would turn over."""
+    pairs = zip(chain[:-1], chain[1:])
+    return [(p, q, c) if forward else (p, c, q) for p, q in pairs]
+
+
 def _restore_dropped(tri: np.ndarray, rings: list[np.ndarray], points: np.ndarray) -> np.ndarray:
     """Put back ring vertices that ear clipping dropped as collinear.
 
     A dropped run of vertices lies on the edge between the kept ring neighbours ``a`` and ``b``;
     that edge belongs to exactly one triangle ``(a, b, c)``, which is replaced by the fan from
-    ``c`` through the dropped vertices.
+    ``c`` through the dropped vertices, wound as that triangle is.
     """
     triangles = [tuple(int(i) for i in t) for t in tri]
     edge_owner: dict[tuple[int, int], int] = {}
@@ -204,8 +253,7 @@ def _restore_dropped(tri: np.ndarray, rings: list[np.ndarray], points: np.ndarra
             owner = edge_owner.pop(key)
             t = triangles[owner]
             c = [v for v in t if v not in (a, b)][0]
-            chain = [int(a)] + dropped + [int(b)]
-            new = [(chain[i], chain[i + 1], c) for i in range(len(chain) - 1)]
+            new = _fan([int(a)] + dropped + [int(b)], c, _runs_along(t, int(a), int(b)))
             triangles[owner] = new[0]
             for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])):
                 edge_owner.pop((min(e), max(e)), None)
@@ -216,3 +264,16 @@ def _restore_dropped(tri: np.ndarray, rings: list[np.ndarray], points: np.ndarra
                 for e in ((n_t[0], n_t[1]), (n_t[1], n_t[2]), (n_t[2], n_t[0])):
                     edge_owner[(min(e), max(e))] = index
     return np.asarray(triangles, dtype=np.int64)
+
+
+def _runs_along(t: tuple, a: int, b: int) -> bool:
+    """Whether triangle ``t`` traverses its edge from ``a`` to ``b`` (not from ``b`` to ``a``)."""
+    return any(t[i] == a and t[(i + 1) % 3] == b for i in range(3))
+
+
+def _fan(chain: list[int], c: int, forward: bool) -> list[tuple[int, int, int]]:
+    """Triangles from ``c`` over the path ``chain``, wound as a triangle traversing the path's
+    ends ``forward`` (first to last) or backward: the winding comes from the neighbours, not
+    from each triangle's own sign, which a path doubling back on itself would turn over."""
+    pairs = zip(chain[:-1], chain[1:])
+    return [(p, q, c) if forward else (p, c, q) for p, q in pairs]
