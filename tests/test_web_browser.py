@@ -79,6 +79,7 @@ def find_spots_and_embed(page, shots: Path, measured: dict) -> dict:
     measured["spot_ranking_s"] = page.evaluate("window.shadowqr.state.spotSeconds")
     assert page.locator("#spot-list li").count() == 5
     page.screenshot(path=shots / "web_spots.png")
+    check_the_spot_list(page, shots)
     page.click("#embed")
     wait_for(page, "window.shadowqr.state.job", "embed at text module_size_mm", 1200)
     page.wait_for_timeout(1500)
@@ -87,6 +88,31 @@ def find_spots_and_embed(page, shots: Path, measured: dict) -> dict:
     best = page.evaluate("window.shadowqr.state.spots[0].at")
     assert np.linalg.norm(np.subtract(report["frame"]["origin"], best)) < 1.0
     return report
+
+
+def check_the_spot_list(page, shots: Path) -> None:
+    """Each row names its face and the lamp embed would use; a click turns the view to it."""
+    spots = page.evaluate("window.shadowqr.state.spots.map((s) => [s.face, s.elevation_deg, s.at])")
+    rows = page.locator("#spot-list li").all_text_contents()
+    for (face, elevation, _), row in zip(spots, rows):
+        assert face in row and f"lamp {elevation:.1f}°" in row, row
+        assert elevation >= 12.0                       # Options().elevation_floor_deg
+    page.click("#spot-list li:nth-child(2)")
+    page.wait_for_timeout(300)
+    target = page.evaluate("window.shadowqr.viewer.controls.target.toArray()")
+    assert np.allclose(target, spots[1][2], atol=1e-3)
+    page.screenshot(path=shots / "web_spot_look.png")
+    page.click("#spot-list li:nth-child(1)")
+
+
+def the_results_strip(page, shots: Path) -> None:
+    """The simulated tiles are drawn, the plain original one too (on its mat)."""
+    for name in ("U", "Qa", "Qad"):
+        page.wait_for_function(f"document.getElementById('img-{name}').complete && "
+                               f"document.getElementById('img-{name}').naturalWidth > 0")
+        box = page.locator(f"#img-{name}").bounding_box()
+        assert box and box["width"] > 100 and box["height"] > 100, name
+    page.locator("#results").screenshot(path=shots / "web_results.png")
 
 
 def toggle_the_lamp(page, shots: Path, measured: dict) -> None:
@@ -138,6 +164,7 @@ def test_the_page_from_the_bunny_to_a_part_that_scans(server, tmp_path):
         page.wait_for_selector("body[data-ready='1']", timeout=30000)
         measured["page_ready_s"] = round(time.perf_counter() - started, 2)
         report = find_spots_and_embed(page, shots, measured)
+        the_results_strip(page, shots)
         toggle_the_lamp(page, shots, measured)
         part = tmp_path / "part.stl"
         assert download(page, "part.stl", part) == "bunny_qr.stl"
