@@ -89,3 +89,14 @@ def test_cli_batch_and_web_write_the_same_part_report_and_guide(box_file, tmp_pa
         assert _comparable(report) == _comparable(cli[1]), f"{face}: another report"
         assert guide == cli[2], f"{face}: another scan guide"
     assert cli[1]["outputs"]["previews"][-1] == "scan_guide.png"
+
+
+@pytest.mark.slow
+def test_a_batch_run_twice_writes_the_same_bytes(box_file, tmp_path, monkeypatch):
+    """With SOURCE_DATE_EPOCH set, a part's own seconds stay out of its report and the
+    manifest, as the stage timings do."""
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "0")
+    for run in ("one", "two"):
+        _batch(box_file, tmp_path / run)
+    for name in ("000001.stl.report.json", "manifest.csv", "manifest.json"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()

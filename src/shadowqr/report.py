@@ -134,13 +134,16 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
 
 
 def _timings(times: dict, total_s: float) -> dict:
-    timings = {k: round(v, 4) for k, v in times.items()}
-    timings["total"] = round(total_s, 4)
-    if os.environ.get("SOURCE_DATE_EPOCH"):
-        # Reproducible-builds convention: with SOURCE_DATE_EPOCH set, nothing that depends on
-        # the run (wall-clock timings) goes into the report, so it is byte-identical too.
-        timings = {k: None for k in timings}
+    timings = {k: measured(v) for k, v in times.items()}
+    timings["total"] = measured(total_s)
     return timings
+
+
+def measured(seconds: float, digits: int = 4) -> float | None:
+    """A run's own time, rounded, for a report; None with SOURCE_DATE_EPOCH set (the
+    reproducible-builds convention: nothing that depends on the run goes into the report,
+    so it is byte-identical too)."""
+    return None if os.environ.get("SOURCE_DATE_EPOCH") else round(float(seconds), digits)
 
 
 def _features(carving, field, options, warnings: list) -> dict:

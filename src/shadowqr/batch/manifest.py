@@ -36,13 +36,17 @@ def record(row: int, payload: str, name: str, report_name: str, report: dict) ->
             "decoded": report["metrics"]["decoded"],
             "verify": "" if verification is None else
             ("passed" if verification["passed"] else "failed"),
-            "seconds": report["batch"]["seconds"], "error": ""}
+            "seconds": _blank(report["batch"]["seconds"]), "error": ""}
+
+
+def _blank(value):
+    return "" if value is None else value
 
 
 def failed(row: int, payload: str, name: str, error: str, seconds=None) -> dict:
     """The record of a part that was not made (nothing of it is written)."""
     return {**{column: "" for column in COLUMNS}, "row": row, "payload": payload, "file": name,
-            "seconds": "" if seconds is None else seconds, "error": error}
+            "seconds": _blank(seconds), "error": error}
 
 
 def is_failure(rec: dict) -> bool:

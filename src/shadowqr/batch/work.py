@@ -17,6 +17,7 @@ from .. import results
 from ..errors import ShadowQRError
 from ..io.previews import SCAN_GUIDE
 from ..pipeline import Embedder
+from ..report import measured
 from . import manifest
 
 
@@ -69,8 +70,8 @@ def carve_part(shared: Shared, task: Task) -> Done:
             report["batch"] = {"row": task.row, "key": shared.key,
                                "mesh_sha256": hashlib.sha256(mesh).hexdigest(),
                                "largest_step_mm": largest_step_mm(result.images["depth"]),
-                               "seconds": round(time.perf_counter() - start, 3),
-                               "cpu_seconds": round(time.process_time() - cpu, 3),
+                               "seconds": measured(time.perf_counter() - start, 3),
+                               "cpu_seconds": measured(time.process_time() - cpu, 3),
                                "manifest": manifest.CSV_NAME}
 
         made = results.files(result, PurePath(task.name), PurePath(task.report_name),
@@ -87,7 +88,7 @@ def carve_part(shared: Shared, task: Task) -> Done:
     except Exception as exc:  # a bug in one part must not stop the other thousands
         error = f"internal error ({type(exc).__name__}: {exc}); please report this payload"
     return Done(task.row, manifest.failed(task.row, task.payload, task.name, error,
-                                          round(time.perf_counter() - start, 3)))
+                                          measured(time.perf_counter() - start, 3)))
 
 
 @functools.cache
