@@ -36,7 +36,9 @@ import trimesh
 from benchmarks.common import ROOT, load_average, machine, table, write_result
 
 TEXT = "https://example.com/p/42"
-OPTIONS = {"version": 2, "ecc": "L", "module_size_mm": 1.5}
+#: The §4.1 carving only ('initial'): the whole embed path, a fraction of the optimizer's time,
+#: so 20 embeds fit the run's budget on a small machine.
+OPTIONS = {"version": 2, "ecc": "L", "module_size_mm": 1.5, "method": "initial"}
 UPLOAD_MB = 1.0
 
 
@@ -153,6 +155,7 @@ def client_run(base: str, index: int, log: Log, outcomes: list, deadline: float)
             time.sleep(min(float(answer.headers.get("Retry-After", 1)), 5.0))
         if answer is None or answer.status_code != 200:
             return outcomes.append(("submit", answer and answer.status_code))
+        outcomes.append(("submitted", answer.json()["id"]))
         state = follow(client, log, answer.json()["id"], deadline)
         if state["state"] == "done":
             log.call(client, "GET", f"/api/jobs/{state['id']}/files/part.stl",
@@ -192,13 +195,13 @@ def kill_mid_job(base: str, server_pid: int, log: Log) -> list[list]:
         mesh_id = client.post("/api/meshes", files={"file": ("box.stl", box)}).json()["id"]
         body = {"mesh_id": mesh_id, "text": TEXT, "at": [0.0, 0.0, 10.0],
                 "options": {"version": 2}}
-        job = client.post("/api/jobs", json=body).json()["id"]
+        job = submit(client, body)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             state = client.get(f"/api/jobs/{job}").json()
             workers = job_workers(server_pid)
             if state["state"] == "running" and state["stage"] not in ("starting", "qr") \
-                    and workers:
+                    and len(workers) == 1:        # ours alone: the one to kill
                 break
             time.sleep(0.05)
         stage = state["stage"]
@@ -206,10 +209,20 @@ def kill_mid_job(base: str, server_pid: int, log: Log) -> list[list]:
         killed = follow(client, log, job, time.monotonic() + 30)
         rows.append([f"SIGKILL of the worker (at stage `{stage}`)", killed["state"],
                      killed.get("error") or ""])
-        after = client.post("/api/jobs", json=body).json()["id"]
+        after = submit(client, body)
         ended = follow(client, log, after, time.monotonic() + 120)
         rows.append(["the next job", ended["state"], ended.get("error") or ""])
     return rows
+
+
+def submit(client: httpx.Client, body: dict, tries: int = 30) -> str:
+    """A job's id, waiting out a full queue (429) as its Retry-After says."""
+    for _ in range(tries):
+        answer = client.post("/api/jobs", json=body)
+        if answer.status_code != 429:
+            return answer.json()["id"]
+        time.sleep(min(float(answer.headers.get("Retry-After", 1)), 5.0))
+    raise SystemExit("the queue stayed full for the kill test")
 
 
 def percentile(values: list[float], share: float) -> float:
@@ -258,6 +271,10 @@ def main() -> None:
         load_s = time.monotonic() - load_started
         stop.set()
         bad.join(30)
+        with httpx.Client(base_url=base, timeout=60) as client:   # jobs the budget cut short
+            for kind, job_id in list(outcomes):
+                if kind == "submitted":
+                    client.delete(f"/api/jobs/{job_id}")
         kills = kill_mid_job(base, server.pid, Log())
         sampler.join(5)
         final_rss = rss_mb(server.pid)
@@ -274,6 +291,7 @@ def main() -> None:
 
 
 def report(args, load, log, outcomes, peaks, final_rss, kills, load_s, total_s) -> str:
+    outcomes = [o for o in outcomes if o[0] != "submitted"]
     done = sum(state == "done" for state, _ in outcomes)
     server_errors = sum(status >= 500 or status == 0 for _, status, _ in log.rows)
     throttled = sum(status == 429 for _, status, _ in log.rows)
@@ -298,7 +316,7 @@ def report(args, load, log, outcomes, peaks, final_rss, kills, load_s, total_s) 
         f"A real `shadowqr serve` on 127.0.0.1 (`--workers {args.workers} --max-queue 8 "
         f"--job-timeout 120 --max-upload-mb {UPLOAD_MB:g}`), {args.clients} client threads at "
         "once (httpx), each uploading its own box (70-89 mm), ranking 3 spots and embedding "
-        f"`{TEXT}` (version 2-L, 1.5 mm modules) at the top face's centre, while one more "
+        f"`{TEXT}` (version 2-L, 1.5 mm modules, `method: initial`) at the top face's centre, while one more "
         "client sends text files as meshes, uploads over the limit, unknown ids, malformed "
         f"JSON and unknown options. {machine(load)}. `python -m benchmarks.bench_web`.",
         "",
