@@ -94,7 +94,7 @@ def test_every_module_imports_alone():
     optional = {"shadowqr.web": "fastapi", "shadowqr.web.app": "fastapi",
                 "shadowqr.web.jobs": "fastapi", "shadowqr.web.store": "fastapi",
                 "shadowqr.cli.serve": "fastapi"}
-    names = [n for n in _modules() if n != "shadowqr.__main__"   # it runs the CLI
+    names = [n for n in _modules()
              if n not in optional or importlib.util.find_spec(optional[n]) is not None]
     script = ("import importlib, sys\nfailed = []\nfor name in sys.argv[1:]:\n"
               "    for loaded in [m for m in sys.modules if m.startswith('shadowqr')]:\n"

@@ -345,3 +345,11 @@ def test_spots_rank_the_box_faces(embedded):
     refused = client.get(f"/api/meshes/{mesh_id}/check",
                          params={"text": SHORT_PAYLOAD, "at": "39,39,10"})
     assert refused.status_code == 400 and refused.json()["field"] == "at"
+
+
+def test_twenty_users_uploads_are_all_kept(client):
+    """Twenty users at once each keep their upload (the store held 16 and dropped the rest)."""
+    ids = [upload(client, stl_bytes(trimesh.creation.box((60 + k, 60, 20)))).json()["id"]
+           for k in range(20)]
+    assert len(set(ids)) == 20
+    assert all(client.get(f"/api/meshes/{mesh_id}").status_code == 200 for mesh_id in ids)

@@ -29,6 +29,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--job-timeout", type=float, default=900.0, metavar="S",
                         help="a job running longer than this is stopped and fails "
                              "(default %(default)g s)")
+    parser.add_argument("--max-meshes", type=int, default=64, metavar="N",
+                        help="uploads kept at once; the least recently used beyond it is "
+                             "dropped (default %(default)d)")
     parser.add_argument("--max-queue", type=int, default=16, metavar="N",
                         help="jobs that may wait for a worker; more are refused with HTTP 429 "
                              "and a Retry-After (default %(default)d)")
@@ -67,6 +70,8 @@ def run(args) -> int:
                           f"{args.job_timeout:g}")
     if args.max_queue < 0:
         raise OptionError(f"--max-queue must be 0 or more, got {args.max_queue}")
+    if args.max_meshes < 1:
+        raise OptionError(f"--max-meshes must be at least 1, got {args.max_meshes}")
     if not args.expire_minutes > 0:
         raise OptionError(f"--expire-minutes must be positive, got {args.expire_minutes:g}")
     if not is_loopback(args.host):
@@ -76,7 +81,8 @@ def run(args) -> int:
     ttl = 60.0 * args.expire_minutes
     app = create_app(Settings(max_upload_mb=args.max_upload_mb, workers=args.workers,
                               job_ttl_s=ttl, mesh_ttl_s=ttl, max_faces=args.max_faces,
-                              job_timeout_s=args.job_timeout, max_queue=args.max_queue))
+                              job_timeout_s=args.job_timeout, max_queue=args.max_queue,
+                              max_meshes=args.max_meshes))
     shown = f"[{args.host}]" if ":" in args.host else args.host
     url = f"http://{'127.0.0.1' if args.host in ('0.0.0.0', '::') else shown}:{args.port}/"
     print(f"shadowqr serve: open {url} (Ctrl+C stops)", file=sys.stderr)

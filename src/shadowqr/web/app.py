@@ -67,6 +67,9 @@ class Settings:
     """Finished jobs and their files are deleted this long after they end."""
     mesh_ttl_s: float = 3600.0
     """Uploaded meshes are deleted this long after their last use."""
+    max_meshes: int = 64
+    """Uploads kept at once; beyond it the least recently used goes (its id then answers 404),
+    so this bounds the server's disk and memory by users, not by time alone."""
     root: Path | None = None
     """Folder for uploads and job folders (default: a new temporary folder, removed at exit)."""
 
@@ -118,7 +121,7 @@ def create_app(settings: Settings = Settings()) -> FastAPI:
     own_root = settings.root is None
     root = Path(tempfile.mkdtemp(prefix="shadowqr-web-")) if own_root else Path(settings.root)
     store = MeshStore(root, int(settings.max_upload_mb * 2**20), ttl_s=settings.mesh_ttl_s,
-                      max_faces=settings.max_faces)
+                      max_faces=settings.max_faces, max_meshes=settings.max_meshes)
     pool = JobPool(root, settings.workers, ttl_s=settings.job_ttl_s,
                    max_queue=settings.max_queue, timeout_s=settings.job_timeout_s)
 
