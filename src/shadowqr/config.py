@@ -7,6 +7,9 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 from .errors import OptionError
 from .datatypes import ShadeConfig
+from .fabrication import materials, printers
+from .fabrication.materials import Material
+from .fabrication.printers import PrintProfile
 
 METHODS = ("optimized", "initial", "engrave", "pit")
 #: Alignment marks ``--mark`` can carve beside the code (``carving.mark``).
@@ -30,7 +33,8 @@ FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-elev
           "elevation_floor_deg": "elevation_floor_deg",
           "elevation_tolerance_deg": "elevation_tolerance_deg",
           "low_light_tolerance_deg": "low_light_tolerance_deg",
-          "azimuth_tolerance_deg": "--azimuth-tolerance"}
+          "azimuth_tolerance_deg": "--azimuth-tolerance",
+          "layer_height_mm": "--layer-height", "line_width_mm": "--line-width"}
 _INTEGERS = ("version", "mask", "seed", "samples_per_module")
 
 
@@ -155,6 +159,19 @@ class Options:
     below what the spot needs, or that the carving cuts into the --min-wall reserve)."""
     seed: int = 0
     """Seed for every random choice, so runs are reproducible."""
+    material: str | float = "resin-grey"
+    """What the part is printed in (``fabrication.materials.MATERIALS``: resin-grey,
+    pla-white, ...) or an albedo in (0, 1) for a matte surface; the light simulator, the
+    verifier and ``shade.albedo`` follow it."""
+    printer: str = "resin"
+    """What prints it (``fabrication.printers.PRINTERS``: fdm, fdm-fine, resin)."""
+    layer_height_mm: float | None = None
+    """The printer's layer height, if not its profile's."""
+    line_width_mm: float | None = None
+    """The printer's line width, if not its profile's."""
+    print_up: str | tuple = "auto"
+    """The model direction that points up on the bed: 'auto', an axis ('+Z', '-X'...) or a
+    direction (x, y, z) in the model's axes."""
     shade: ShadeConfig = field(default_factory=ShadeConfig)
 
     def __post_init__(self):
@@ -166,6 +183,26 @@ class Options:
         if isinstance(self.module_size_mm, str) and is_auto(self.module_size_mm):
             object.__setattr__(self, "module_size_mm", AUTO)
         self.validate()
+        if isinstance(self.print_up, list):
+            object.__setattr__(self, "print_up", tuple(self.print_up))
+        # The material is the one source of the albedo every stage shades with.
+        if self.shade.albedo != self.surface.albedo:
+            object.__setattr__(self, "shade", replace(self.shade, albedo=self.surface.albedo))
+
+    @property
+    def surface(self) -> Material:
+        """The printed material (``material``, resolved)."""
+        return materials.material(self.material)
+
+    @property
+    def print_profile(self) -> PrintProfile:
+        """The printer (``printer`` with ``layer_height_mm`` and ``line_width_mm``)."""
+        return printers.print_profile(self.printer, self.layer_height_mm, self.line_width_mm)
+
+    @property
+    def up_model(self):
+        """(3,) unit vector, model axes, that points up on the bed; None for 'auto'."""
+        return printers.print_up(self.print_up)
 
     @property
     def module_size_auto(self) -> bool:
@@ -229,6 +266,7 @@ class Options:
                               "use about 10 for a hand-held lamp")
         if not (0 < self.scale < math.inf):
             raise OptionError(f"--scale must be a positive number, got {self.scale}")
+        self.surface, self.print_profile, self.up_model    # each raises its own OptionError
         return self
 
     def _check_types(self) -> None:

@@ -130,7 +130,20 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
         "outputs": {},
         "options": jsonable(options.to_dict()),
         "rotate_deg": float(result.rotate),
+        "material": options.surface.to_dict(),
+        "print": print_block(options),
     }
+
+
+def print_block(options) -> dict:
+    """The report's ``print`` block: the printer's profile and which way of the model points
+    up on the bed (``up_model``, model axes; None while ``print_up`` is 'auto' and no
+    orientation was chosen)."""
+    up = options.up_model
+    block = options.print_profile.to_dict()
+    block["up_model"] = None if up is None else _list(up)
+    block["up_auto"] = up is None
+    return block
 
 
 def _timings(times: dict, total_s: float) -> dict:

@@ -8,6 +8,8 @@ from pathlib import Path
 from ..config import (AUTO, FLAGS, MARKS, Options, is_auto, number_or_auto,
                       parse_module_size, parse_point)
 from ..errors import MissingDependencyError, OptionError
+from ..fabrication.materials import MATERIALS
+from ..fabrication.printers import PRINTERS
 from ..io.meshes import check_output_path
 from ..io.outputs import check_outputs
 from ..pipeline import embed
@@ -35,6 +37,7 @@ def add_code_args(parser: argparse.ArgumentParser, single: bool = True) -> None:
     batch refuses (it writes each part's report beside it and verifies a sample)."""
     defaults = Options()
     _add_symbol_args(parser.add_argument_group("the code and its light"), defaults)
+    _add_print_args(parser.add_argument_group("the print"), defaults)
     _add_carving_args(parser.add_argument_group("the carving"), defaults)
     _add_output_args(parser.add_argument_group("outputs and checks"), single)
 
@@ -71,6 +74,22 @@ def _add_symbol_args(parser, defaults: Options) -> None:
                              "the least carving")
     parser.add_argument("--scale", type=float, default=1.0, metavar="F",
                         help="scale the input first (for models not in mm)")
+
+
+def _add_print_args(parser, defaults: Options) -> None:
+    parser.add_argument("--material", default=defaults.material, metavar="NAME|ALBEDO",
+                        help=f"what the part is printed in: {', '.join(MATERIALS)}, or an "
+                             "albedo 0-1 for a matte surface (default %(default)s)")
+    parser.add_argument("--printer", default=defaults.printer, choices=list(PRINTERS),
+                        help="what prints it: its layer height, line width and smallest "
+                             "feature (default %(default)s)")
+    parser.add_argument("--layer-height", type=float, default=None, metavar="MM",
+                        help="layer height, if not the --printer's")
+    parser.add_argument("--line-width", type=float, default=None, metavar="MM",
+                        help="line width, if not the --printer's")
+    parser.add_argument("--print-up", default=defaults.print_up, metavar="auto|+Z|X,Y,Z",
+                        help="the model direction that points up on the bed (default "
+                             "%(default)s)")
 
 
 def _add_carving_args(parser, defaults: Options) -> None:
@@ -155,7 +174,8 @@ class _Renamed(argparse.Action):
 
 #: Options fields set by a command-line flag FLAGS does not list (not numbers).
 _TEXT_FIELDS = {"ecc": "ecc", "method": "method", "mark": "mark",
-                "write_unreadable": "write_unreadable"}
+                "write_unreadable": "write_unreadable", "material": "material",
+                "printer": "printer", "print_up": "print_up"}
 #: Where argparse keeps a flag whose name would clash (``--version`` is also the program's).
 _DEST = {"--version": "qr_version"}
 
