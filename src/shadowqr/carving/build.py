@@ -264,16 +264,3 @@ def _restore_dropped(tri: np.ndarray, rings: list[np.ndarray], points: np.ndarra
                 for e in ((n_t[0], n_t[1]), (n_t[1], n_t[2]), (n_t[2], n_t[0])):
                     edge_owner[(min(e), max(e))] = index
     return np.asarray(triangles, dtype=np.int64)
-
-
-def _runs_along(t: tuple, a: int, b: int) -> bool:
-    """Whether triangle ``t`` traverses its edge from ``a`` to ``b`` (not from ``b`` to ``a``)."""
-    return any(t[i] == a and t[(i + 1) % 3] == b for i in range(3))
-
-
-def _fan(chain: list[int], c: int, forward: bool) -> list[tuple[int, int, int]]:
-    """Triangles from ``c`` over the path ``chain``, wound as a triangle traversing the path's
-    ends ``forward`` (first to last) or backward: the winding comes from the neighbours, not
-    from each triangle's own sign, which a path doubling back on itself would turn over."""
-    pairs = zip(chain[:-1], chain[1:])
-    return [(p, q, c) if forward else (p, c, q) for p, q in pairs]
