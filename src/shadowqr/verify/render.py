@@ -25,6 +25,9 @@ __all__ = [
     "rotate_light",
     "frame_from_report",
     "camera_axes",
+    "surface_of",
+    "bsdf_dict",
+    "DEFAULT_SURFACE",
 ]
 
 _REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -67,8 +70,9 @@ class RenderSettings:
     """Samples per pixel (per emitter: ambient and directional are rendered separately)."""
     max_depth: int = 5
     """Path length; 2 = direct light only, each extra unit one diffuse inter-reflection."""
-    albedo: float = 0.36
-    """rho of the Lambertian material (the paper's SLA resin)."""
+    albedo: float | None = None
+    """An albedo override: a matte surface of this rho. None = the report's ``material``
+    (diffuse, or roughplastic for a glossy one); 0.36 matte for a report without one."""
     ambient_radiance: float = 32.6
     """Radiance of the constant environment = the paper's I_a (eq. 3; see
     docs/method/verification.md)."""
@@ -271,6 +275,43 @@ def camera_axes(view: _View, settings: RenderSettings
     return right, down, back
 
 
+# -- the printed surface ----------------------------------------------------------------------
+
+#: The surface of a report without a ``material`` block: the paper's matte grey resin.
+DEFAULT_SURFACE = {"name": "resin-grey", "albedo": 0.36, "roughness": None, "ior": 1.5}
+
+
+def surface_of(report: dict, settings: RenderSettings | None = None) -> dict:
+    """``{name, albedo, roughness, ior}`` the mesh is rendered in: the report's ``material``
+    (``DEFAULT_SURFACE`` without one), or a matte surface of ``settings.albedo`` if set."""
+    if settings is not None and settings.albedo is not None:
+        return {"name": f"albedo-{settings.albedo:g}", "albedo": float(settings.albedo),
+                "roughness": None, "ior": 1.5}
+    block = report.get("material") or DEFAULT_SURFACE
+    try:
+        albedo = float(block["albedo"])
+        roughness = block.get("roughness")
+        roughness = None if roughness is None else float(roughness)
+        ior = float(block.get("ior", 1.5))
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"report's material block is not usable: {block!r}") from None
+    if not (0.0 < albedo < 1.0 and ior > 1.0) or (roughness is not None and roughness <= 0):
+        raise ValueError(f"report's material block is out of range: {block!r}")
+    return {"name": str(block.get("name", "")), "albedo": albedo, "roughness": roughness,
+            "ior": ior}
+
+
+def bsdf_dict(surface: dict) -> dict:
+    """The Mitsuba BSDF of a :func:`surface_of` dict: ``diffuse`` for a matte surface,
+    ``roughplastic`` (GGX, the coat's IOR over air) for a glossy one."""
+    reflectance = {"type": "rgb", "value": [float(surface["albedo"])] * 3}
+    if surface.get("roughness") is None:
+        return {"type": "diffuse", "reflectance": reflectance}
+    return {"type": "roughplastic", "distribution": "ggx", "alpha": float(surface["roughness"]),
+            "int_ior": float(surface["ior"]), "ext_ior": 1.0,
+            "diffuse_reflectance": reflectance}
+
+
 # -- renderer -------------------------------------------------------------------------------
 
 
@@ -314,8 +355,8 @@ class Renderer:
         self._height_range = (float(heights.min()), float(heights.max()))
         self._extent = float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
         props = mi.Properties()
-        props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": {
-            "type": "rgb", "value": [settings.albedo] * 3}})
+        self.material = surface_of(report, settings)
+        props["bsdf"] = mi.load_dict(bsdf_dict(self.material))
         shape = mi.Mesh("shadowqr_mesh", len(local), len(faces), props=props,
                         has_vertex_normals=False)
         params = mi.traverse(shape)

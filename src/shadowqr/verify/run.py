@@ -318,7 +318,8 @@ def _render_info(renderer: Renderer, settings: RenderSettings) -> dict:
     return {"variant": renderer.variant, "spp": settings.spp,
             "max_depth": settings.max_depth, "resolution_px": renderer.resolution_px,
             "px_per_module": settings.px_per_module, "projection": settings.projection,
-            "tilt_deg": settings.tilt_deg, "faces": renderer.face_count}
+            "tilt_deg": settings.tilt_deg, "faces": renderer.face_count,
+            "material": dict(renderer.material)}
 
 
 def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,

@@ -114,7 +114,7 @@ def reference_reflectance(report: dict, renderer: Renderer, *, supersample: int 
     inside = (rows >= 0) & (rows < n_total) & (cols >= 0) & (cols < n_total)
     black = np.zeros(rows.shape, dtype=bool)
     black[inside] = dark[rows[inside], cols[inside]]
-    reflectance = np.where(black, 0.0, float(settings.albedo))
+    reflectance = np.where(black, 0.0, float(renderer.material["albedo"]))
     return reflectance.reshape(res, k, res, k).mean(axis=(1, 3))
 
 
