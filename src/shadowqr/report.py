@@ -131,18 +131,23 @@ def _core(result: LayoutResult, times: dict, total_s: float) -> dict:
         "options": jsonable(options.to_dict()),
         "rotate_deg": float(result.rotate),
         "material": options.surface.to_dict(),
-        "print": print_block(options),
+        "print": print_block(options, getattr(result.judge, "orientation", None),
+                             getattr(result.judge, "printing", None) is not None),
     }
 
 
-def print_block(options) -> dict:
+def print_block(options, orientation=None, as_printed: bool = False) -> dict:
     """The report's ``print`` block: the printer's profile and which way of the model points
     up on the bed (``up_model``, model axes; None while ``print_up`` is 'auto' and no
-    orientation was chosen)."""
+    orientation was chosen; the judge's ``orientation``, when given, fills it and says it in
+    ``up_words``; ``shaded_as_printed``: the simulator judged the layered surface)."""
     up = options.up_model
     block = options.print_profile.to_dict()
     block["up_model"] = None if up is None else _list(up)
     block["up_auto"] = up is None
+    if orientation is not None:
+        block.update(orientation.to_dict())
+    block["shaded_as_printed"] = bool(as_printed)
     return block
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..datatypes import CarvePlan, Light, ModuleGrid
 from ..errors import HeightError, UnreadableError, UserError, WallError
+from ..fabrication import orientation, printed
 from ..simulate import readability, shade
 from ..surface import orient, shell
 from . import carve, optimize
@@ -58,6 +59,58 @@ class Judge:
                                    options.shade)
         self.stages: dict[str, dict] = {}
         self.depths: dict[str, np.ndarray] = {}
+        self.printing: printed.Printing | None = None
+        self._printed_original: np.ndarray | None = None
+        self._initial_carving = None
+        self.orientation = self._orient()
+
+    def _orient(self) -> orientation.Orientation:
+        """The print orientation (``--print-up``, or 'auto' judged on the initial carving) and,
+        for a printer whose steps the samples resolve, ``printing``: every plan is then shaded
+        as printed."""
+        profile, up = self.options.print_profile, self.options.up_model
+        normal, lamp = self.frame.normal, self.lamp.direction
+        ideal = printed.is_ideal(profile, self.field.sample_spacing_mm)
+        if up is not None:
+            chosen = orientation.given(up, normal, lamp)
+        elif ideal:
+            chosen = orientation.facing_up(normal, lamp)
+        else:
+            with self.timer.stage("orient"):
+                chosen = orientation.choose(normal, lamp, self._orientation_score)
+        if not ideal:
+            self.set_printing(printed.printing(self.frame, chosen.up_model, profile))
+        return chosen
+
+    def set_printing(self, printing: printed.Printing | None) -> None:
+        """Shade every later plan as printed by ``printing`` (None: the ideal mesh)."""
+        self.printing = printing
+        self._printed_original = None if printing is None else self.as_printed(
+            self.field.heights_mm, original=False)
+
+    def as_printed(self, heights_mm: np.ndarray, original: bool = False) -> np.ndarray:
+        """``heights_mm`` (on the sample grid) as the printer makes them (unchanged for the
+        ideal printer; ``original``: the uncarved surface's, computed once)."""
+        if self.printing is None:
+            return heights_mm
+        if original and self._printed_original is not None:
+            return self._printed_original
+        return printed.printed_heights(heights_mm, self.field.sample_x_mm,
+                                       self.field.sample_y_mm, self.printing)
+
+    def _orientation_score(self, up: np.ndarray) -> tuple:
+        """How well the initial carving reads printed with ``up`` up: (reads, -module errors,
+        symbol contrast)."""
+        trial = self.initial_plan()
+        if self._initial_carving is None:
+            self._initial_carving = carve.carve(self.field, self.spot.patch, trial, self.tan_e)
+        self.set_printing(printed.printing(self.frame, up, self.options.print_profile))
+        lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
+                                 self.as_printed(self._initial_carving.sample_heights_mm),
+                                 self.light_frame)
+        found = self.readable(trial, lit)
+        reads = readability.failure_reason(found) is None
+        return (float(reads), -float(found.module_errors), float(found.symbol_contrast))
 
     def initial_plan(self) -> CarvePlan:
         """The §4.1 plan: the symbol's own colours, no carving rates."""
@@ -70,7 +123,8 @@ class Judge:
         with self.timer.stage("initial_carve" if label == "initial" else f"{label}_eval"):
             result = carve.carve(self.field, self.spot.patch, trial, self.tan_e)
         with self.timer.stage("shade"):
-            lit = self.shader.images(self.field.heights_mm, result.sample_heights_mm,
+            lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
+                                     self.as_printed(result.sample_heights_mm),
                                      self.light_frame)
         self.record(label, result, lit, trial.dark)
         return result, lit
@@ -103,7 +157,8 @@ class Judge:
         ``1 - reserve`` of a block's capacity)."""
         frame = self.frame
         d = orient.light_vector(frame.normal, self.lamp.azimuth_deg + azimuth_offset, elevation)
-        lit = self.shader.images(self.field.heights_mm, carved.sample_heights_mm,
+        lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
+                                 self.as_printed(carved.sample_heights_mm),
                                  frame.direction_in_frame(d))
         readable_e = self.readable(trial, lit, always_decode=False)
         return readability.failure_reason(readable_e) or \

@@ -1,0 +1,101 @@
+"""Which way of the model points up on the bed: ``--print-up auto``.
+
+The candidates are the model's six axes and the wall the layers read on: the code's normal
+horizontal, the layers stacked toward the lamp's azimuth, so the lamp comes from above across
+the layers' edges (a flat vertical wall is made of those edges, and a grazing light across them
+sees no staircase). Orientations that would print the code facing down (-U within
+``FACE_DOWN_DEG`` of N: on the bed or on supports) are never chosen.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .printers import AXES
+
+#: The code may not face down more steeply than this (its normal within this many degrees of
+#: -U): another engineer's placement decides the bed face; the code is not put on it.
+FACE_DOWN_DEG = 45.0
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """A print orientation: the model direction that points up on the bed, in words."""
+
+    up_model: np.ndarray
+    """(3,) float64 unit, model axes."""
+    words: str
+    auto: bool
+    """Chosen by ``--print-up auto`` (else given)."""
+    scores: tuple = ()
+    """(label, score) of the candidates judged by 'auto' (empty when given or not judged)."""
+
+    def to_dict(self) -> dict:
+        return {"up_model": [round(float(c), 6) for c in self.up_model],
+                "up_words": self.words, "up_auto": self.auto,
+                "up_candidates": [{"up": label, "score": [round(float(v), 4) for v in score]}
+                                  for label, score in self.scores]}
+
+
+def axis_label(up: np.ndarray) -> str:
+    """'+Y' for a model axis, else 'X,Y,Z' rounded."""
+    for name, axis in AXES.items():
+        if np.allclose(up, axis, atol=1e-9):
+            return name.upper()
+    return ",".join(f"{c:.3f}" for c in up)
+
+
+def describe(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> str:
+    """In words: which way is up and where that puts the code and its lamp."""
+    cos_n = float(np.dot(up, normal))
+    head = f"print with the model's {axis_label(up)} up"
+    if cos_n > np.cos(np.radians(30.0)):
+        return f"{head}: the code faces up, parallel to the layers"
+    if abs(cos_n) < np.sin(np.radians(15.0)):
+        side = "from above" if float(np.dot(up, lamp_direction)) > 0.0 else "from below"
+        return f"{head}: the code on a vertical wall, lamp {side}"
+    tilt = float(np.degrees(np.arccos(np.clip(cos_n, -1.0, 1.0))))
+    return f"{head}: the code tilted {tilt:.0f}° from facing up"
+
+
+def candidates(normal: np.ndarray, lamp_direction: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """(label, up) the 'auto' search judges: the wall case first, then the six axes; none that
+    makes the code face down."""
+    normal = np.asarray(normal, dtype=np.float64)
+    along = lamp_direction - np.dot(lamp_direction, normal) * normal
+    found = []
+    if np.linalg.norm(along) > 1e-9:
+        wall = along / np.linalg.norm(along)
+        found.append(("wall, lamp from above", wall))
+    found += [(name.upper(), np.asarray(axis, dtype=np.float64)) for name, axis in AXES.items()]
+    limit = -np.cos(np.radians(FACE_DOWN_DEG))
+    return [(label, up) for label, up in found if float(np.dot(up, normal)) > limit]
+
+
+def facing_up(normal: np.ndarray, lamp_direction: np.ndarray) -> Orientation:
+    """The model axis nearest the code's normal (for a printer whose steps do not show: the
+    code faces up, away from supports), chosen without judging."""
+    label, up = max(candidates(normal, lamp_direction)[1:],
+                    key=lambda item: float(np.dot(item[1], normal)))
+    return Orientation(up, describe(up, normal, lamp_direction), auto=True)
+
+
+def choose(normal: np.ndarray, lamp_direction: np.ndarray,
+           score: Callable[[np.ndarray], tuple]) -> Orientation:
+    """The candidate with the highest ``score(up)`` (a tuple: larger reads better; ties keep
+    the earlier candidate)."""
+    judged = [(label, up, tuple(score(up))) for label, up in candidates(normal, lamp_direction)]
+    best = judged[0]
+    for item in judged[1:]:
+        if item[2] > best[2]:
+            best = item
+    return Orientation(best[1], describe(best[1], normal, lamp_direction), auto=True,
+                       scores=tuple((label, s) for label, _, s in judged))
+
+
+def given(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> Orientation:
+    """``--print-up`` as the user gave it."""
+    up = np.asarray(up, dtype=np.float64)
+    return Orientation(up, describe(up, normal, lamp_direction), auto=False)
