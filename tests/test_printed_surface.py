@@ -167,3 +167,19 @@ def test_print_up_auto_on_the_flat_box_top_picks_and_says_it():
     assert block["up_words"].startswith("print with the model's")
     assert {c["up"] for c in block["up_candidates"]} >= {"+X", "+Y", "+Z"}
     assert result.report["metrics"]["decoded"]
+
+
+def test_on_a_wall_the_lamp_comes_from_above_across_the_layers():
+    from shadowqr.surface import orient
+    wall = np.array([1.0, 0.0, 0.0])
+    fdm = Options(printer="fdm", print_up="+Z", module_size_mm=1.2)
+    assert orientation.lamp_across_layers(fdm, wall, orient.reference_axes) \
+        .light_azimuth_deg == pytest.approx(90.0)         # reference up is world +Z
+    light = orient.light_vector(wall, 90.0, 20.0)
+    assert light[2] > 0.3                                  # from above
+    for unchanged in (Options(printer="resin", print_up="+Z", module_size_mm=1.2),
+                      Options(printer="fdm", print_up="+Z", module_size_mm=1.2,
+                              light_azimuth_deg=0.0),
+                      Options(printer="fdm", print_up="+X", module_size_mm=1.2)):
+        assert orientation.lamp_across_layers(unchanged, wall, orient.reference_axes) \
+            is unchanged

@@ -18,6 +18,7 @@ from .config import Options, is_auto, options_with, parse_point
 from .datatypes import EmbedResult, Heightfield, ModuleGrid
 from .errors import (HeightError, OptionError, PlacementError, ShadowQRError, UnreadableError,
                      UserError, WallError)
+from .fabrication import orientation
 from .simulate import readability
 from .surface import fit, orient, sampling, shell, spot
 from .surface.model import Model, prepare
@@ -184,6 +185,9 @@ class Embedder:
         self.at = parse_point(at)
         self.snapped = orient.snap_to_surface(self.model.mesh, np.asarray(self.at),
                                               max_distance_mm=options.module_size_mm)
+        # On a wall of a layered print the lamp comes from above, across the layers.
+        self.options = options = orientation.lamp_across_layers(
+            options, self.model.mesh.face_normals[self.snapped[1]], orient.reference_axes)
         self._fits: set = set()
         self._shared: dict = {}
 

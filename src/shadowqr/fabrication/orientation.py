@@ -99,3 +99,35 @@ def given(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> Ori
     """``--print-up`` as the user gave it."""
     up = np.asarray(up, dtype=np.float64)
     return Orientation(up, describe(up, normal, lamp_direction), auto=False)
+
+
+#: A code whose normal lies within this many degrees of horizontal (for the given up) is on a
+#: wall: its lamp comes from above, across the layers.
+WALL_DEG = 15.0
+
+
+def wall_azimuth(normal: np.ndarray, up: np.ndarray, reference: tuple) -> float | None:
+    """The light azimuth (degrees, against ``reference``'s (right, up) axes) that puts the lamp
+    above a code on a wall printed with ``up`` up, across its layers; None off a wall."""
+    normal, up = np.asarray(normal, dtype=np.float64), np.asarray(up, dtype=np.float64)
+    if abs(float(up @ normal)) >= np.sin(np.radians(WALL_DEG)):
+        return None
+    along = up - float(up @ normal) * normal
+    right, ref_up = reference
+    return float(np.degrees(np.arctan2(along @ ref_up, along @ right)) % 360.0)
+
+
+def lamp_across_layers(options, normal: np.ndarray, reference_axes: Callable) -> object:
+    """``options`` with an automatic light azimuth set to come from above across the layers
+    when the given ``--print-up`` puts the code (``normal``) on a wall of a printer whose
+    layers show; else unchanged (``reference_axes(normal)``: the azimuths' (right, up))."""
+    from dataclasses import replace
+
+    from .printed import is_ideal
+    up = options.up_model
+    if up is None or options.light_azimuth_deg is not None or is_ideal(
+            options.print_profile, options.module_size_mm / options.samples_per_module):
+        return options
+    normal = np.asarray(normal, dtype=np.float64)
+    azimuth = wall_azimuth(normal, up, reference_axes(normal))
+    return options if azimuth is None else replace(options, light_azimuth_deg=round(azimuth, 6))
