@@ -153,6 +153,10 @@ def _add_output_args(parser, single: bool) -> None:
                         help="render the result with the independent physically based check "
                              "(design light and +-2.5 degrees, ambient only) and add its verdict "
                              "to the report; exit 1 when it fails")
+    parser.add_argument("--printed", action="store_true",
+                        help="with --verify: also check the part as printed (PrusaSlicer at the "
+                             "report's printer, the G-code's lines path-traced; the report's "
+                             "verification.printed; exit 1 when it does not read)")
 
 
 class _BatchRefuses(argparse.Action):
@@ -240,6 +244,9 @@ def run(args) -> int:
     inputs = [Path(args.input)]
     check_outputs(planned_outputs(output, report_path, preview_dir), inputs=inputs,
                   overwrite=args.overwrite, creates=[] if preview_dir is None else [preview_dir])
+    if getattr(args, "printed", False):
+        from ..verify.slicer import slicer_path
+        args.verify = bool(slicer_path())  # --printed implies --verify; no slicer: stop here
     verifier_missing = _verifier_missing() if getattr(args, "verify", False) else None
     at = AUTO if is_auto(args.at) else parse_point(args.at)
     with stage_progress("embedding") as progress:
@@ -278,6 +285,14 @@ def _verify_into(result, args) -> bool:
     with stage_progress("verifying") as progress:
         progress("rendering")
         verdict = verify_result(result, seed=args.seed, original_mesh=result.model.mesh)
+        if getattr(args, "printed", False):
+            from ..verify.printed import check_printed
+            progress("slicing the printed part")
+            verdict["printed"] = check_printed(result.mesh, result.report,
+                                               seed=args.seed).verdict
+            if not verdict["printed"]["passed"]:  # the part as printed decides too
+                verdict["passed"] = False
+                verdict["reason"] += f"; {verdict['printed']['reason']}"
     result.report["verification"] = verdict
     if not verdict["passed"]:
         result.report.setdefault("warnings", []).append(

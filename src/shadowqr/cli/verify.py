@@ -12,9 +12,11 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import OptionError
+from ..fabrication.printers import PRINTERS
 from ..io.meshes import load_mesh
 from ..io.outputs import check_folder, check_outputs, folder_of
 from ..verify.report_file import load_report
+from ..verify.slicer import SLICER_TIMEOUT_S
 from ..verify.result import DEFAULT_SPP, verify_with_progress, write_verdict
 from ..verify.tilt import DEFAULT_TILTS_DEG
 from .progress import interactive
@@ -62,7 +64,27 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                              "+ toward the lamp, - away from it, at the scan guide's distance "
                              f"(default {DEFAULT_TILTS}; 'none' = no tilted views; they do not "
                              "decide)")
+    add_printed_args(parser)
     accept_negative_lists(parser)
+
+
+def add_printed_args(parser: argparse.ArgumentParser) -> None:
+    """--printed and the options of the check of the part as printed."""
+    parser.add_argument("--printed", action="store_true",
+                        help="also check the part as printed: slice the code's part of the mesh "
+                             "with PrusaSlicer at the report's printer and orientation, rebuild "
+                             "the surface from the G-code's lines and path-trace that "
+                             "(verdict.json's 'printed'; exit 1 when it does not read)")
+    parser.add_argument("--slicer-config", default=None, metavar="FILE.ini",
+                        help="with --printed: slice with this config exported from PrusaSlicer "
+                             "(File > Export > Export Config) instead of the report's printer")
+    parser.add_argument("--printer", dest="printed_printer", default=None,
+                        metavar="NAME", choices=sorted(PRINTERS),
+                        help="with --printed: slice for this printer instead of the report's "
+                             f"({', '.join(PRINTERS)})")
+    parser.add_argument("--slicer-timeout", type=float, default=SLICER_TIMEOUT_S, metavar="S",
+                        help=f"with --printed: give up slicing after S seconds (default "
+                             f"{SLICER_TIMEOUT_S:g})")
 
 
 def accept_negative_lists(parser: argparse.ArgumentParser) -> None:
@@ -212,6 +234,8 @@ def run(args) -> int:
     inputs = [mesh_path, Path(args.report)] + ([Path(args.original)] if args.original else [])
     check_outputs([folder / "verdict.json"], inputs=inputs, overwrite=args.overwrite,
                   creates=[folder])
+    if args.printed:
+        check_printed_args(args)
     with step_bar("verifying") as progress:
         verification = verify_with_progress(mesh, report, seed=args.seed, spp=args.spp,
                                             elevation_offsets_deg=offsets,
@@ -221,9 +245,61 @@ def run(args) -> int:
              "original": None if args.original is None else str(args.original),
              "seed": int(args.seed), "elevation_offsets_deg": list(offsets),
              "azimuth_offsets_deg": list(azimuths), "tilts_deg": list(tilts)}
+    passed = bool(verification.verdict["passed"])
+    if args.printed:
+        verification = with_printed(verification, mesh, report, args)
+        passed = passed and verification.verdict["printed"]["passed"]
     path = write_verdict(verification, folder, extra, overwrite=args.overwrite, inputs=inputs)
     print(f"verify: {summary(verification.verdict)} [{path}]")
     print(f"verify: {grade_line(verification.verdict['grade'])}")
     for line in condition_lines(verification.verdict):
         print(f"verify: {line}")
-    return 0 if verification.verdict["passed"] else 1
+    if args.printed:
+        for line in printed_lines(verification.verdict["printed"]):
+            print(f"verify: {line}")
+    return 0 if passed else 1
+
+
+def check_printed_args(args) -> None:
+    """Fail before any rendering when --printed cannot run: no slicer, a bad config."""
+    from ..verify.slicer import check_slicer_config, slicer_path
+
+    slicer_path()
+    if args.slicer_config is not None:
+        check_slicer_config(args.slicer_config)
+    if not args.slicer_timeout > 0:
+        raise OptionError(f"--slicer-timeout must be above 0 s, got {args.slicer_timeout:g}")
+
+
+def with_printed(verification, mesh, report: dict, args):
+    """The verification with the check of the part as printed added (verdict 'printed',
+    its photos as printed_*.png)."""
+    from ..verify.printed import check_printed
+    from ..verify.run import Verification
+
+    with step_bar("slicing and rendering the printed part") as progress:
+        progress("slicing", 0, 1)
+        printed = check_printed(mesh, report, seed=args.seed, spp=min(args.spp, 32),
+                                printer=args.printed_printer,
+                                slicer_config=args.slicer_config,
+                                timeout_s=args.slicer_timeout)
+    verdict = {**verification.verdict, "printed": printed.verdict}
+    return Verification(verdict=verdict, images={**verification.images, **printed.images})
+
+
+def printed_lines(printed: dict) -> list[str]:
+    """The printed check in a few lines: verdict, what was sliced, which offsets read."""
+    g, p = printed["gcode"], printed["printer"]
+    dev = printed["surface_deviation"]
+    lines = [f"as printed: {'PASSED' if printed['passed'] else 'FAILED'}: {printed['reason']}",
+             f"as printed: {p['name']} sliced by PrusaSlicer, G-code layers {g['layer_mm']:.3g} "
+             f"mm, lines {g['width_mm']:.3g} mm; {printed['orientation']['words']}"]
+    if printed["slicer"]["note"]:
+        lines.append(f"as printed: {printed['slicer']['note']}")
+    if dev.get("samples"):
+        lines.append(f"as printed: the bead surface lies {dev['median_abs_mm']:.3f} mm (median; "
+                     f"90 % within {dev['p90_abs_mm']:.3f} mm) from the ideal one")
+    lines.append(f"as printed: light elevation offsets read "
+                 f"{_degrees(printed['reads_at_offsets'])}; "
+                 f"{printed['timings_s']['total']:.0f} s")
+    return lines
