@@ -70,6 +70,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--avoid", action="append", default=[], metavar="X0,Y0,Z0,X1,Y1,Z1",
                         help="a box (two opposite corners, mm) the code must keep clear of; "
                              "repeat or list several")
+    parser.add_argument("--print-up", default=defaults.print_up, metavar="auto|+Z|X,Y,Z",
+                        help="the model direction that points up on the bed (default auto: the "
+                             "pose it rests in); the face it stands on takes no code")
     parser.add_argument("--count", type=int, default=5, metavar="N",
                         help="spots to list (default 5)")
     parser.add_argument("--candidates", type=int, default=300, metavar="N",
@@ -112,7 +115,8 @@ def run(args) -> int:
     size = parse_module_size(args.module_size)
     options = Options(module_size_mm=AUTO_MIN_MODULE_MM if size == AUTO else size, ecc=args.ecc,
                       version=args.qr_version, scale=args.scale, method=args.method,
-                      seed=args.seed, elevation_margin_deg=args.light_margin)
+                      seed=args.seed, elevation_margin_deg=args.light_margin,
+                      print_up=args.print_up)
     preview = Path(args.preview) if args.preview else None
     if preview is not None:
         if preview.suffix.lower() != ".png":
@@ -129,6 +133,8 @@ def run(args) -> int:
                        avoid=args.avoid or None, count=args.count, seed=args.seed,
                        candidates=args.candidates)
     print(table(spots))
+    if spots.left_out:
+        print(spots.left_out)
     best = spots[0]
     chosen = options.module_size_mm
     if size == AUTO:
@@ -143,6 +149,7 @@ def run(args) -> int:
           f"--at={at} --module-size {chosen:g}"
           + (f" --version {args.qr_version}" if args.qr_version else "")
           + (f" --scale {args.scale:g}" if args.scale != 1.0 else "")
+          + (f" --print-up={args.print_up}" if args.print_up != Options().print_up else "")
           + (f" --light-margin {args.light_margin:g}"
              if args.light_margin != Options().elevation_margin_deg else ""))
     print(f"searched {args.candidates} candidates in {elapsed:.1f} s. min elev: the lowest light "

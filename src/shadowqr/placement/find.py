@@ -8,6 +8,14 @@ from ..config import Options
 from ..errors import OptionError, PlacementError
 from .search import make_search
 
+
+class Spots(list):
+    """``find_spots``'s list of spots, with ``left_out``: the one line saying which face the
+    search left out and why (the face the part stands on), or None."""
+
+    left_out: str | None = None
+
+
 def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
                version: int | None = None, prefer_side=None, avoid=None, count: int = 5,
                seed: int = 0, candidates: int = 300, scale: float = 1.0,
@@ -42,7 +50,7 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
 
     Returns
     -------
-    list of dict
+    Spots (a list of dict)
         ``at`` (surface point, mm: give it to ``embed``), ``normal``, ``u``, ``v`` (the code's
         frame as ``embed`` builds it), ``min_elevation_deg``, ``elevation_deg`` (the automatic
         design elevation), ``azimuth_deg``, ``rotate_deg``, ``predicted_mean_depth_mm`` and
@@ -59,8 +67,10 @@ def find_spots(mesh, text: str, *, module_size_mm: float = 1.5, ecc: str = "M",
     search = make_search(mesh, text, options or Options(
         module_size_mm=module_size_mm, ecc=ecc, version=version, scale=scale, seed=seed),
         prefer_side, avoid)
-    return search.run(_positive("count", count), int(seed), _positive("candidates", candidates),
-                      refine=refine)
+    spots = Spots(search.run(_positive("count", count), int(seed),
+                             _positive("candidates", candidates), refine=refine))
+    spots.left_out = None if search.bed is None else search.bed.note()
+    return spots
 
 
 def resolve_auto_at(mesh, text: str, options: Options | None = None, *, prefer_side=None,

@@ -22,6 +22,7 @@ from ..errors import OptionError, PlacementError
 from ..surface import fit, light, orient, sampling, shell, spot as locating
 from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import LocalMesh, prepare
+from . import bed as bedface
 from .coarse import FramePatch, GridSurface
 from .filters import SIDE_LIMIT_DEG, box_distance, parse_box, parse_side
 from .refine import MAX_PROBES, rank_key, refine as refine_best
@@ -57,6 +58,17 @@ COARSE_SAMPLES = 1
 GRID_STEPS = 2.0
 #: Spots closer than this many region sides to a better one are dropped.
 SPACING = 0.5
+#: Flat room around a spot (``SpotSearch._room``): surface tilted more than ROOM_TILT_DEG or
+#: off the tangent plane by ROOM_STEP modules (up to ROOM_BAND) ends it; it scores up to ROOM_CAP half sides,
+#: ROOM_WEIGHT a half side (a larger face holds larger modules, and shows better).
+ROOM_TILT_DEG = 10.0
+ROOM_STEP = 0.5
+ROOM_BAND = 2.0
+ROOM_CAP = 3.0
+ROOM_WEIGHT = 1.0
+#: The listing keeps a second spot on one flat face only where the face has room for this many
+#: codes side by side (``_distinct``).
+ROOM_FOR_MORE = 3.0
 
 
 def make_search(mesh, text, options: Options, prefer_side, avoid,
@@ -98,6 +110,9 @@ class SpotSearch:
         self.sample_points = surface.points
         self.sample_tree = surface.tree
         self.sample_normals = surface.normals
+        # The face the part stands on takes no code; U also scores how a spot prints.
+        self.bed = bedface.find_bed(model, options.up_model)
+        self.up = None if self.bed is None else self.bed.up
 
     def run(self, count: int, seed: int, n_candidates: int, refine: bool = True,
             keep_internal: bool = False) -> list[dict]:
@@ -148,7 +163,7 @@ class SpotSearch:
         spots.sort(key=rank_key)
         if refine:
             spots = self._refined(spots, len(points))
-        spots = _spread_apart(spots, spacing)[:count]
+        spots = _distinct(spots, 2.0 * self.half)[:count]
         out = []
         for rank, spot in enumerate(spots, 1):
             if not keep_internal:
@@ -252,6 +267,8 @@ class SpotSearch:
         """(k,) bool: facing ``prefer_side`` closely enough, and clear of the ``avoid`` boxes
         (the region's circumscribed ball around the point misses every box)."""
         keep = np.ones(len(points), dtype=bool)
+        if self.bed is not None:
+            keep &= ~self.bed.on_bed(points, normals)
         if self.side is not None:
             keep &= normals @ self.side >= math.cos(math.radians(SIDE_LIMIT_DEG))
         for lower, upper in self.boxes:
@@ -401,6 +418,9 @@ class SpotSearch:
         if self.side is not None and \
                 region.normal @ self.side < math.cos(math.radians(SIDE_LIMIT_DEG)):
             raise PlacementError("the region faces away from --prefer-side")
+        if self.bed is not None and self.bed.overlaps(region.frame, self.half, self.m):
+            raise PlacementError("the region lies on the face the part stands on "
+                                 f"({bedface.direction_label(-self.bed.up)})")
         if fine:
             return
         try:
@@ -493,6 +513,10 @@ class SpotSearch:
             score += WALL_WEIGHT * max(0.0, WALL_COMFORT_MM - wall)
         if self.side is not None:
             score -= SIDE_WEIGHT * float(normal @ self.side)
+        room = self._room(point, frame)
+        score -= ROOM_WEIGHT * min(room / self.half, ROOM_CAP)
+        if self.up is not None:
+            score += bedface.print_penalty(normal, self.up)
         return {
             "at": [round(float(c), 4) for c in point],
             "normal": [round(float(c), 6) for c in normal],
@@ -509,7 +533,29 @@ class SpotSearch:
             "normal_spread": round(float(spread), 6),
             "region_size_mm": round(2 * self.half, 4),
             "score": round(float(score), 4),
+            "_room_mm": room,
         }
+
+    def _room(self, point, frame) -> float:
+        """Half side (mm) of the square about ``point``, turned as ``frame``, that the surface
+        fills flat: to the nearest surface sample tilted or stepped off the tangent plane
+        (the far side of a wall or plate, facing away, does not count); at most ROOM_CAP
+        half sides."""
+        cap = ROOM_CAP * self.half
+        near = self.sample_tree.query_ball_point(np.asarray(point, dtype=np.float64),
+                                                 r=cap * math.sqrt(2.0))
+        if not near:
+            return 0.0
+        offset = self.sample_points[near] - np.asarray(point, dtype=np.float64)
+        facing = self.sample_normals[near] @ frame.normal
+        height = offset @ frame.normal
+        # Only surface near the tangent plane bounds the room: what lies far below it (a
+        # column under a disc) or far above is no part of the face's rim.
+        band = (facing > -FOLD_COS) & (np.abs(height) <= ROOM_BAND * self.m)
+        off = band & ((facing < math.cos(math.radians(ROOM_TILT_DEG)))
+                      | (np.abs(height) > ROOM_STEP * self.m))
+        chebyshev = np.maximum(np.abs(offset @ frame.u), np.abs(offset @ frame.v))
+        return float(min(cap, chebyshev[off].min(initial=cap)))
 
     def nothing_left(self, what: str, error: Exception | None = None) -> str:
         """The one line of a search that found no spot: the code's side, the roomiest surface
@@ -534,11 +580,23 @@ class SpotSearch:
             fit.units_hint(self.mesh, code, self.options.scale, seed=self.options.seed)
 
 
-def _spread_apart(items: list[dict], distance: float) -> list[dict]:
-    """Greedy non-maximum suppression: drop items within ``distance`` of a better one."""
+def _distinct(spots: list[dict], side: float) -> list[dict]:
+    """The listing: no two regions overlap (centres a ``side`` apart), and a flat face keeps
+    one spot unless it has room for ``ROOM_FOR_MORE`` codes across (a better one's room)."""
     kept = []
-    for item in items:
-        at = np.asarray(item["at"])
-        if all(np.linalg.norm(at - np.asarray(k["at"])) >= distance for k in kept):
-            kept.append(item)
+    for spot in spots:
+        at, normal = np.asarray(spot["at"]), np.asarray(spot["normal"])
+        if any(np.linalg.norm(at - k["at"]) < side or (
+                _same_plane(k, at, normal) and k["_room_mm"] < 0.5 * ROOM_FOR_MORE * side)
+               for k in kept):
+            continue
+        kept.append(spot)
     return kept
+
+
+def _same_plane(spot: dict, at: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether a point with ``normal`` lies in the flat face of ``spot``."""
+    other = np.asarray(spot["normal"])
+    return bool(spot["height_range_mm"] < 0.05 and normal @ other > math.cos(math.radians(2.0))
+                and abs((at - np.asarray(spot["at"])) @ other) < 0.5)
+
