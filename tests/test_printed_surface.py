@@ -115,9 +115,9 @@ def test_fast_enough_for_the_judge():
 
 
 def test_resin_is_shaded_as_the_ideal_mesh_and_fdm_as_printed():
-    assert printed.is_ideal(PRINTERS["resin"], 0.24)
-    assert not printed.is_ideal(PRINTERS["fdm"], 0.3)
-    assert not printed.is_ideal(PRINTERS["fdm-fine"], 0.24)
+    assert printed.is_ideal(PRINTERS["resin"])
+    assert not printed.is_ideal(PRINTERS["fdm"])
+    assert not printed.is_ideal(PRINTERS["fdm-fine"])
 
 
 def test_auto_candidates_never_put_the_code_face_down():

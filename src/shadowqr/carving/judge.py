@@ -70,7 +70,7 @@ class Judge:
         as printed."""
         profile, up = self.options.print_profile, self.options.up_model
         normal, lamp = self.frame.normal, self.lamp.direction
-        ideal = printed.is_ideal(profile, self.field.sample_spacing_mm)
+        ideal = printed.is_ideal(profile)
         if up is not None:
             chosen = orientation.given(up, normal, lamp)
         elif ideal:

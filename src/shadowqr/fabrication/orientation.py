@@ -125,8 +125,7 @@ def lamp_across_layers(options, normal: np.ndarray, reference_axes: Callable) ->
 
     from .printed import is_ideal
     up = options.up_model
-    if up is None or options.light_azimuth_deg is not None or is_ideal(
-            options.print_profile, options.module_size_mm / options.samples_per_module):
+    if up is None or options.light_azimuth_deg is not None or is_ideal(options.print_profile):
         return options
     normal = np.asarray(normal, dtype=np.float64)
     azimuth = wall_azimuth(normal, up, reference_axes(normal))

@@ -24,10 +24,12 @@ from scipy import ndimage
 from ..datatypes import Frame
 from .printers import PrintProfile
 
-#: A profile whose layers are at most this share of a sample apart (and lines at most twice
-#: that) is shaded as the ideal mesh: its steps are below what the sample grid resolves (resin's
-#: 0.05 mm against 0.24-0.3 mm samples).
-IDEAL_LAYER_SHARE = 0.25
+#: A profile with layers and lines at most this fine (mm) is shaded as the ideal mesh: resin's
+#: 0.05 mm steps are a fifth of the 0.24-0.3 mm samples of 1.2-1.5 mm modules (their shadow at
+#: 21 deg is half a sample), below what the grid resolves. Fixed in mm, not per spot, so a
+#: resin carving never depends on it.
+IDEAL_LAYER_MM = 0.05
+IDEAL_LINE_MM = 0.1
 #: The Gaussian standing for a line's rounding has sigma = line / 4: the bead that turns a
 #: step is a half-round of diameter ``line``, and +-2 sigma spans it.
 LINE_SIGMA_SHARE = 0.25
@@ -48,10 +50,9 @@ class Printing:
     centre lies on one, as a flat top of a whole number of layers does)."""
 
 
-def is_ideal(profile: PrintProfile, spacing_mm: float) -> bool:
-    """True when ``profile``'s steps are below what samples ``spacing_mm`` apart resolve."""
-    return (profile.layer_mm <= IDEAL_LAYER_SHARE * spacing_mm
-            and profile.line_mm <= 2.0 * IDEAL_LAYER_SHARE * spacing_mm)
+def is_ideal(profile: PrintProfile) -> bool:
+    """True when ``profile``'s steps are below what the sample grid resolves."""
+    return profile.layer_mm <= IDEAL_LAYER_MM + 1e-12 and profile.line_mm <= IDEAL_LINE_MM + 1e-12
 
 
 def printing(frame: Frame, up_model: np.ndarray, profile: PrintProfile,
