@@ -15,8 +15,9 @@ import time
 import numpy as np
 import trimesh
 
-from benchmarks.common import RESULTS, TEXT, load_average, machine, table
+from benchmarks.common import RESULTS, TEXT, load_average, machine, short_error, table
 from shadowqr import embed
+from shadowqr.errors import UserError
 from shadowqr.fabrication.materials import material
 from shadowqr.simulate.materials import reads_in_material
 from shadowqr.verify import run_verification
@@ -90,6 +91,8 @@ def row(name: str, result, carved: str, rendered: str) -> dict:
 
 
 def cells(r: dict) -> list:
+    if "error" in r:
+        return [r["model"], r["carved"], "—", "—", f"embed fails: {r['error']}", "", "", ""]
     keys = [str(o) for o in OFFSETS]
     sim, pbr = r["simulated"], r["path_traced"]
     agree = [mark(sim[k] == pbr[k]) if sim[k] is not None else "—" for k in keys]
@@ -99,8 +102,8 @@ def cells(r: dict) -> list:
 
 
 def write(rows: list, wall: float, load, out) -> None:
-    pairs = [(r["simulated"][k], r["path_traced"][k]) for r in rows for k in r["simulated"]
-             if r["simulated"][k] is not None]
+    pairs = [(r["simulated"][k], r["path_traced"][k]) for r in rows if "error" not in r
+             for k in r["simulated"] if r["simulated"][k] is not None]
     agree = sum(a == b for a, b in pairs)
     text = ["# Simulator and path tracer across materials", "",
             f"`python -m benchmarks.bench_materials`; {machine(load, system=False)}; "
@@ -125,7 +128,12 @@ def main(argv=None) -> int:
     for name in args.models:
         mesh, at, options = models()[name]
         for carved in args.materials:
-            result = embed(mesh, TEXT, at, **{**options, "material": carved})
+            try:
+                result = embed(mesh, TEXT, at, **{**options, "material": carved})
+            except UserError as error:  # no plan reads in the simulator: a row of its own
+                rows.append({"model": name, "carved": carved, "error": short_error(error)})
+                print(json.dumps(rows[-1]), flush=True)
+                continue
             rendered_in = args.materials if carved == BASE else [carved]
             for rendered in rendered_in:
                 rows.append(row(name, result, carved, rendered))

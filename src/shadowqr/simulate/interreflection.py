@@ -83,13 +83,10 @@ def coat_factor(cos_i, ior: float | None) -> np.ndarray:
 
 def lux_terms(oa, config) -> tuple[np.ndarray, np.ndarray]:
     """``(ambient, scale)`` with ``I = ambient + scale * lit`` (eq. 3 with inter-reflection):
-    ``ambient = I_a rho pi A`` and ``scale = I_d rho / D`` (:func:`cavity`), or eq. 3's own
-    ``I_a rho pi O_a`` and ``I_d rho`` when ``config.interreflection`` is off. ``lit`` is
-    :meth:`shadowqr.simulate.shade.Shader.lit_term`."""
+    ``ambient = I_a rho pi A`` (:func:`cavity`), or eq. 3's own ``I_a rho pi O_a`` when
+    ``config.interreflection`` is off, and ``scale = I_d rho``. ``lit`` is
+    :meth:`shadowqr.simulate.shade.Shader.lit_term`, whose walls' bounce carries ``1 / D``."""
     oa = np.asarray(oa, dtype=np.float64)
     rho = config.albedo
-    if config.interreflection:
-        ambient, denominator = cavity(oa, rho)
-    else:
-        ambient, denominator = oa, np.ones_like(oa)
-    return config.ambient_lux * rho * math.pi * ambient, config.directional_lux * rho / denominator
+    ambient = cavity(oa, rho)[0] if config.interreflection else oa
+    return config.ambient_lux * rho * math.pi * ambient, config.directional_lux * rho

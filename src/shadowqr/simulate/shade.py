@@ -216,13 +216,19 @@ class Shader:
         l = self._light(light_frame)
         return bounce.wall_bounce(h, l, self.grid, self.config.bounce_reach_modules)
 
-    def lit_term(self, heights_mm, light_frame, normals=None, directional=None) -> np.ndarray:
+    def lit_term(self, heights_mm, light_frame, normals=None, directional=None,
+                 ambient_occlusion=None) -> np.ndarray:
         """``O_d`` (eq. 2) plus, if ``ShadeConfig.wall_bounce``, the walls' bounce times the
         albedo: what multiplies ``I_d rho`` in the illumination (before the pit's further
         bounces, :func:`~shadowqr.simulate.interreflection.lux_terms`). With a glossy coat
         (``ShadeConfig.coat_ior``) each part is weighted by the coat's diffuse transmittance at
         its incidence (:func:`~shadowqr.simulate.interreflection.coat_factor`). ``directional``
-        is ``O_d`` when the caller has it already."""
+        is ``O_d`` when the caller has it already. With ``ShadeConfig.interreflection`` the
+        walls' bounce goes on between floor and walls (``1 / D`` of
+        :func:`~shadowqr.simulate.interreflection.cavity`, ``O_a`` being
+        ``ambient_occlusion`` or computed); the direct light of a lit floor patch does not: the
+        rest of its pit is darker than it, and ``1 / D`` would spread its brightness over all
+        of it."""
         od = self.directional(heights_mm, light_frame, normals) if directional is None \
             else directional
         ior = self.config.coat_ior
@@ -232,7 +238,12 @@ class Shader:
         l = self._light(light_frame)
         # The lit walls stand upright: the light meets them at n_w . l = its in-plane part.
         wall = float(interreflection.coat_factor(math.hypot(l[0], l[1]), ior))
-        return lit + self.config.albedo * wall * self.wall_bounce(heights_mm, light_frame)
+        bounce = self.config.albedo * wall * self.wall_bounce(heights_mm, light_frame)
+        if self.config.interreflection:
+            ao = self.ambient_occlusion(heights_mm) if ambient_occlusion is None \
+                else ambient_occlusion
+            bounce = bounce / interreflection.cavity(ao, self.config.albedo)[1]
+        return lit + bounce
 
     # -- illumination and tone mapping (eqs. 3, 4) ------------------------------------------
 
@@ -269,7 +280,8 @@ class Shader:
         h = self._check(heights_mm)
         n = self.normals(h)
         ao = self.ambient_occlusion(h, n)
-        od = None if light_frame is None else self.lit_term(h, light_frame, n)
+        od = None if light_frame is None else self.lit_term(h, light_frame, n,
+                                                            ambient_occlusion=ao)
         return self._combine(ao, od)
 
     def tone_map(self, illum, light_frame=None) -> np.ndarray:
@@ -333,7 +345,7 @@ class Shader:
         ao = self.ambient_occlusion(carved, n)
         od = self.directional(carved, light_frame, n)
         Qa = self.tone_map(self._combine(ao, None), None)
-        lit = self.lit_term(carved, light_frame, directional=od)
+        lit = self.lit_term(carved, light_frame, directional=od, ambient_occlusion=ao)
         Qad = self.tone_map(self._combine(ao, lit), light_frame)
         return Images(U=U.copy(), Qa=Qa, Qad=Qad, ambient_occlusion=ao, directional=od)
 
