@@ -1,4 +1,4 @@
-"""Materials: the light model's inter-reflection and coat, verify's BSDF, the CLI's check."""
+"""Materials: verify's BSDF for the report's material, the CLI's check, a white-PLA carving."""
 from __future__ import annotations
 
 import math
@@ -8,73 +8,10 @@ import pytest
 import trimesh
 
 from shadowqr.cli import main
-from shadowqr.datatypes import ShadeConfig
 from shadowqr.fabrication.materials import MATERIALS
-from shadowqr.simulate.interreflection import cavity, coat_factor, fresnel
-from shadowqr.simulate.shade import Shader
 from shadowqr.verify.render import RenderSettings, bsdf_dict, surface_of
 
-S, DX = 5, 0.3
 LIGHT = np.array([math.cos(math.radians(12.0)), 0.0, math.sin(math.radians(12.0))])
-
-
-def pit_field() -> np.ndarray:
-    """A 6 x 6 module field with a two-module pit 1.5 mm deep in the middle."""
-    m = np.zeros((6, 6))
-    m[2:4, 2:4] = -1.5
-    return np.kron(m, np.ones((S, S)))
-
-
-def linear(shader: Shader, h: np.ndarray, light) -> np.ndarray:
-    """Illumination over a flat open surface's (the tone mapping's reference, before gamma)."""
-    q = shader.images(np.zeros_like(h), h, LIGHT)
-    return (q.Qa if light is None else q.Qad) ** (1.0 / shader.config.gamma)
-
-
-def test_pit_floor_brightens_with_albedo_and_equals_the_old_model_at_zero():
-    h = pit_field()
-    floor = h < -1.0
-    values = []
-    for rho in (1e-9, 0.15, 0.36, 0.6, 0.8, 0.9):
-        for light in (None, LIGHT):
-            values.append(linear(Shader(DX, S, ShadeConfig(albedo=rho)), h, light)[floor].mean())
-    ambient, lit = values[0::2], values[1::2]
-    assert np.all(np.diff(ambient) > 0) and np.all(np.diff(lit) > 0)
-    old = ShadeConfig(albedo=1e-9, interreflection=False)
-    for light, new in ((None, ambient[0]), (LIGHT, lit[0])):
-        assert new == pytest.approx(linear(Shader(DX, S, old), h, light)[floor].mean(),
-                                    rel=1e-6)
-    # Bounded: a pit never outshines the flat open surface, and at 0.9 it is still darker.
-    assert max(ambient + lit) < 1.0
-    assert lit[-1] < 0.8
-
-
-def test_cavity_closed_form_limits():
-    o = np.linspace(0.0, 1.0, 11)
-    a0, d0 = cavity(o, 0.0)
-    np.testing.assert_allclose(a0, o) and np.testing.assert_allclose(d0, 1.0)
-    a1, _ = cavity(o[1:], 1.0)  # white furnace: every sample sees the sky's radiance
-    np.testing.assert_allclose(a1, 1.0, rtol=1e-12)
-    a, _ = cavity(o, 0.8)
-    assert np.all(a >= o) and np.all(a <= 1.0 + 1e-12)
-
-
-def test_coat_factor_and_fresnel():
-    assert fresnel(1.0, 1.5) == pytest.approx(0.04, rel=1e-12)
-    assert fresnel(0.0, 1.5) == pytest.approx(1.0)
-    np.testing.assert_array_equal(coat_factor([0.1, 0.5, 1.0], None), 1.0)
-    k = coat_factor(np.array([0.1, 0.2, 0.5, 1.0]), 1.46)
-    assert np.all(np.diff(k) > 0) and k[-1] > 1.0 > k[0]
-
-
-def test_glossy_material_darkens_the_grazing_lit_term_only_relative_to_ambient():
-    h = np.zeros((20, 20))
-    matte = Shader(DX, S, ShadeConfig(albedo=0.8))
-    glossy = Shader(DX, S, ShadeConfig(albedo=0.8, coat_ior=1.46))
-    # Flat surface: white in both (the reference carries the coat too).
-    assert np.all(matte.images(h, h, LIGHT).Qad == 1.0)
-    assert np.all(glossy.images(h, h, LIGHT).Qad == 1.0)
-    assert glossy.illumination(h, LIGHT).mean() < matte.illumination(h, LIGHT).mean()
 
 
 def report_with(material: dict | None) -> dict:

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from shadowqr.simulate.shade import SHADOW_TOLERANCE_MM, Shader, simulate
-from shadowqr.simulate.bounce import strip_view, wall_view
+from shadowqr.simulate.bounce import wall_view
 from shadowqr.datatypes import Images, ShadeConfig
 
 DX = 0.3  # mm per sample
@@ -493,9 +493,8 @@ def test_normals_ignore_steps_between_modules():
 
 
 def test_illumination_and_tone_map():
-    """Eq. 3 and 4 exactly (the walls' bounce and the inter-reflection switched off; they
-    have their own tests)."""
-    cfg = ShadeConfig(wall_bounce=False, interreflection=False)
+    """Eq. 3 and 4 exactly (the walls' bounce switched off; it has its own tests)."""
+    cfg = ShadeConfig(wall_bounce=False)
     sh = Shader(DX, S, cfg)
     l = light(30.0, 0.0)
     amb_ref = cfg.ambient_lux * cfg.albedo * math.pi
@@ -545,14 +544,12 @@ def test_wall_bounce_lights_the_floor_in_front_of_a_lit_wall_only():
     assert np.all(front > 0) and np.all(np.diff(front) < 0)
     assert np.all(row[:3 * S] == 0.0)  # the ridge top and the floor behind it (away from light)
     assert np.all(row[4 * S + 3:] < front[-1])
-    # The view factor of the first sample: the ridge's wall from the floor (0) to its top
-    # (1 mm), as wide as the lateral reach (the sample rows within 1.5 modules, one strip
-    # each), times n_w.l = cos(20°); the tabulated factors are within 1e-4.
-    reach = int(round(1.5 * S))
-    c = (reach + 0.5) * DX
-    expected = wall_view(0.5 * DX, 1.0, c)
-    assert front[0] == pytest.approx(expected * math.cos(math.radians(20.0)), abs=2e-4)
-    assert strip_view(0.5 * DX, 1.0, -c, c) == pytest.approx(expected, rel=1e-12)
+    # The view factor of the first sample: one module's width of wall from the floor (0) to
+    # the ridge (1 mm), times n_w.l = cos(20°); the factor tends to the 2-D strip's.
+    x, c = 0.5 * DX, 0.5 * S * DX
+    r = math.hypot(x, 1.0)
+    expected = (math.atan(c / x) - x / r * math.atan(c / r)) / math.pi
+    assert front[0] == pytest.approx(expected * math.cos(math.radians(20.0)), rel=1e-12)
     assert wall_view(0.2, 1.0, 1e9) == pytest.approx(0.5 * (1 - 0.2 / math.hypot(0.2, 1.0)))
     # Mirror symmetry: the mirrored ridge under the light from -u, and the transposed one
     # under the light from +v, give the same bounce mirrored / transposed.

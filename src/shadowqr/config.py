@@ -186,10 +186,8 @@ class Options:
         if isinstance(self.print_up, list):
             object.__setattr__(self, "print_up", tuple(self.print_up))
         # The material is the one source of the albedo every stage shades with.
-        coat = self.surface.ior if self.surface.glossy else None
-        if (self.shade.albedo, self.shade.coat_ior) != (self.surface.albedo, coat):
-            object.__setattr__(self, "shade", replace(self.shade, albedo=self.surface.albedo,
-                                                      coat_ior=coat))
+        if self.shade.albedo != self.surface.albedo:
+            object.__setattr__(self, "shade", replace(self.shade, albedo=self.surface.albedo))
 
     @property
     def surface(self) -> Material:

@@ -198,12 +198,6 @@ class ShadeConfig:
     reflections of §5.4 that brighten a black module in front of a raised occluder)."""
     bounce_reach_modules: float = 1.5
     """How far in front of a lit wall its bounce is gathered, in modules."""
-    interreflection: bool = True
-    """Let the light bounce on inside pits (ambient and directional): occluded directions
-    see walls of albedo rho, not black (docs/method/shading.md, "Inter-reflection")."""
-    coat_ior: float | None = None
-    """Refractive index of a glossy coat (None = matte): the diffuse light that gets through
-    it falls off toward grazing incidence (1 - Fresnel)."""
 
 
 @dataclass(frozen=True)

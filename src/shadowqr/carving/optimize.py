@@ -10,7 +10,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..datatypes import CarvePlan, Heightfield, ModuleGrid, canonical, uncanonical
-from ..simulate.interreflection import coat_factor, lux_terms
 from .carve import subregions
 from .rates import RateObjective, TrialCarving, descend_on_grid, refine_by_golden_section
 
@@ -239,9 +238,7 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
 
     For a white module with ambient occlusion ``Oa`` and current slope ``g`` along the light
     (rising away from it), the lit grey value is ``G = ((Ia rho pi Oa + Id rho n.l) / I_ref)**gamma``
-    with ``n.l = (g cos(theta) + sin(theta)) / sqrt(1 + g**2)`` (the ambient and directional
-    terms carry the light model's inter-reflection and coat, :func:`lux_terms`, the coat taken
-    at the design incidence); the smallest extra slope that
+    with ``n.l = (g cos(theta) + sin(theta)) / sqrt(1 + g**2)``; the smallest extra slope that
     lifts ``G`` to the threshold is found by bisection, for all dark white modules at once. The
     module turns about its front edge (see :func:`_tilt_caps` for the cap).
     """
@@ -251,20 +248,19 @@ def compensate_brightness(field: Heightfield, plan: CarvePlan, images, threshold
     lz = float(light_frame[2])
     theta = np.arcsin(lz)
     tan_e = np.tan(theta)
-    # The light model's own terms (inter-reflection, a glossy coat at the design incidence).
-    coat = float(coat_factor(lz, cfg.coat_ior))
-    i_ref = cfg.ambient_lux * cfg.albedo * np.pi + cfg.directional_lux * cfg.albedo * lz * coat
+    i_ref = cfg.ambient_lux * cfg.albedo * np.pi + cfg.directional_lux * cfg.albedo * lz
     need = (threshold + margin) ** (1.0 / cfg.gamma) * i_ref
     value = module_centres(images.Qad, n, s)
-    ambient, scale = lux_terms(module_centres(images.ambient_occlusion, n, s), cfg)
-    scale = scale * coat
+    oa = module_centres(images.ambient_occlusion, n, s)
     target = dim_white_modules(plan.dark, images.Qad, s, threshold, quiet_zone, margin)
     tilts = np.zeros((n, n)) if plan.tilts is None else plan.tilts.copy()
     if not target.any():
         return tilts, 0
-    required_nl = np.clip((need - ambient) / scale, -1.0, 1.0)
+    required_nl = np.clip((need - cfg.ambient_lux * cfg.albedo * np.pi * oa)
+                          / (cfg.directional_lux * cfg.albedo), -1.0, 1.0)
     # Present n.l of the module from its lit value (inverting eq. 3 and 4).
-    present = ((value ** (1.0 / cfg.gamma)) * i_ref - ambient) / scale
+    present = ((value ** (1.0 / cfg.gamma)) * i_ref - cfg.ambient_lux * cfg.albedo * np.pi * oa) \
+        / (cfg.directional_lux * cfg.albedo)
     present = np.clip(present, -1.0, 1.0)
     # Slope equivalent of the present n.l, then bisection on the added slope.
     cap = _tilt_caps(field, plan, tan_e)

@@ -5,14 +5,11 @@ front of it. The model (lit part of a wall, view factor, reach) is in docs/metho
 """
 from __future__ import annotations
 
-import functools
-import math
-
 import numpy as np
 
-from .heightfield import SampleGrid, module_normals
+from .heightfield import SampleGrid
 
-__all__ = ["wall_bounce", "wall_view", "strip_view", "facing_strip_view"]
+__all__ = ["wall_bounce", "wall_view"]
 
 
 def wall_view(x: float, h, half_width: float):
@@ -58,79 +55,17 @@ def _lit_walls(g: np.ndarray, smooth: np.ndarray, slope: float, grid: SampleGrid
     return borders, top, bottom, lit
 
 
-def strip_view(x: float, h, y0, y1):
-    """View factor from a floor point to the part ``y0 .. y1`` (lateral, mm from the point)
-    of a vertical rectangle at distance ``x`` whose top is ``h`` above the point (bottom at
-    the point's height); ``wall_view(x, h, w) = strip_view(x, h, -w, w)``."""
-    r = np.sqrt(x * x + h * h)
-
-    def one_sided(w):
-        return (np.arctan(w / x) - x / r * np.arctan(w / r)) / (2.0 * np.pi)
-
-    return one_sided(y1) - one_sided(y0)
-
-
-def facing_strip_view(x: float, h, y0, y1):
-    """As :func:`strip_view` for a point whose surface faces the wall (normal toward it):
-    the element-to-parallel-rectangle factor (its corner at the point's foot on the wall)."""
-    b = h / x
-
-    def one_sided(w):
-        a = w / x
-        qa, qb = np.sqrt(1.0 + a * a), np.sqrt(1.0 + b * b)
-        return (a / qa * np.arctan(b / qa) + b / qb * np.arctan(a / qb)) / (2.0 * np.pi)
-
-    return one_sided(y1) - one_sided(y0)
-
-
-#: Height step (mm) of the tabulated strip factors; linear interpolation between entries is
-#: within 1e-4 of the exact factor at the sample spacings used (docs/method/shading.md).
-TABLE_STEP_MM = 0.004
-
-
-@functools.lru_cache(maxsize=16)
-def _strip_tables(dx: float, reach: int, entries: int) -> tuple[np.ndarray, np.ndarray]:
-    """(reach, 2 reach + 1, entries + 1) strip factors (floor-facing, wall-facing) at distance
-    ``(k + 1/2) dx``, lateral strip ``j``, and wall top ``i * TABLE_STEP_MM`` above the point."""
-    k = np.arange(reach)[:, None, None]
-    j = np.arange(-reach, reach + 1)[None, :, None]
-    h = np.arange(entries + 1)[None, None, :] * TABLE_STEP_MM
-    x, y0, y1 = (k + 0.5) * dx, (j - 0.5) * dx, (j + 0.5) * dx
-    return strip_view(x, h, y0, y1), facing_strip_view(x, h, y0, y1)
-
-
-def _tabulated(table: np.ndarray, k: int, j: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``table[k, j]`` at heights ``h`` (mm, within the table)."""
-    t = h / TABLE_STEP_MM
-    i = np.minimum(t.astype(np.int64), table.shape[2] - 2)
-    f = t - i
-    row = table[k]
-    return row[j, i] * (1.0 - f) + row[j, i + 1] * f
-
-
-def _bounce_along_rows(g: np.ndarray, smooth: np.ndarray, tilt: np.ndarray, comp: float,
-                       lz: float, grid: SampleGrid, reach: int) -> np.ndarray:
+def _bounce_along_rows(g: np.ndarray, smooth: np.ndarray, comp: float, lz: float,
+                       grid: SampleGrid, reach: int) -> np.ndarray:
     """Bounce onto ``g`` from walls lit by the light's in-plane component ``comp`` along
-    rows, the light arriving from the high-index side.
-
-    A floor sample sees the wall of its own sample row and of the rows up to ``reach`` to
-    either side, each a strip one sample wide with its own lit part (a lit trench several
-    modules long lights its floor from all of its length, not one module's width). ``tilt``
-    is ``(n_z, n_w)`` per sample: the normal's components along N and toward the walls (low
-    index); the view factor is linear in the normal, and a floor sloping up away from the
-    wall (a carving rate) sees it better. The lateral component is left out (it cancels
-    for a wall symmetric about the point)."""
+    rows, the light arriving from the high-index side."""
     dx = grid.spacing_mm
+    half_width = 0.5 * grid.samples_per_module * dx  # one module's wall, seen from its middle
     slope = lz / abs(comp)
-    height, width = g.shape
+    width = g.shape[1]
     borders, top, bottom, lit = _lit_walls(g, smooth, slope, grid)
-    pad = ((reach, reach), (0, 0))
-    top_p, bottom_p = np.pad(top, pad), np.pad(bottom, pad)
     acc = np.zeros_like(g)
-    blocked = np.zeros(lit.shape, dtype=bool)
-    rise = float(np.max(top) - np.min(g)) if lit.any() else 0.0
-    entries = 1 << max(6, int(math.ceil(math.log2(rise / TABLE_STEP_MM + 2.0))))
-    floor_t, facing_t = _strip_tables(float(dx), int(reach), entries)
+    blocked = np.zeros_like(lit)
     for k in range(reach):
         # Walls whose k-th sample in front still lies on the grid (distinct columns).
         inside = borders + k < width
@@ -138,22 +73,13 @@ def _bounce_along_rows(g: np.ndarray, smooth: np.ndarray, tilt: np.ndarray, comp
             break
         cols = borders[inside] + k
         floor = g[:, cols]
-        nz, nw = tilt[0][:, cols], tilt[1][:, cols]
         blocked[:, inside] |= floor >= top[:, inside]  # behind a higher sample: no wall seen
-        seen_p = np.pad(lit & ~blocked, pad)[:, inside]
-        # Only the (few) pairs that see a lit wall: the factors cost most of the time.
-        offsets = np.arange(-reach, reach + 1)
-        lateral = np.stack([seen_p[reach + j:reach + j + height] for j in offsets])
-        jj, r, c = np.nonzero(lateral & ~blocked[:, inside])
-        base = floor[r, c]
-        w, wr = np.flatnonzero(inside)[c], r + reach + offsets[jj]
-        a = np.maximum(bottom_p[wr, w] - base, 0.0)
-        b = np.maximum(top_p[wr, w] - base, 0.0)
-        pair = nz[r, c] * (_tabulated(floor_t, k, jj, b) - _tabulated(floor_t, k, jj, a)) \
-            + nw[r, c] * (_tabulated(facing_t, k, jj, b) - _tabulated(facing_t, k, jj, a))
-        view = np.bincount(r * floor.shape[1] + c, weights=pair,
-                           minlength=floor.size).reshape(floor.shape)
-        acc[:, cols] += np.maximum(view, 0.0) * abs(comp)
+        x = (k + 0.5) * dx
+        a = np.maximum(bottom[:, inside] - floor, 0.0)
+        b = np.maximum(top[:, inside] - floor, 0.0)
+        view = wall_view(x, b, half_width) - wall_view(x, a, half_width)
+        seen = lit[:, inside] & ~blocked[:, inside]
+        acc[:, cols] += np.where(seen, view, 0.0) * abs(comp)
     return acc
 
 
@@ -182,19 +108,15 @@ def wall_bounce(h: np.ndarray, l: np.ndarray, grid: SampleGrid,
         return out
     across_cols = grid.column_continuity(h)
     across_rows = grid.column_continuity(h.T).T
-    n = module_normals(h, grid)
     for axis, comp in ((0, float(l[0])), (1, float(l[1]))):
         if abs(comp) < 1e-9:
             continue
         # Work on rows with the light arriving from the high-index side.
         g = h if axis == 0 else h.T
         smooth = np.repeat(across_cols if axis == 0 else across_rows.T, s, axis=0)
-        # The normal's component toward the walls: along -(the oriented column axis).
-        toward = -(n[..., 0] if axis == 0 else n[..., 1].T)
-        tilt = np.stack([n[..., 2] if axis == 0 else n[..., 2].T, toward])
         if comp < 0:
-            g, smooth, tilt = g[:, ::-1], smooth[:, ::-1], tilt[:, :, ::-1] * [[[1.0]], [[-1.0]]]
-        acc = _bounce_along_rows(g, smooth, tilt, comp, float(l[2]), grid, reach)
+            g, smooth = g[:, ::-1], smooth[:, ::-1]
+        acc = _bounce_along_rows(g, smooth, comp, float(l[2]), grid, reach)
         if comp < 0:
             acc = acc[:, ::-1]
         out += acc if axis == 0 else acc.T

@@ -1,5 +1,5 @@
 """In which materials a finished carving is predicted to read: the simulator's readability
-checks on the same carved heights, shaded at each material's albedo and coat."""
+checks on the same carved heights, shaded at each material's albedo."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -16,9 +16,8 @@ __all__ = ["shade_config_for", "reads_in_material", "predicted_reads_in"]
 
 
 def shade_config_for(material: Material, base: ShadeConfig = ShadeConfig()) -> ShadeConfig:
-    """``base`` with the material's albedo and (glossy) coat."""
-    return replace(base, albedo=material.albedo,
-                   coat_ior=material.ior if material.glossy else None)
+    """``base`` with the material's albedo."""
+    return replace(base, albedo=material.albedo)
 
 
 def reads_in_material(original_heights, carved_heights, spacing_mm: float,

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from ..datatypes import Images, ShadeConfig
-from . import bounce, interreflection, occlusion, visibility
+from . import bounce, occlusion, visibility
 from .heightfield import SampleGrid, check_heights, module_normals, unit_light
 from .visibility import SHADOW_TOLERANCE_MM
 
@@ -216,34 +216,15 @@ class Shader:
         l = self._light(light_frame)
         return bounce.wall_bounce(h, l, self.grid, self.config.bounce_reach_modules)
 
-    def lit_term(self, heights_mm, light_frame, normals=None, directional=None,
-                 ambient_occlusion=None) -> np.ndarray:
+    def lit_term(self, heights_mm, light_frame, normals=None, directional=None) -> np.ndarray:
         """``O_d`` (eq. 2) plus, if ``ShadeConfig.wall_bounce``, the walls' bounce times the
-        albedo: what multiplies ``I_d rho`` in the illumination (before the pit's further
-        bounces, :func:`~shadowqr.simulate.interreflection.lux_terms`). With a glossy coat
-        (``ShadeConfig.coat_ior``) each part is weighted by the coat's diffuse transmittance at
-        its incidence (:func:`~shadowqr.simulate.interreflection.coat_factor`). ``directional``
-        is ``O_d`` when the caller has it already. With ``ShadeConfig.interreflection`` the
-        walls' bounce goes on between floor and walls (``1 / D`` of
-        :func:`~shadowqr.simulate.interreflection.cavity`, ``O_a`` being
-        ``ambient_occlusion`` or computed); the direct light of a lit floor patch does not: the
-        rest of its pit is darker than it, and ``1 / D`` would spread its brightness over all
-        of it."""
+        albedo: what multiplies ``I_d rho`` in the illumination. ``directional`` is ``O_d``
+        when the caller has it already."""
         od = self.directional(heights_mm, light_frame, normals) if directional is None \
             else directional
-        ior = self.config.coat_ior
-        lit = od if ior is None else od * interreflection.coat_factor(od, ior)
         if not self.config.wall_bounce:
-            return lit
-        l = self._light(light_frame)
-        # The lit walls stand upright: the light meets them at n_w . l = its in-plane part.
-        wall = float(interreflection.coat_factor(math.hypot(l[0], l[1]), ior))
-        bounce = self.config.albedo * wall * self.wall_bounce(heights_mm, light_frame)
-        if self.config.interreflection:
-            ao = self.ambient_occlusion(heights_mm) if ambient_occlusion is None \
-                else ambient_occlusion
-            bounce = bounce / interreflection.cavity(ao, self.config.albedo)[1]
-        return lit + bounce
+            return od
+        return od + self.config.albedo * self.wall_bounce(heights_mm, light_frame)
 
     # -- illumination and tone mapping (eqs. 3, 4) ------------------------------------------
 
@@ -251,20 +232,19 @@ class Shader:
         c = self.config
         ref = c.ambient_lux * c.albedo * math.pi
         if light is not None:
-            lz = self._light(light)[2]
-            ref += c.directional_lux * c.albedo * lz * float(
-                interreflection.coat_factor(lz, c.coat_ior))
+            ref += c.directional_lux * c.albedo * self._light(light)[2]
         return ref
 
     def _combine(self, ao: np.ndarray, od: np.ndarray | None) -> np.ndarray:
-        ambient, scale = interreflection.lux_terms(ao, self.config)
-        return ambient if od is None else ambient + scale * od
+        c = self.config
+        illum = c.ambient_lux * c.albedo * math.pi * ao
+        if od is not None:
+            illum = illum + c.directional_lux * c.albedo * od
+        return illum
 
     def illumination(self, heights_mm, light_frame=None) -> np.ndarray:
         """Illumination ``I = I_a rho pi O_a + I_d rho O_d`` (eq. 3), lux; ``O_d`` here is
-        :meth:`lit_term` (eq. 2 plus the walls' bounce unless ``ShadeConfig.wall_bounce`` is off),
-        and with ``ShadeConfig.interreflection`` both terms carry the pit's further bounces
-        (:func:`~shadowqr.simulate.interreflection.lux_terms`).
+        :meth:`lit_term` (eq. 2 plus the walls' bounce unless ``ShadeConfig.wall_bounce`` is off).
 
         Parameters
         ----------
@@ -280,15 +260,13 @@ class Shader:
         h = self._check(heights_mm)
         n = self.normals(h)
         ao = self.ambient_occlusion(h, n)
-        od = None if light_frame is None else self.lit_term(h, light_frame, n,
-                                                            ambient_occlusion=ao)
+        od = None if light_frame is None else self.lit_term(h, light_frame, n)
         return self._combine(ao, od)
 
     def tone_map(self, illum, light_frame=None) -> np.ndarray:
         """Grey values ``G = clip(I / I_ref, 0, 1) ** gamma`` (eq. 4).
 
-        ``I_ref = I_a rho pi + I_d rho sin(elevation)`` (times the coat's factor at that
-        incidence for a glossy material) -- a flat, unoccluded surface facing
+        ``I_ref = I_a rho pi + I_d rho sin(elevation)`` -- a flat, unoccluded surface facing
         ``N`` under the same lights (``sin(elevation) = l_z`` of the normalised light) -- or
         ``I_a rho pi`` when ``light_frame`` is None: our choice of the normalisation the paper
         leaves open. A flat uncarved code renders white (1.0).
@@ -345,7 +323,7 @@ class Shader:
         ao = self.ambient_occlusion(carved, n)
         od = self.directional(carved, light_frame, n)
         Qa = self.tone_map(self._combine(ao, None), None)
-        lit = self.lit_term(carved, light_frame, directional=od, ambient_occlusion=ao)
+        lit = self.lit_term(carved, light_frame, directional=od)
         Qad = self.tone_map(self._combine(ao, lit), light_frame)
         return Images(U=U.copy(), Qa=Qa, Qad=Qad, ambient_occlusion=ao, directional=od)
 
