@@ -1,6 +1,7 @@
 """Materials: verify's BSDF for the report's material, the CLI's check, a white-PLA carving."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -74,3 +75,19 @@ def test_a_carving_made_for_pla_white_reads_in_the_path_tracer_at_pla_white():
                                with_ambient_check=False).verdict
     assert verdict["render"]["material"]["roughness"] == 0.15
     assert verdict["passed"], verdict["reason"]
+
+
+@pytest.mark.slow
+def test_the_report_and_the_cli_say_which_materials_it_reads_in(tmp_path, capsys):
+    box = tmp_path / "box.stl"
+    trimesh.creation.box((80, 80, 20)).export(box)
+    assert main(["embed", str(box), "-o", str(tmp_path / "part.stl"), "--text", "hello",
+                 "--at", "0,0,10", "--version", "2", "--light-azimuth", "90", "--rotate", "0",
+                 "--material", "pla-white"]) == 0
+    err = capsys.readouterr().err
+    report = json.loads((tmp_path / "part.stl.report.json").read_text())
+    reads = report["material"]["predicted_reads_in"]
+    assert report["material"]["name"] == "pla-white" and "pla-white" in reads
+    assert set(reads) <= set(MATERIALS)
+    assert f"reads (predicted) in: {', '.join(reads)}" in err
+    assert "print: " in err and report["print"]["words"] in err

@@ -431,12 +431,14 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
         carved, mesh_check, warnings, marked = _build_checked(
             model, judge.spot, outcome.carving, grid, options, judge.lamp, rotate)
     thinnest = float(np.min(judge.inward_limit)) + options.min_wall_mm
+    reads_in = judge.materials_read(outcome.plan, outcome.carving)
     result = report.LayoutResult(
         model=model, grid=grid, rotate=rotate, options=options, spot=judge.spot,
         lamp=judge.lamp, outcome=outcome, judge=judge, ambient=ambient, window=window,
         azimuth_window=azimuth_window,
         carved=carved, mesh_check=mesh_check, warnings=warnings, thinnest_mm=thinnest)
     built = report.build(result, timer.times, timer.total())
+    built["material"]["predicted_reads_in"] = reads_in
     if marked is not None:
         built["mark"] = marked.report
     return EmbedResult(mesh=carved, report=built, images=report.images(result), model=model)

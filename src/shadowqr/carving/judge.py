@@ -13,7 +13,7 @@ import numpy as np
 from ..datatypes import CarvePlan, Light, ModuleGrid
 from ..errors import HeightError, UnreadableError, UserError, WallError
 from ..fabrication import orientation, printed
-from ..simulate import readability, shade
+from ..simulate import materials, readability, shade
 from ..surface import orient, shell
 from . import carve, optimize
 
@@ -140,6 +140,17 @@ class Judge:
                 dark, lit.Qad, self.options.samples_per_module, psi, self.grid.quiet_zone,
                 margin=0.0).sum())
         self.depths[label] = d
+
+    def materials_read(self, trial: CarvePlan, carving) -> list[str]:
+        """The table's materials in which ``carving`` (as printed) is predicted to read under
+        the design light: the report's ``material.predicted_reads_in``."""
+        q = self.grid.quiet_zone
+        with self.timer.stage("materials"):
+            return materials.predicted_reads_in(
+                self.as_printed(self.field.heights_mm, original=True),
+                self.as_printed(carving.sample_heights_mm), self.field.sample_spacing_mm,
+                self.options.samples_per_module, self.light_frame, self.grid,
+                self.options.shade, trial.dark[q:-q, q:-q])
 
     def readable(self, trial: CarvePlan, lit, always_decode: bool = True):
         """The simulated decode of ``lit`` (the lit image) for the colours ``trial`` carves

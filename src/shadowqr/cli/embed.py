@@ -221,7 +221,19 @@ def summary(report: dict) -> str:
             f"{light['elevation_deg']:.1f}° elevation, {light['azimuth_deg']:.0f}° azimuth; "
             f"mean depth {m['mean_depth_mm']:.3f} mm (max in {m['max_inward_mm']:.2f}, "
             f"out {m['max_outward_mm']:.2f}); contrast {m['symbol_contrast']:.2f}; "
-            f"decodes: {'yes' if m['decoded'] else 'NO'}" + scan_lines(report.get("scan")))
+            f"decodes: {'yes' if m['decoded'] else 'NO'}" + scan_lines(report.get("scan"))
+            + print_lines(report))
+
+
+def print_lines(report: dict) -> str:
+    """How to print it (printer, orientation) and the materials it is predicted to read in."""
+    block, material = report.get("print"), report.get("material")
+    if not block or not material:
+        return ""
+    up = block.get("up_words") or "as the model stands"
+    reads = ", ".join(material.get("predicted_reads_in") or []) or "none of the table"
+    return (f"\n  print: {block['words']}; {up}; in {material['words']}"
+            f"\n  reads (predicted) in: {reads}")
 
 
 def scan_lines(scan: dict | None) -> str:
