@@ -21,6 +21,8 @@ BED_ANGLE_DEG = 5.0
 BED_HEIGHT_MM = 0.2
 #: 'auto': a stable pose whose up lies within this of the model's +Z is preferred.
 AUTO_UP_CONE_DEG = 45.0
+#: Vertices of the resting pose's hull, at most (evenly picked beyond it).
+HULL_POINTS = 1500
 #: Score terms (degrees of minimal elevation): layers cut obliquely make stairs (``|sin 2a|``,
 #: a the angle between the normal and U); a face turned down is hidden and prints as overhang.
 STAIRS_WEIGHT = 1.0
@@ -89,7 +91,7 @@ def resting_up(mesh) -> np.ndarray | None:
     """The up (model axes) of the pose the part rests in (see the module docstring)."""
     try:
         centre = mesh.center_mass if mesh.is_watertight else mesh.centroid
-        transforms, probabilities = mesh.compute_stable_poses(center_mass=centre)
+        transforms, probabilities = _hull(mesh).compute_stable_poses(center_mass=centre)
     except Exception:       # a degenerate hull (flat or tiny mesh) has no pose
         return None
     if len(transforms) == 0:
@@ -99,6 +101,18 @@ def resting_up(mesh) -> np.ndarray | None:
     if near.any():
         return ups[int(np.argmax(np.where(near, ups[:, 2], -np.inf)))]
     return ups[int(np.argmax(probabilities))]
+
+
+def _hull(mesh):
+    """The convex hull the part rests on (a pose depends on it alone), rebuilt from
+    ``HULL_POINTS`` of its vertices, evenly picked, when it is larger: trimesh's pose search
+    takes seconds a thousand hull faces (minutes on a finely meshed sphere)."""
+    hull = mesh.convex_hull
+    vertices = np.asarray(hull.vertices)
+    if len(vertices) <= HULL_POINTS:
+        return hull
+    picked = vertices[np.linspace(0, len(vertices) - 1, HULL_POINTS).astype(np.int64)]
+    return trimesh.convex.convex_hull(picked)
 
 
 def print_penalty(normal, up) -> float:
