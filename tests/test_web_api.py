@@ -331,14 +331,15 @@ def test_spots_rank_the_box_faces(embedded):
                         params={"text": SHORT_PAYLOAD, "module_size": "1.5", "count": 2})
     assert answer.status_code == 200
     found = answer.json()
-    assert found["module_size_mm"] == 1.5 and len(found["spots"]) == 2
+    # The bottom is the face the box stands on, and one flat face gives one spot.
+    assert found["module_size_mm"] == 1.5 and len(found["spots"]) == 1
     for spot in found["spots"]:
-        assert abs(abs(spot["at"][2]) - 10.0) < 1e-6       # on the top or the bottom face
+        assert abs(spot["at"][2] - 10.0) < 1e-6              # on the top face
         assert {"at", "min_elevation_deg", "predicted_mean_depth_mm", "u", "v"} <= set(spot)
         # The face is named, and the lamp is the one embed would use: the floor at least.
-        assert spot["face"] in ("top face (+Z)", "bottom face (−Z)")
+        assert spot["face"] == "top face (+Z)"
         assert spot["elevation_deg"] >= Options().elevation_floor_deg
-    assert [s["rank"] for s in found["spots"]] == [1, 2]
+    assert [s["rank"] for s in found["spots"]] == [1]
     checked = client.get(f"/api/meshes/{mesh_id}/check",
                          params={"text": SHORT_PAYLOAD, "at": "0,0,10"}).json()["spot"]
     assert checked["at"] == pytest.approx([0.0, 0.0, 10.0], abs=1e-6)
