@@ -1,5 +1,8 @@
-"""The placement search's filters: ``--prefer-side`` and ``--avoid``."""
+"""The placement search's filters: ``--prefer-side``, ``--avoid``, and distinct spots in the
+listing."""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -56,3 +59,25 @@ def box_distance(points: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np
     """Euclidean distance from each point to an axis-aligned box (0 inside)."""
     gap = np.maximum(np.maximum(lower - points, points - upper), 0.0)
     return np.linalg.norm(gap, axis=1)
+
+
+def distinct(spots: list[dict], side: float, room_for_more: float) -> list[dict]:
+    """The listing: no two regions overlap (centres a ``side`` apart), and a flat face keeps
+    one spot unless it has room for ``room_for_more`` codes across (a better one's room)."""
+    kept = []
+    for spot in spots:
+        at, normal = np.asarray(spot["at"]), np.asarray(spot["normal"])
+        if any(np.linalg.norm(at - k["at"]) < side or (
+                same_plane(k, at, normal) and k["_room_mm"] < 0.5 * room_for_more * side)
+               for k in kept):
+            continue
+        kept.append(spot)
+    return kept
+
+
+def same_plane(spot: dict, at: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether a point with ``normal`` lies in the flat face of ``spot``."""
+    other = np.asarray(spot["normal"])
+    return bool(spot["height_range_mm"] < 0.05 and normal @ other > math.cos(math.radians(2.0))
+                and abs((at - np.asarray(spot["at"])) @ other) < 0.5)
+

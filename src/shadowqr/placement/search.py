@@ -24,7 +24,7 @@ from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import LocalMesh, prepare
 from . import bed as bedface
 from .coarse import FramePatch, GridSurface
-from .filters import SIDE_LIMIT_DEG, box_distance, parse_box, parse_side
+from .filters import SIDE_LIMIT_DEG, box_distance, distinct, parse_box, parse_side
 from .refine import MAX_PROBES, rank_key, refine as refine_best
 
 #: Score weights (see the module docstring).
@@ -67,7 +67,7 @@ ROOM_BAND = 2.0
 ROOM_CAP = 3.0
 ROOM_WEIGHT = 1.0
 #: The listing keeps a second spot on one flat face only where the face has room for this many
-#: codes side by side (``_distinct``).
+#: codes side by side (``filters.distinct``).
 ROOM_FOR_MORE = 3.0
 
 
@@ -163,7 +163,7 @@ class SpotSearch:
         spots.sort(key=rank_key)
         if refine:
             spots = self._refined(spots, len(points))
-        spots = _distinct(spots, 2.0 * self.half)[:count]
+        spots = distinct(spots, 2.0 * self.half, ROOM_FOR_MORE)[:count]
         out = []
         for rank, spot in enumerate(spots, 1):
             if not keep_internal:
@@ -578,25 +578,4 @@ class SpotSearch:
         code = fit.Code(self.grid.version, self.grid.ecc, self.m, self.grid.quiet_zone)
         return text + f"; try {smaller}a lower --version or --ecc, or a larger --scale" + \
             fit.units_hint(self.mesh, code, self.options.scale, seed=self.options.seed)
-
-
-def _distinct(spots: list[dict], side: float) -> list[dict]:
-    """The listing: no two regions overlap (centres a ``side`` apart), and a flat face keeps
-    one spot unless it has room for ``ROOM_FOR_MORE`` codes across (a better one's room)."""
-    kept = []
-    for spot in spots:
-        at, normal = np.asarray(spot["at"]), np.asarray(spot["normal"])
-        if any(np.linalg.norm(at - k["at"]) < side or (
-                _same_plane(k, at, normal) and k["_room_mm"] < 0.5 * ROOM_FOR_MORE * side)
-               for k in kept):
-            continue
-        kept.append(spot)
-    return kept
-
-
-def _same_plane(spot: dict, at: np.ndarray, normal: np.ndarray) -> bool:
-    """Whether a point with ``normal`` lies in the flat face of ``spot``."""
-    other = np.asarray(spot["normal"])
-    return bool(spot["height_range_mm"] < 0.05 and normal @ other > math.cos(math.radians(2.0))
-                and abs((at - np.asarray(spot["at"])) @ other) < 0.5)
 
