@@ -115,11 +115,7 @@ def batch(mesh, payloads, at, out, options: Options | None = None, *,
     try:
         settings = _settle(model, at, job.options, job.plan.carve, job.request, job.key,
                            job.before, len(job.parts))
-        sampled = _sample(job.parts, verify_sample)
-        tasks = [Task(p.row, p.payload, p.name, p.report_name, p.row in sampled)
-                 for p in job.plan.carve]
-        if tasks and (overwrite or not (out / SCAN_GUIDE).exists()):
-            tasks[0] = replace(tasks[0], guide=True)     # one guide serves every part
+        tasks = _tasks(job, verify_sample, overwrite or not (out / SCAN_GUIDE).exists())
         settings.document["run"] = _run_counts(job)
         shared = None
         if tasks:
@@ -180,6 +176,17 @@ def _plan(model, payloads, at, out: Path, options: Options, names: str, resume: 
     earlier = frozenset(previous[1]) if resume and previous else frozenset()
     return _Job(parts, request, key, before, plan, replace(options, version=version), records,
                 earlier)
+
+
+def _tasks(job: _Job, verify_sample: int, guide: bool) -> list[Task]:
+    """The parts to carve, ``verify_sample`` of them path-traced and, with ``guide``, the
+    first drawing the batch's one scan guide (one guide serves every part)."""
+    sampled = _sample(job.parts, verify_sample)
+    tasks = [Task(p.row, p.payload, p.name, p.report_name, p.row in sampled)
+             for p in job.plan.carve]
+    if tasks and guide:
+        tasks[0] = replace(tasks[0], guide=True)
+    return tasks
 
 
 def _run_counts(job: _Job) -> dict:
