@@ -11,6 +11,7 @@ probable pose alone lays the bundled bunny on its side (0.25 against 0.14 for it
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,7 +71,7 @@ def find_bed(model, up_model) -> Bed | None:
     """The bed face of ``model`` (a ``surface.model.Model``) for ``up_model`` (a unit vector,
     or None for 'auto'); None when 'auto' finds no resting pose (an empty or flat mesh)."""
     given = up_model is not None
-    up = np.asarray(up_model, dtype=np.float64) if given else resting_up(model.mesh)
+    up = np.asarray(up_model, dtype=np.float64) if given else _resting_up_of(model)
     if up is None:
         return None
     up = up / np.linalg.norm(up)
@@ -85,6 +86,17 @@ def find_bed(model, up_model) -> Bed | None:
     size = _extents(corners[faces].reshape(-1, 3), up)
     points = sample.points[bed.on_bed(sample.points, sample.normals)]
     return Bed(up=up, low_mm=low, points=points, size_mm=size, given=given)
+
+
+#: The resting pose of each prepared model, found once: every spot search of a command (each
+#: layout, each size, ``place`` and ``--at auto``) asks for it again.
+_RESTING = weakref.WeakKeyDictionary()
+
+
+def _resting_up_of(model) -> np.ndarray | None:
+    if model not in _RESTING:
+        _RESTING[model] = resting_up(model.mesh)
+    return _RESTING[model]
 
 
 def resting_up(mesh) -> np.ndarray | None:
