@@ -7,13 +7,17 @@ import time
 
 import benchmarks
 
+#: Benchmarks too long for the default run (hours): they run only when named,
+#: ``python -m benchmarks bench_print``.
+ONLY_WHEN_NAMED = {"bench_print"}
+
 
 def main() -> int:
     names = sorted(m.name for m in pkgutil.iter_modules(benchmarks.__path__)
                    if m.name.startswith("bench_"))
     only = set(sys.argv[1:])
     for name in names:
-        if only and name not in only:
+        if (only and name not in only) or (not only and name in ONLY_WHEN_NAMED):
             continue
         module = importlib.import_module(f"benchmarks.{name}")
         print(f"== {name} ==", flush=True)
