@@ -2,7 +2,8 @@
 
 A ray-cast view of the whole model (code outlined, the lamp as an arrow at its elevation and
 azimuth, the phone at its distance along the code's normal, the model's axes), the code as the
-phone sees it under the lamp, a side sketch of the angles, and the instructions in words.
+phone sees it under the lamp, a side sketch of the angles, the part on the printer's bed (when
+the report has a ``print`` block, :mod:`shadowqr.guide.bed`) and the instructions in words.
 Everything it says comes from the report's ``scan`` block (:mod:`shadowqr.guide.scan`).
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from . import raycast, sketch
+from . import bed, raycast, sketch
 from .sketch import CODE_COLOUR, LAMP_COLOUR, PHONE_COLOUR
 from .raycast import View
 from .scan import frame_arrays, region_corners, scan_block
@@ -36,6 +37,11 @@ PHONE_DRAW_MAX = 0.9
 #: Room left beside the lamp and the phone for their labels, as a share of the view's span
 #: (across, up): the labels are a line or two of text.
 LABEL_ROOM = np.array([0.38, 0.1])
+#: The bed picture's axes (left, bottom, width, height), bottom right beside the instructions,
+#: which then end left of ``STEPS_RIGHT`` (a share of the width; a report without a print
+#: block has no bed picture: the instructions keep the whole width).
+BED_BOX = (0.725, 0.075, 0.265, 0.24)
+STEPS_RIGHT = 0.715
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,7 +165,12 @@ def scan_guide_png(mesh_or_model, report: dict) -> bytes:
     sketch.draw_triad(fig.add_axes((0.005, 0.36, 0.11, 0.17)), scene.view)
     sketch.draw_closeup(fig.add_axes((0.64, 0.55, 0.33, 0.38)), mesh, report, scan)
     sketch.draw_side(fig.add_axes((0.62, 0.355, 0.37, 0.16)), scan)
-    sketch.draw_steps(fig, scan, report)
+    if report.get("print"):
+        bed.draw_bed(fig.add_axes(BED_BOX), bed.build_bed(mesh, report), report)
+        sketch.draw_steps(fig, scan, report, right=STEPS_RIGHT,
+                          print_step=bed.print_step(report))
+    else:
+        sketch.draw_steps(fig, scan, report)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None})
     plt.close(fig)

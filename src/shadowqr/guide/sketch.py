@@ -21,6 +21,8 @@ CLOSEUP_EXPOSURE = 0.75
 AXIS_IN_PLANE = 0.38
 #: Characters a line of the instructions (fits the figure's width at their type size).
 STEP_WIDTH = 96
+#: Wrap widths tried (start, stop, step) when the instructions share their row.
+STEP_WIDTHS = (60, 122, 2)
 #: Line spacing of the instructions, in multiples of the type size.
 STEP_LINE_SPACING = 1.4
 AXIS_COLOURS = {"X": "#c62828", "Y": "#2e7d32", "Z": "#1565c0"}
@@ -170,18 +172,35 @@ def draw_side(ax, scan: dict) -> None:
                  color="0.3")
 
 
-def draw_steps(fig, scan: dict, report: dict, top: float = 0.325) -> None:
+def draw_steps(fig, scan: dict, report: dict, top: float = 0.325, *,
+               right: float | None = None, print_step: str | None = None) -> None:
     """The instructions in words, numbered, across the bottom of the figure (below ``top``,
-    a share of its height); the type shrinks from 13 pt only when they need more lines."""
-    lines = step_lines(scan, report)
+    a share of its height); the type shrinks from 13 pt only when they need more lines. With
+    ``right`` (a share of the width: something is drawn beside them) they wrap at the width
+    that gives the largest type ending left of it, else at ``STEP_WIDTH`` characters."""
     room_pt = 0.97 * top * fig.get_figheight() * 72
-    size = min(13.0, room_pt / (STEP_LINE_SPACING * len(lines)))
+    best = None
+    for width in ([STEP_WIDTH] if right is None else range(*STEP_WIDTHS)):
+        lines = step_lines(scan, report, width=width, print_step=print_step)
+        size = min(13.0, room_pt / (STEP_LINE_SPACING * len(lines)))
+        if right is not None:
+            # Text widths scale with the type size: measured once at 10 pt.
+            probe = fig.text(0.02, top, "\n".join(lines), fontsize=10.0)
+            wide = probe.get_window_extent(fig.canvas.get_renderer()).width * size / 10.0
+            probe.remove()
+            if wide > (right - 0.02) * fig.get_figwidth() * fig.dpi:
+                continue
+        if best is None or size > best[0] + 1e-9:
+            best = (size, lines)
+    size, lines = best or (size, lines)
     fig.text(0.02, top, "\n".join(lines), fontsize=size, va="top",
              linespacing=STEP_LINE_SPACING)
 
 
-def step_lines(scan: dict, report: dict) -> list[str]:
-    """The numbered instructions, wrapped to ``STEP_WIDTH`` characters."""
+def step_lines(scan: dict, report: dict, *, width: int = STEP_WIDTH,
+               print_step: str | None = None) -> list[str]:
+    """The numbered instructions, wrapped to ``width`` characters; ``print_step`` (how it
+    goes on the printer's bed) comes first: the part is printed before it is scanned."""
     lamp, phone, code = scan["lamp"], scan["phone"], scan["code_faces"]
     size = float(report["qr"]["region_size_mm"])
     reads = window_words(scan, about=" about the code")
@@ -196,8 +215,9 @@ def step_lines(scan: dict, report: dict) -> list[str]:
         f"Phone: {phone['words']}.",
         "Light: " + scan["advice"] + ". Dim the room lights: the shadows show best.",
     ]
+    steps = ([print_step] if print_step else []) + steps
     lines = []
     for i, step in enumerate(steps, 1):
-        wrapped = textwrap.wrap(step, STEP_WIDTH)
+        wrapped = textwrap.wrap(step, width)
         lines += [f"{i}.  {wrapped[0]}"] + [f"     {line}" for line in wrapped[1:]]
     return lines
