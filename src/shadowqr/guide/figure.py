@@ -41,7 +41,7 @@ LABEL_ROOM = np.array([0.38, 0.1])
 #: which then end left of ``STEPS_RIGHT`` (a share of the width; a report without a print
 #: block has no bed picture: the instructions keep the whole width).
 BED_BOX = (0.725, 0.075, 0.265, 0.24)
-STEPS_RIGHT = 0.715
+STEPS_RIGHT = 0.70
 
 
 @dataclass(frozen=True, eq=False)

@@ -177,7 +177,7 @@ def draw_steps(fig, scan: dict, report: dict, top: float = 0.325, *,
     """The instructions in words, numbered, across the bottom of the figure (below ``top``,
     a share of its height); the type shrinks from 13 pt only when they need more lines. With
     ``right`` (a share of the width: something is drawn beside them) they wrap at the width
-    that gives the largest type ending left of it, else at ``STEP_WIDTH`` characters."""
+    that gives the largest type still ending left of it, else at ``STEP_WIDTH`` characters."""
     room_pt = 0.97 * top * fig.get_figheight() * 72
     best = None
     for width in ([STEP_WIDTH] if right is None else range(*STEP_WIDTHS)):
@@ -186,13 +186,12 @@ def draw_steps(fig, scan: dict, report: dict, top: float = 0.325, *,
         if right is not None:
             # Text widths scale with the type size: measured once at 10 pt.
             probe = fig.text(0.02, top, "\n".join(lines), fontsize=10.0)
-            wide = probe.get_window_extent(fig.canvas.get_renderer()).width * size / 10.0
+            wide = probe.get_window_extent(fig.canvas.get_renderer()).width / 10.0
             probe.remove()
-            if wide > (right - 0.02) * fig.get_figwidth() * fig.dpi:
-                continue
+            size = min(size, (right - 0.02) * fig.get_figwidth() * fig.dpi / wide)
         if best is None or size > best[0] + 1e-9:
             best = (size, lines)
-    size, lines = best or (size, lines)
+    size, lines = best
     fig.text(0.02, top, "\n".join(lines), fontsize=size, va="top",
              linespacing=STEP_LINE_SPACING)
 
