@@ -5,12 +5,12 @@ ladder try goes through it, so each is carved, shaded and judged the same way.
 """
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
-from ..datatypes import CarvePlan, Light, ModuleGrid
+from ..datatypes import Carving, CarvePlan, Light, ModuleGrid
 from ..errors import HeightError, UnreadableError, UserError, WallError
 from ..fabrication import orientation, printed
 from ..simulate import materials, readability, shade
@@ -39,6 +39,18 @@ AZIMUTH_STEP_DEG = 2.0
 AZIMUTH_REACH_DEG = 20.0
 
 
+@dataclass(frozen=True)
+class ClampedCarving(Carving):
+    """A carving whose inward cut was clamped at the wall bound (issue 26): what is shaded,
+    judged and built."""
+
+    clamp: shell.Clamp | None = None
+    """What the clamp changed (None: not clamped, e.g. a baseline's carving)."""
+    unreadable: str | None = None
+    """Why the clamped carving does not read under the design light (None: it reads, or the
+    clamp changed nothing)."""
+
+
 class Judge:
     """Carves, shades and judges plans at one spot under one light (``stages`` and ``depths``
     keep each labelled plan's numbers and displacement for the report)."""
@@ -49,6 +61,9 @@ class Judge:
             spot, lamp, grid, options, timer
         self.field, self.frame = spot.field, spot.frame
         self.inward_limit = inward_limit
+        # The wall the carving leaves must print: whole lines on an FDM printer (issue 26).
+        self.bound = shell.WallBound.measure(spot.patch.mesh, spot.frame, spot.field,
+                                             options.min_wall_mm, options.print_profile)
         elevation = lamp.elevation_deg
         # The shadow lines are cut for a light a little steeper than designed, so black modules
         # stay dark when the user's lamp is a few degrees off (§4.1 with a tolerance).
@@ -103,7 +118,7 @@ class Judge:
         symbol contrast)."""
         trial = self.initial_plan()
         if self._initial_carving is None:
-            self._initial_carving = carve.carve(self.field, self.spot.patch, trial, self.tan_e)
+            self._initial_carving = self.carved(trial)
         self.set_printing(printed.printing(self.frame, up, self.options.print_profile))
         lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
                                  self.as_printed(self._initial_carving.sample_heights_mm),
@@ -121,13 +136,26 @@ class Judge:
         # Each stage's own timer (modules, carve, post) wraps its optimization; carving and
         # shading a finished plan are timed as 'initial_carve' / 'shade'.
         with self.timer.stage("initial_carve" if label == "initial" else f"{label}_eval"):
-            result = carve.carve(self.field, self.spot.patch, trial, self.tan_e)
+            result = self.carved(trial)
         with self.timer.stage("shade"):
             lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
                                      self.as_printed(result.sample_heights_mm),
                                      self.light_frame)
+        if result.clamp.samples or result.clamp.lattice_points:
+            # A clamped carving is judged again as carved: if it does not read, the wall
+            # (not the plan) is why, and the refusal says so with the numbers.
+            why = readability.failure_reason(self.readable(trial, lit, always_decode=False))
+            result = replace(result, unreadable=why)
         self.record(label, result, lit, trial.dark)
         return result, lit
+
+    def carved(self, trial: CarvePlan) -> ClampedCarving:
+        """``trial`` carved, its inward cut clamped at the wall bound (``shell.clamp_carving``):
+        a plan that misses the bound by a little is judged as it would be built, not refused."""
+        raw = carve.carve(self.field, self.spot.patch, trial, self.tan_e)
+        samples, vertices, clamp = shell.clamp_carving(
+            raw.sample_heights_mm, raw.vertex_heights_mm, self.bound, self.frame, self.field)
+        return ClampedCarving(sample_heights_mm=samples, vertex_heights_mm=vertices, clamp=clamp)
 
     def record(self, label: str, carving, lit, dark=None) -> None:
         """Keep the depth metrics (and, given the plan's colours, the dim white modules)."""
@@ -209,8 +237,11 @@ class Judge:
                              limits=(-AZIMUTH_REACH_DEG, AZIMUTH_REACH_DEG))
 
     def wall_problem(self, carving) -> str | None:
-        """A message when the carving cuts into the wall reserve (samples or mesh lattice)."""
-        field, limit, min_wall = self.field, self.inward_limit, self.options.min_wall_mm
+        """A message when the carving cuts into the wall reserve (samples or mesh lattice), or
+        when, clamped at it, it no longer reads."""
+        if getattr(carving, "unreadable", None) is not None:
+            return self.clamp_problem(carving, carving.unreadable)
+        field, limit, min_wall = self.field, self.bound.limit, self.options.min_wall_mm
         message = shell.check_inward(carving.displacement(field), limit, self.frame, field,
                                      min_wall)
         lattice = carving.vertex_heights_mm - field.vertex_heights_mm
@@ -225,6 +256,23 @@ class Judge:
             message += (f", or a larger --max-height (this carving rises {rise:.2f} mm, "
                         f"{where} the {cap:g} mm cap)")
         return message
+
+    def clamp_problem(self, carving, why: str) -> str:
+        """The one-line refusal of a clamped carving that does not read (``why``)."""
+        rise = float((carving.vertex_heights_mm - self.field.vertex_heights_mm).max(initial=0.0))
+        return shell.clamped_message(carving.clamp, self.bound, why, rise,
+                                     self.options.max_height_mm)
+
+    def wall_report(self, carving) -> dict:
+        """The report's wall keys: the thinnest wall the carving leaves, the bound it was
+        clamped at, and how many samples (lattice vertices) the clamp raised."""
+        field, clamp = self.field, getattr(carving, "clamp", None)
+        left = self.bound.wall_left_mm(carving.displacement(field),
+                                       carving.vertex_heights_mm - field.vertex_heights_mm, field)
+        return {"wall_left_mm": round(left, 6) if np.isfinite(left) else None,
+                "wall_bound_mm": round(self.bound.reserve_mm, 6),
+                "clamped_samples": 0 if clamp is None else clamp.samples,
+                "clamped_lattice_points": 0 if clamp is None else clamp.lattice_points}
 
     def height_problem(self, carving) -> str | None:
         """A message when the carving rises above ``--max-height`` or cuts below
@@ -248,13 +296,20 @@ class Judge:
         off."""
         why = readability.failure_reason(readable_now)
         if why is not None:
-            return UnreadableError(why)
+            return self._unread(carved, why)
         for check, error in ((self.wall_problem, WallError), (self.height_problem, HeightError)):
             why = check(carved)
             if why is not None:
                 return error(why)
         why = self.robustness_problem(trial, carved)
-        return None if why is None else UnreadableError(why)
+        return None if why is None else self._unread(carved, why)
+
+    def _unread(self, carved, why: str) -> UserError:
+        """The error for a plan that does not read: the wall's when the clamp touched it."""
+        clamp = getattr(carved, "clamp", None)
+        if clamp is not None and (clamp.samples or clamp.lattice_points):
+            return WallError(self.clamp_problem(carved, why))
+        return UnreadableError(why)
 
     def problem(self, trial: CarvePlan, carved, readable_now) -> str | None:
         """:meth:`refusal`'s message."""
@@ -279,7 +334,7 @@ class Judge:
     def inward_limit_or_none(self):
         """The inward limit for the rate optimizer: the wall's, within ``--max-depth`` (None
         when neither bounds it: an open mesh, no cap)."""
-        limit = self.inward_limit
+        limit = self.bound.limit
         if self.options.max_depth_mm is not None:
             limit = np.minimum(limit, self.options.max_depth_mm)
         return limit if np.isfinite(limit).any() else None

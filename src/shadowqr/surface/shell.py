@@ -3,6 +3,8 @@ the next surface of the mesh) gets thinner than a minimum; ``check_inward`` name
 spot when a carving cuts deeper than allowed."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import trimesh
 
@@ -216,3 +218,145 @@ def check_inward(displacement: np.ndarray, limit: np.ndarray, frame: Frame, fiel
     return (f"the carving would cut {depth[r, c]:.2f} mm into the wall at {spot}, where at most "
             f"{allowed[r, c]:.2f} mm is allowed ({count} {unit}{'s' if count != 1 else ''} too "
             f"deep{wall}); {FIX}")
+
+
+# -- the wall bound a carving is clamped at (issue 26) -----------------------------------------
+
+#: Printers whose walls are laid as whole extrusion lines (profile names starting so): the wall
+#: a carving leaves must be a whole number of their ``line_mm``.
+LINE_PRINTERS = ("fdm",)
+
+
+def wall_reserve_mm(min_wall_mm: float, profile=None) -> float:
+    """The wall to leave behind the carving: ``min_wall_mm``, for an FDM ``profile`` (a
+    ``PrintProfile``) rounded up to whole lines of its ``line_mm``, at least one (a slicer lays a
+    wall as whole lines: a fraction is dropped or over-extruded, not printed as the model says).
+    """
+    min_wall = float(min_wall_mm)
+    if profile is None or not str(profile.name).startswith(LINE_PRINTERS):
+        return min_wall
+    line = float(profile.line_mm)
+    return max(1, int(np.ceil(min_wall / line - 1e-9))) * line
+
+
+@dataclass(frozen=True, eq=False)
+class WallBound:
+    """The wall behind a region's samples and what the carving must leave of it."""
+
+    thickness: np.ndarray
+    """(H, W) wall along ``-N`` (``wall_behind_mm``; inf where nothing is behind)."""
+    cosine: np.ndarray
+    """(H, W) ``|n . N|`` of the inner wall, floored at ``MIN_OBLIQUITY``."""
+    reserve_mm: float
+    """Wall to leave, perpendicular to the inner wall (``wall_reserve_mm``)."""
+    line_mm: float | None
+    """The FDM line width the reserve is a multiple of (None: any wall prints)."""
+
+    @classmethod
+    def measure(cls, mesh: trimesh.Trimesh, frame: Frame, field: Heightfield,
+                min_wall_mm: float, profile=None) -> "WallBound":
+        thickness, cosine = wall_behind_mm(mesh, frame, field)
+        lines = profile is not None and str(profile.name).startswith(LINE_PRINTERS)
+        return cls(thickness=thickness, cosine=np.maximum(cosine, MIN_OBLIQUITY),
+                   reserve_mm=wall_reserve_mm(min_wall_mm, profile),
+                   line_mm=float(profile.line_mm) if lines else None)
+
+    @property
+    def limit(self) -> np.ndarray:
+        """(H, W) deepest inward cut (``inward_limit_mm`` with this reserve)."""
+        return self.thickness - self.reserve_mm / self.cosine
+
+    def wall_left_mm(self, displacement: np.ndarray, lattice: np.ndarray | None = None,
+                     field: Heightfield | None = None) -> float:
+        """The thinnest wall (perpendicular to the inner wall) left behind a carving with
+        ``displacement`` on the samples (and ``lattice`` displacement on ``field``'s vertex
+        lattice, where the neighbouring samples' wall counts, as ``limit_on_lattice`` does)."""
+        left = self._left(np.maximum(-np.asarray(displacement, dtype=np.float64), 0.0),
+                          self.limit, self.cosine)
+        if lattice is not None and field is not None:
+            depth = np.maximum(-np.asarray(lattice, dtype=np.float64), 0.0)
+            left = min(left, self._left(depth, limit_on_lattice(self.limit, field),
+                                        limit_on_lattice(self.cosine, field)))
+        return left
+
+    def _left(self, depth: np.ndarray, limit: np.ndarray, cosine: np.ndarray) -> float:
+        # reserve + slack * cos is (thickness - depth) * cos at a sample, exactly the reserve
+        # where the carving was clamped at the bound.
+        left = self.reserve_mm + (limit - depth) * cosine
+        left = left[np.isfinite(left)]
+        return float(left.min()) if left.size else float("inf")
+
+
+@dataclass(frozen=True)
+class Clamp:
+    """What clamping a carving's inward cut at the wall bound changed."""
+
+    samples: int
+    """Shading samples that were cut deeper than the bound (raised to it)."""
+    lattice_points: int
+    """Mesh lattice vertices likewise."""
+    cut_mm: float
+    """The cut asked for where it overshot the bound most (0 when nothing was clamped)."""
+    allowed_mm: float
+    """The bound there."""
+    where: tuple
+    """Mesh coordinates of that spot."""
+    deepest_mm: float
+    """The deepest cut asked for anywhere (what a wall must take, plus the reserve)."""
+
+
+def clamp_heights(heights: np.ndarray, original: np.ndarray, limit: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``heights`` raised where they cut deeper below ``original`` than ``limit`` allows (a
+    negative limit: no inward cut at all), and the (bool) points raised by more than
+    ``TOLERANCE_MM``."""
+    h = np.asarray(heights, dtype=np.float64)
+    floor = np.asarray(original, dtype=np.float64) - np.maximum(limit, 0.0)
+    floor = np.where(np.isnan(floor), -np.inf, floor)
+    return np.maximum(h, floor), h < floor - TOLERANCE_MM
+
+
+def clamp_carving(sample_h: np.ndarray, vertex_h: np.ndarray, bound: WallBound, frame: Frame,
+                  field: Heightfield) -> tuple[np.ndarray, np.ndarray, Clamp]:
+    """The sample and lattice heights of a carving clamped at ``bound`` and what changed."""
+    limit = bound.limit
+    samples, hit = clamp_heights(sample_h, field.heights_mm, limit)
+    vertices, hit_v = clamp_heights(vertex_h, field.vertex_heights_mm,
+                                    limit_on_lattice(limit, field))
+    depth = field.heights_mm - np.asarray(sample_h, dtype=np.float64)
+    deepest = float(max(0.0, depth.max(initial=0.0)))
+    if not hit.any():
+        return samples, vertices, Clamp(int(hit.sum()), int(hit_v.sum()), 0.0, 0.0, (),
+                                        deepest)
+    excess = np.where(hit, depth - np.maximum(limit, 0.0), -np.inf)
+    r, c = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    where = frame.to_mesh(np.array([field.sample_x_mm[c], field.sample_y_mm[r],
+                                    field.heights_mm[r, c]]))
+    return samples, vertices, Clamp(
+        samples=int(hit.sum()), lattice_points=int(hit_v.sum()), cut_mm=float(depth[r, c]),
+        allowed_mm=float(max(limit[r, c], 0.0)), where=tuple(round(float(v), 2) for v in where),
+        deepest_mm=deepest)
+
+
+def clamped_message(clamp: Clamp, bound: WallBound, why: str, rise_mm: float,
+                    max_height_mm: float) -> str:
+    """One line: the clamped carving does not read (``why``), with the numbers and the fixes."""
+    spot = "(" + ", ".join(f"{v:.2f}" for v in clamp.where) + ")"
+    if bound.line_mm is not None:
+        kept = f"{bound.reserve_mm:.2f} mm wall ({int(round(bound.reserve_mm / bound.line_mm))} " \
+               f"lines of {bound.line_mm:g} mm, --min-wall)"
+        need = bound.line_mm * np.ceil((clamp.deepest_mm + bound.reserve_mm) / bound.line_mm
+                                       - 1e-9)
+    else:
+        kept = f"{bound.reserve_mm:.2f} mm wall (--min-wall)"
+        need = np.ceil((clamp.deepest_mm + bound.reserve_mm) * 10.0 - 1e-6) / 10.0
+    if rise_mm >= max_height_mm - 0.05:
+        height = f", or a larger --max-height (it rises {rise_mm:.2f} mm, at the " \
+                 f"{max_height_mm:g} mm cap)"
+    else:
+        height = f" (its rise, {rise_mm:.2f} mm, is within --max-height {max_height_mm:g} mm)"
+    return (f"the carving would cut {clamp.cut_mm:.2f} mm into the wall at {spot}, where at most "
+            f"{clamp.allowed_mm:.2f} mm leaves the {kept}; clamped there "
+            f"({clamp.samples} sample{'s' if clamp.samples != 1 else ''}) it would not read: "
+            f"{why}; it needs a wall of {need:.2f} mm here{height}, or "
+            f"{FIX.removeprefix('try ')}")
