@@ -40,11 +40,13 @@ class Orientation:
 
 
 def axis_label(up: np.ndarray) -> str:
-    """'+Y' for a model axis, else 'X,Y,Z' rounded."""
+    """'+Y' for a model axis, else the direction rounded and the axis nearest it:
+    'direction (0.96, -0.25, 0.15), nearly +X'."""
     for name, axis in AXES.items():
         if np.allclose(up, axis, atol=1e-9):
             return name.upper()
-    return ",".join(f"{c:.3f}" for c in up)
+    nearest = max(AXES, key=lambda name: float(np.dot(up, AXES[name])))
+    return f"direction ({', '.join(f'{c:.2f}' for c in up)}), nearly {nearest.upper()}"
 
 
 def describe(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> str:
