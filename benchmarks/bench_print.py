@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import subprocess
 import time
@@ -179,7 +180,12 @@ def run_case(model: str, material: str, printer: str, args) -> dict:
 
 def verdict_mark(ok: bool, decoded_by: list) -> str:
     """✓ with the decoders that read it (o = OpenCV, z = zxing), or ✗."""
-    return ("✓" + "".join(DECODERS.get(d, d) for d in decoded_by)) if ok else "✗"
+    return ("✓" + "".join(sorted(DECODERS.get(d, d) for d in decoded_by))) if ok else "✗"
+
+
+def brief(error: str) -> str:
+    """An error's first clause, safe for a table cell (the whole message is in print.json)."""
+    return short_error(re.sub(r"\s+\([^()]*\)", "", error).split(";")[0].strip())
 
 
 def printer_cell(row: dict) -> str:
@@ -198,13 +204,13 @@ def cells(row: dict) -> list:
     """The Markdown cells of one stored row."""
     head = [row["model"], row["material"], printer_cell(row)]
     if row["status"] == "embed failed":
-        return head + [f"embed fails: {short_error(row['error'])}"] + [""] * 6 \
+        return head + [f"embed fails: {brief(row['error'])}"] + [""] * 6 \
             + [f"{row['embed_s']:.0f}"]
     keys = [str(o) for o in OFFSETS]
     mid = [f"{row['mean_depth_mm']:.3f}", f"{row['ambient_disparity']:.3f}",
            " ".join(mark(row["simulated"][k]) for k in keys)]
     if row["status"] == "check failed":
-        return head + mid + [f"check fails: {short_error(row['error'])}", "", "", "",
+        return head + mid + [f"check fails: {brief(row['error'])}", "", "", "",
                              f"{row['embed_s'] + row['check_s']:.0f}"]
     pbr = " ".join(verdict_mark(row["path_traced"][k], row["decoded_by"][k]) for k in keys)
     beads = f"{row['beads']:,}".replace(",", " ") if "beads" in row else "—"
@@ -320,7 +326,8 @@ def render_md(state: dict) -> str:
             "from the report's predicted decode window (on the layered surface for FDM).", "",
             *summary(rows), "",
             *table(HEADER, [cells(r) for r in rows]), "",
-            "✓o / ✓z / ✓oz: read by OpenCV / zxing / both. \"fdm, auto → +Y\": the "
+            "✓o / ✓z / ✓oz: read by OpenCV / zxing / both. Embed and check failures show the "
+            "message's first clause (print.json has it whole). \"fdm, auto → +Y\": the "
             "orientation `print_up=\"auto\"` chose (model axis up on the bed). Time: embed "
             "and check, seconds (the only column that changes from run to run).", "",
             "Disagreements:", "", *disagreements(rows), ""]
@@ -358,6 +365,8 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--embed-timeout", type=float, default=300.0, help="s; 0 = none")
     p.add_argument("--check-timeout", type=float, default=1200.0, help="s; 0 = none")
     p.add_argument("--photos", default=None, help="a folder for each case's photos")
+    p.add_argument("--render", action="store_true",
+                   help="only rewrite print.md from print.json (runs nothing)")
     p.add_argument("--out", type=Path, default=RESULTS)
     return p.parse_args(argv)
 
@@ -366,6 +375,10 @@ def main(argv=None) -> int:
     import sys
     args = parse(sys.argv[1:] if argv is None else argv)
     path = args.out / "print.json"
+    if args.render:
+        write_atomic(args.out / "print.md",
+                     render_md(json.loads(path.read_text(encoding="utf-8"))))
+        return 0
     state = json.loads(path.read_text(encoding="utf-8")) if args.resume and path.exists() \
         else {"rows": {}, "runs": []}
     state["settings"] = {"spp": args.spp, "px_per_module": args.px_per_module,
