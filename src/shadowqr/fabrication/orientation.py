@@ -55,7 +55,7 @@ def describe(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> 
     head = f"print with the model's {axis_label(up)} up"
     if cos_n > np.cos(np.radians(30.0)):
         return f"{head}: the code faces up, parallel to the layers"
-    if abs(cos_n) < np.sin(np.radians(15.0)):
+    if on_wall(up, normal):
         side = "from above" if float(np.dot(up, lamp_direction)) > 0.0 else "from below"
         return f"{head}: the code on a vertical wall, lamp {side}"
     tilt = float(np.degrees(np.arccos(np.clip(cos_n, -1.0, 1.0))))
@@ -86,12 +86,24 @@ def facing_up(normal: np.ndarray, lamp_direction: np.ndarray) -> Orientation:
 
 def choose(normal: np.ndarray, lamp_direction: np.ndarray,
            score: Callable[[np.ndarray], tuple]) -> Orientation:
-    """The candidate with the highest ``score(up)`` (a tuple: larger reads better; ties keep
-    the earlier candidate)."""
+    """The candidate with the highest ``score(up)`` (a tuple whose first entry says whether it
+    reads; larger reads better), a wall first among those that read alike; ties keep the
+    earlier candidate.
+
+    Why walls first: on FDM toolpaths path-traced, codes printed face up (the top solid
+    infill's lines across the modules) did not read in 4 of 4 cases whose simulation read,
+    and codes on a wall (the layers' edges across the code) read in 4 of 4
+    (benchmarks/results/print.md); the simulator's layered surface cannot tell them apart.
+    """
     judged = [(label, up, tuple(score(up))) for label, up in candidates(normal, lamp_direction)]
+
+    def rank(item):
+        reads, *rest = item[2]
+        return (reads, on_wall(item[1], normal), *rest)
+
     best = judged[0]
     for item in judged[1:]:
-        if item[2] > best[2]:
+        if rank(item) > rank(best):
             best = item
     return Orientation(best[1], describe(best[1], normal, lamp_direction), auto=True,
                        scores=tuple((label, s) for label, _, s in judged))
@@ -108,11 +120,17 @@ def given(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> Ori
 WALL_DEG = 15.0
 
 
+def on_wall(up: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether printing with ``up`` up puts the code (``normal``) on a wall: its normal within
+    ``WALL_DEG`` of horizontal."""
+    return abs(float(np.dot(up, normal))) < np.sin(np.radians(WALL_DEG))
+
+
 def wall_azimuth(normal: np.ndarray, up: np.ndarray, reference: tuple) -> float | None:
     """The light azimuth (degrees, against ``reference``'s (right, up) axes) that puts the lamp
     above a code on a wall printed with ``up`` up, across its layers; None off a wall."""
     normal, up = np.asarray(normal, dtype=np.float64), np.asarray(up, dtype=np.float64)
-    if abs(float(up @ normal)) >= np.sin(np.radians(WALL_DEG)):
+    if not on_wall(up, normal):
         return None
     along = up - float(up @ normal) * normal
     right, ref_up = reference

@@ -1,0 +1,32 @@
+"""``--print-up auto``: which way of the part the simulator's judging puts up on the bed."""
+import numpy as np
+
+from shadowqr.fabrication import orientation
+
+UP = np.array([0.0, 0.0, 1.0])
+LAMP = np.array([0.0, 0.9, 0.42])  # from +Y, 25° above a code facing +Z
+
+
+def test_a_wall_wins_over_face_up_when_both_read():
+    # Face up scores the better contrast, but FDM toolpaths of face-up codes did not read
+    # where walls did (benchmarks/results/print.md): a wall that reads comes first.
+    def score(up):
+        return (1.0, -0.0, 0.9 if up @ UP > 0.9 else 0.6)
+
+    chosen = orientation.choose(UP, LAMP, score)
+    assert orientation.on_wall(chosen.up_model, UP)
+    assert "vertical wall, lamp from above" in chosen.words
+
+
+def test_reading_comes_before_the_wall():
+    def score(up):
+        return (1.0 if up @ UP > 0.9 else 0.0, 0.0, 0.5)
+
+    chosen = orientation.choose(UP, LAMP, score)
+    np.testing.assert_allclose(chosen.up_model, UP)
+    assert "faces up" in chosen.words
+
+
+def test_an_off_axis_up_is_named_by_its_nearest_axis():
+    words = orientation.describe(np.array([0.956, -0.254, 0.147]), UP, LAMP)
+    assert "direction (0.96, -0.25, 0.15), nearly +X" in words
