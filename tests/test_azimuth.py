@@ -121,11 +121,12 @@ def test_azimuth_tolerance_out_of_range_is_one_line(tmp_path, capsys, value):
 
 def test_a_thin_wall_gives_up_the_tolerance_with_a_warning():
     """Where the wall cannot hold the deeper finder patterns, the code is carved for a lamp
-    aimed along the design azimuth, and the report says so (not a refusal)."""
+    aimed along the design azimuth, and the report says so (not a refusal). (At 2 mm the cut
+    clamped at the wall bound now reads turned ±10°: 1.6 mm is too thin for that.)"""
     from shadowqr.pipeline import embed
     from tests.shell_mesh import thin_vase
 
-    shell = thin_vase(wall_mm=2.0, radius_mm=50.0, amplitude_mm=0.0, height_mm=100.0)
+    shell = thin_vase(wall_mm=1.6, radius_mm=50.0, amplitude_mm=0.0, height_mm=100.0)
     result = embed(shell, "hi", (50.0, 0.0, 50.0), version=1, module_size_mm=0.8)
     report = result.report
     assert report["metrics"]["decoded"]

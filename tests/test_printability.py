@@ -302,9 +302,10 @@ def test_embed_on_thin_wall_refuses_clearly(vase):
     at = (35.0 * np.cos(0.01), 35.0 * np.sin(0.01), 20.0)
     with pytest.raises(UserError, match="into the wall.*--min-wall"):
         embed(vase, "hi", at, version=1, module_size_mm=0.8, min_wall_mm=1.95)
-    # With the default reserve (0.8 mm) the spot needs about 2.9 mm of outward carving: the
-    # default --max-height refuses, saying so; allowed that much, it carves a clean solid.
-    with pytest.raises(UserError, match="into the wall.*larger --max-height"):
+    # With the default reserve (0.8 mm) the cut clamped at the wall needs about 2.1 mm of
+    # outward carving: the default --max-height refuses, saying so; allowed 3 mm, it carves a
+    # clean solid.
+    with pytest.raises(UserError, match="--max-height 1.5 mm"):
         embed(vase, "hi", at, version=1, module_size_mm=0.8)
     result = embed(vase, "hi", at, version=1, module_size_mm=0.8, max_height_mm=3.0)
     assert check_mesh(result.mesh, input_watertight=True)["ok"] is True
