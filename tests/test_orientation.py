@@ -1,5 +1,6 @@
 """``--print-up auto``: which way of the part the simulator's judging puts up on the bed."""
 import numpy as np
+import pytest
 
 from shadowqr.fabrication import orientation
 
@@ -30,3 +31,20 @@ def test_reading_comes_before_the_wall():
 def test_an_off_axis_up_is_named_by_its_nearest_axis():
     words = orientation.describe(np.array([0.956, -0.254, 0.147]), UP, LAMP)
     assert "direction (0.96, -0.25, 0.15), nearly +X" in words
+
+
+@pytest.mark.slow
+def test_a_refusal_on_fdm_names_what_would_work():
+    """The demo spot in white PLA does not read as printed on FDM at any orientation 'auto'
+    judged (measured: the path tracer agrees, docs/materials.md); the error says what may."""
+    import shadowqr
+    from shadowqr.data import DEMO_AT, DEMO_TEXT, bundled_model
+    from shadowqr.errors import UnreadableError
+
+    with pytest.raises(UnreadableError) as caught:
+        shadowqr.embed(str(bundled_model()), DEMO_TEXT, at=DEMO_AT, module_size_mm=1.2,
+                       ecc="L", version=2, material="pla-white", printer="fdm",
+                       print_up="auto")
+    message = str(caught.value)
+    assert "judged as printed on an FDM printer, 0.2 mm layers" in message
+    assert "--printer resin" in message and "--material" in message and "\n" not in message

@@ -19,6 +19,7 @@ from .datatypes import EmbedResult, Heightfield, ModuleGrid
 from .errors import (HeightError, OptionError, PlacementError, ShadowQRError, UnreadableError,
                      UserError, WallError)
 from .fabrication import orientation
+from .fabrication.printed import is_ideal
 from .simulate import readability
 from .surface import fit, orient, sampling, shell, spot
 from .surface.model import Model, prepare
@@ -200,8 +201,26 @@ class Embedder:
                               mask=self.options.mask)
         return self.carve(text, first, timer)
 
+    def _as_printed_hint(self, error: UnreadableError) -> UnreadableError:
+        """``error`` with what would work when it was judged on a layered print's surface."""
+        profile = self.options.print_profile
+        if is_ideal(profile):
+            return error
+        up = "at the orientation --print-up auto chose" if self.options.up_model is None \
+            else "with the --print-up given"
+        return UnreadableError(
+            f"{error}; judged as printed on {profile.words}, {up}: a resin printer "
+            f"(--printer resin), larger modules, a flatter spot or a darker --material may "
+            f"read (white filament is the hardest: docs/materials.md)")
+
     def carve(self, text: str, first: ModuleGrid, timer: _Timer) -> EmbedResult:
         """``embed`` after the payload's first encoding ``first`` (timed by ``timer``)."""
+        try:
+            return self._carve(text, first, timer)
+        except UnreadableError as exc:
+            raise self._as_printed_hint(exc) from None
+
+    def _carve(self, text: str, first: ModuleGrid, timer: _Timer) -> EmbedResult:
         with timer.stage("place"):
             self._check_fits(first, text)
         with timer.stage("qr"):
@@ -220,7 +239,7 @@ class Embedder:
         cannot pay for the deeper finder patterns), with a warning saying so."""
         twin = copy.copy(self)           # shares the caches: none depends on the tolerance
         twin.options = replace(self.options, azimuth_tolerance_deg=0.0)
-        result = twin.carve(text, first, timer)
+        result = twin._carve(text, first, timer)
         turn = self.options.azimuth_tolerance_deg
         window = result.report["light"]["predicted_azimuth_window_deg"] or [0.0, 0.0]
         result.report["warnings"].insert(
