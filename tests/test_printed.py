@@ -204,3 +204,16 @@ def test_cli_without_slicer_exits_2_and_writes_nothing(code_box, tmp_path, monke
     err = capsys.readouterr().err.strip()
     assert code == 2 and "not a PrusaSlicer config" in err and "\n" not in err, err
     assert not out.exists()
+
+
+def test_the_part_as_printed_decides_for_a_layered_printer():
+    from shadowqr.verify.printed import decision
+
+    fdm = {"print": {"printer": "fdm", "layer_mm": 0.2, "line_mm": 0.45}}
+    resin = {"print": {"printer": "resin", "layer_mm": 0.05, "line_mm": 0.05}}
+    ideal_fails = {"passed": False, "printed": {"passed": True}}
+    assert decision(ideal_fails, fdm) == {"passed": True, "by": "the part as printed"}
+    assert decision(ideal_fails, resin)["passed"] is False
+    assert decision({"passed": True, "printed": {"passed": False}}, fdm)["passed"] is False
+    assert decision({"passed": True}, fdm) == {"passed": True, "by": "the ideal mesh"}
+    assert decision({"passed": True, "printed": {"passed": True}}, {})["passed"] is True

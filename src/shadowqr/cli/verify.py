@@ -245,10 +245,10 @@ def run(args) -> int:
              "original": None if args.original is None else str(args.original),
              "seed": int(args.seed), "elevation_offsets_deg": list(offsets),
              "azimuth_offsets_deg": list(azimuths), "tilts_deg": list(tilts)}
-    passed = bool(verification.verdict["passed"])
     if args.printed:
         verification = with_printed(verification, mesh, report, args)
-        passed = passed and verification.verdict["printed"]["passed"]
+    from ..verify.printed import decision
+    decided = verification.verdict["decision"] = decision(verification.verdict, report)
     path = write_verdict(verification, folder, extra, overwrite=args.overwrite, inputs=inputs)
     print(f"verify: {summary(verification.verdict)} [{path}]")
     print(f"verify: {grade_line(verification.verdict['grade'])}")
@@ -257,7 +257,10 @@ def run(args) -> int:
     if args.printed:
         for line in printed_lines(verification.verdict["printed"]):
             print(f"verify: {line}")
-    return 0 if passed else 1
+    print(f"verify: {'PASSED' if decided['passed'] else 'FAILED'}, decided by {decided['by']}"
+          + (" (a layered printer does not make the ideal mesh)"
+             if decided["by"] == "the part as printed" else ""))
+    return 0 if decided["passed"] else 1
 
 
 def check_printed_args(args) -> None:

@@ -16,13 +16,15 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..fabrication.printers import PRINTERS
+from ..fabrication.printed import is_ideal
+from ..fabrication.printers import PRINTERS, PrintProfile
 from .render import frame_from_report, select_variant
 from .run import run_verification
 from .slicer import SLICER_TIMEOUT_S, slice_mesh, slice_settings, slicer_path
 from .toolpaths import Toolpaths, bead_mesh, gcode_settings, parse_gcode
 
-__all__ = ["PrintedCheck", "check_printed", "up_rotation", "surface_heights", "code_chunk"]
+__all__ = ["PrintedCheck", "check_printed", "decision", "up_rotation", "surface_heights",
+           "code_chunk"]
 
 #: The chunk reaches this far beyond the rendered view on each side (mm): its cut walls, and
 #: the perimeters PrusaSlicer lays along them, stay out of the picture.
@@ -42,6 +44,24 @@ class PrintedCheck:
 
     verdict: dict
     images: dict = field(default_factory=dict)
+
+
+def decision(verdict: dict, report: dict) -> dict:
+    """Which check decides whether the part scans: ``{"passed", "by"}``.
+
+    A layered printer (FDM) never makes the ideal mesh, so once the part as printed was
+    checked (``verdict["printed"]``) it alone decides; for a resin print, or without the
+    printed check, the ideal mesh decides (and, with it, the printed check too)."""
+    printed = verdict.get("printed")
+    if printed is None:
+        return {"passed": bool(verdict["passed"]), "by": "the ideal mesh"}
+    block = report.get("print") or {}
+    layered = block.get("layer_mm") is not None and not is_ideal(
+        PrintProfile("report", float(block["layer_mm"]), float(block.get("line_mm") or 0.0), 0.0))
+    if layered:
+        return {"passed": bool(printed["passed"]), "by": "the part as printed"}
+    return {"passed": bool(verdict["passed"]) and bool(printed["passed"]),
+            "by": "the ideal mesh and the part as printed"}
 
 
 def up_rotation(up) -> np.ndarray:
