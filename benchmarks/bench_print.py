@@ -15,16 +15,18 @@ does; the simulator treats resin as ideal too) unless ``--resin-toolpaths`` is g
 checked. ``results/print.json`` and ``results/print.md`` are rewritten after every case;
 ``--resume`` keeps the rows already there and runs only the missing cases.
 
-Run time (2 shared cores, spp 16): an FDM case is 1-4 min (embed 10-60 s, slice and rebuild
-10-30 s, four path-traced renders of ~0.5-1 M bead triangles 40-150 s); a resin case on the
-ideal mesh ~1 min; the full matrix of 45 cases is about 1.5-2.5 hours (more than 4 with
-``--resin-toolpaths``).
+Run time, measured on 2 cores shared with other jobs (load average 4-7), spp 16: an FDM
+case 40-100 s (embed 10-55 s; slice, rebuild and four path-traced renders of 25-80 thousand
+beads 20-65 s), a resin case on the ideal mesh 8-40 s, a refused embed 25-55 s; the whole
+matrix of 45 cases about 35 min. ``--resin-toolpaths`` adds ~10 min a resin case (15 cases:
+2.5 hours more).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import re
+import shlex
 import signal
 import subprocess
 import time
@@ -49,7 +51,7 @@ PRINTERS = {"fdm-auto": ("fdm", "auto", "fdm, auto"),
             "resin": ("resin", "auto", "resin, auto")}
 #: The demo request's options that this benchmark sets itself in every case.
 OWN_OPTIONS = ("material", "printer", "print_up")
-HEADER = ["model", "material", "printer / orientation", "mean depth (mm)",
+HEADER = ["model", "material", "printer / orientation", "code tilt (°)", "mean depth (mm)",
           "ambient disparity", "simulated −2.5 / 0 / +2.5", "checked on",
           "path-traced −2.5 / 0 / +2.5", "agree −2.5 / 0 / +2.5", "beads", "time (s)"]
 DECODERS = {"opencv": "o", "zxing": "z"}
@@ -202,7 +204,8 @@ def agree_marks(row: dict) -> list[str]:
 
 def cells(row: dict) -> list:
     """The Markdown cells of one stored row."""
-    head = [row["model"], row["material"], printer_cell(row)]
+    head = [row["model"], row["material"], printer_cell(row),
+            "—" if tilt(row) is None else f"{tilt(row):g}"]
     if row["status"] == "embed failed":
         return head + [f"embed fails: {brief(row['error'])}"] + [""] * 6 \
             + [f"{row['embed_s']:.0f}"]
@@ -216,6 +219,26 @@ def cells(row: dict) -> list:
     beads = f"{row['beads']:,}".replace(",", " ") if "beads" in row else "—"
     return head + mid + [row["checked_on"], pbr, " ".join(agree_marks(row)), beads,
                          f"{row['embed_s'] + row['check_s']:.0f}"]
+
+
+def tilt(row: dict) -> float | None:
+    """The angle (°) of the code's normal from the bed's up, from ``check_printed``'s
+    orientation words (0: the code faces up, parallel to the layers; 90: on a wall)."""
+    found = re.search(r"normal is ([0-9.]+)°", row.get("orientation") or "")
+    return None if found is None else float(found[1])
+
+
+def tilt_line(tool: list) -> str:
+    """Reads and agreement of the toolpath rows split by the code's tilt."""
+    parts = []
+    for words, test in (("the code facing up (normal < 45° from the bed's up, parallel to "
+                         "the layers)", lambda t: t < 45), ("the code on a wall (≥ 45°)",
+                                                            lambda t: t >= 45)):
+        mine = [r for r in tool if tilt(r) is not None and test(tilt(r))]
+        a, n, _ = agreement(mine)
+        parts.append(f"{words}: {sum(map(all_three, mine))}/{len(mine)} read at all three, "
+                     f"agreement {percent(a, n)}")
+    return "- On the toolpaths, " + "; ".join(parts) + "."
 
 
 def all_three(row: dict) -> bool:
@@ -279,6 +302,7 @@ def summary(rows: list) -> list[str]:
               f"verdicts (acceptance: ≥ 90 %); per offset: "
               + ", ".join(f"{offset(o)} {percent(*per[o])}" for o in OFFSETS)
               + f"; on the toolpath rows alone {percent(ta, tn)}.",
+              tilt_line(tool),
               f"- Failed: {sum(r['status'] == 'embed failed' for r in rows)} embeds, "
               f"{sum(r['status'] == 'check failed' for r in rows)} checks."]
     return lines
@@ -304,8 +328,11 @@ def matrix() -> list[str]:
 
 
 def run_lines(runs: list) -> list[str]:
-    return [f"- `{r['command']}`: {r['cases']} cases run in {r['wall_s']:.0f} s wall; "
-            f"{r['machine']}; commit {r['commit']}" for r in runs]
+    lines = [f"- `{r['command']}`: {r['cases']} cases run in {r['wall_s']:.0f} s wall; "
+             f"{r['machine']}; commit {r['commit']}" for r in runs]
+    total = sum(r["wall_s"] for r in runs)
+    return lines + [f"- In all: {sum(r['cases'] for r in runs)} cases, {total:.0f} s "
+                    f"({total / 60:.0f} min) wall."]
 
 
 def render_md(state: dict) -> str:
@@ -384,7 +411,7 @@ def main(argv=None) -> int:
     state["settings"] = {"spp": args.spp, "px_per_module": args.px_per_module,
                          "toolpath_px_per_module": RenderSettings().px_per_module,
                          "resin_toolpaths": args.resin_toolpaths}
-    command = "python -m benchmarks.bench_print " + " ".join(
+    command = "python -m benchmarks.bench_print " + shlex.join(
         sys.argv[1:] if argv is None else argv)
     run = {"command": command.strip(), "cases": 0, "wall_s": 0.0,
            "machine": machine(load_average(), system=False), "commit": git_commit()}
