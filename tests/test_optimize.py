@@ -221,8 +221,10 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
 
     monkeypatch.setattr(readability, "failure_reason", first_fail)
     box = trimesh.creation.box((120, 120, 20))
-    # The turn fixed: with an automatic one the other turns' full plans are tried first.
-    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, rotate_deg=90.0)
+    # The turn and the print orientation fixed: with automatic ones the other turns' full
+    # plans, or the orientations, are judged first.
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, rotate_deg=90.0,
+                            print_up="+Z")
     metrics = result.report["metrics"]
     assert metrics["method"] == method
     assert any("forced failure" in w and note in w for w in result.report["warnings"])
