@@ -48,3 +48,16 @@ def test_a_refusal_on_fdm_names_what_would_work():
     message = str(caught.value)
     assert "judged as printed on an FDM printer, 0.2 mm layers" in message
     assert "--printer resin" in message and "--material" in message and "\n" not in message
+
+
+def test_a_layered_print_off_a_wall_is_warned_about():
+    from shadowqr.report import print_warnings
+
+    report = {"frame": {"normal": [0.0, 0.0, 1.0]},
+              "print": {"shaded_as_printed": True, "up_model": [0.0, 0.0, 1.0]}}
+    (warning,) = print_warnings(report)
+    assert "0° from facing up, not on a wall" in warning and "--print-up auto" in warning
+    report["print"]["up_model"] = [0.0, 1.0, 0.0]
+    assert print_warnings(report) == []
+    report["print"].update(up_model=[0.0, 0.0, 1.0], shaded_as_printed=False)  # resin
+    assert print_warnings(report) == []

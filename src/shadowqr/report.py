@@ -10,6 +10,7 @@ import numpy as np
 from ._version import __version__
 from .carving import carve, printability
 from .carving.judge import ROBUST_OFFSETS_DEG, depth_metrics
+from .fabrication import orientation
 from .guide.scan import scan_block
 
 
@@ -51,7 +52,7 @@ def build(result: LayoutResult, times: dict, total_s: float) -> dict:
     report["light"]["predicted_window_deg"] = result.window
     report["light"]["predicted_azimuth_window_deg"] = result.azimuth_window
     report["light"]["azimuth_tolerance_deg"] = options.azimuth_tolerance_deg
-    warnings = general_warnings(result) + list(result.warnings)
+    warnings = general_warnings(result) + list(result.warnings) + print_warnings(report)
     report["warnings"] = warnings
     metrics = report["metrics"]
     metrics["fallback_plan"] = outcome.fallback_plan
@@ -212,6 +213,22 @@ def general_warnings(result: LayoutResult) -> list[str]:
                    f"needs {elevation:.0f}° and the carving is deep): it will be visible; try a "
                    "flatter spot or a smaller code")
     return out
+
+
+def print_warnings(report: dict) -> list[str]:
+    """A warning when a layered print puts the code off a wall: path-traced on FDM toolpaths,
+    codes face up or tilted read less than codes on a wall (benchmarks/results/print.md)."""
+    block = report["print"]
+    up = block.get("up_model")
+    if not block.get("shaded_as_printed") or up is None:
+        return []
+    normal = np.asarray(report["frame"]["normal"], dtype=np.float64)
+    if orientation.on_wall(np.asarray(up, dtype=np.float64), normal):
+        return []
+    tilt = float(np.degrees(np.arccos(np.clip(np.dot(up, normal), -1.0, 1.0))))
+    return [f"printed this way up the code is {tilt:.0f}° from facing up, not on a wall: "
+            "path-traced on FDM toolpaths such codes read less often than codes on a wall "
+            "(benchmarks/results/print.md); --print-up auto puts it on a wall where one reads"]
 
 
 def images(result: LayoutResult) -> dict:
