@@ -11,15 +11,16 @@ rebuilt from the G-code, Mitsuba, both decoders), and whether the two agree.
 
 Resin rows are checked on the ideal mesh (``run_verification``, what ``shadowqr verify``
 does; the simulator treats resin as ideal too) unless ``--resin-toolpaths`` is given: a
-0.05 mm resin slice is ~150k beads and ~10 min a case. The table says which surface was
-checked. ``results/print.json`` and ``results/print.md`` are rewritten after every case;
+0.05 mm resin slice is 150-215 thousand beads on a flat face, minutes a case. The table says
+which surface was checked. ``results/print.json`` and ``results/print.md`` are rewritten after every case;
 ``--resume`` keeps the rows already there and runs only the missing cases.
 
 Run time, measured on 2 cores shared with other jobs (load average 4-7), spp 16: an FDM
 case 40-100 s (embed 10-55 s; slice, rebuild and four path-traced renders of 25-80 thousand
 beads 20-65 s), a resin case on the ideal mesh 8-40 s, a refused embed 25-55 s; the whole
-matrix of 45 cases about 35 min. ``--resin-toolpaths`` adds ~10 min a resin case (15 cases:
-2.5 hours more).
+matrix of 45 cases about 35 min. ``--resin-toolpaths`` makes a resin case 3 min on the box
+(215 thousand beads, check 167 s) and far longer on a curved spot (the demo's was stopped
+after 20 min in docs/method/printed.md).
 """
 from __future__ import annotations
 
@@ -386,7 +387,7 @@ def parse(argv) -> argparse.Namespace:
                    help="resolution of the ideal-mesh checks (check_printed takes none: "
                         "its renders are at RenderSettings' default)")
     p.add_argument("--resin-toolpaths", action="store_true",
-                   help="slice resin rows too (~10 min a case) instead of the ideal mesh")
+                   help="slice resin rows too (minutes a case) instead of the ideal mesh")
     p.add_argument("--resume", action="store_true",
                    help="keep the rows already in print.json; run only the missing cases")
     p.add_argument("--embed-timeout", type=float, default=300.0, help="s; 0 = none")
