@@ -12,8 +12,8 @@ rebuilt from the G-code, Mitsuba, both decoders), and whether the two agree.
 Resin rows are checked on the ideal mesh (``run_verification``, what ``shadowqr verify``
 does; the simulator treats resin as ideal too) unless ``--resin-toolpaths`` is given: a
 0.05 mm resin slice is 150-215 thousand beads on a flat face, minutes a case. The table says
-which surface was checked. ``results/print.json`` and ``results/print.md`` are rewritten after every case;
-``--resume`` keeps the rows already there and runs only the missing cases.
+which surface was checked. ``results/print.json`` and ``results/print.md`` are rewritten after
+every case; ``--resume`` keeps the rows already there and runs only the missing cases.
 
 Run time, measured on 2 cores shared with other jobs (load average 4-7), spp 16: an FDM
 case 40-100 s (embed 10-55 s; slice, rebuild and four path-traced renders of 25-80 thousand
