@@ -90,3 +90,15 @@ def thin_vase(wall_mm: float = 2.0, radius_mm: float = 30.0, amplitude_mm: float
     if mesh.volume < 0:
         mesh.invert()
     return mesh
+
+
+def region(mesh, at, total, module_mm, s=5):
+    """(frame, patch, field, light_axis) of a region of ``total`` modules at ``at``: what the
+    shell tests carve on."""
+    from shadowqr.surface import orient, sampling
+
+    half = 0.5 * total * module_mm
+    origin, face = orient.snap_to_surface(mesh, at, module_mm)
+    frame, axis = orient.make_frame(origin, orient.region_normal(mesh, origin, face, half), 90.0)
+    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
+    return frame, patch, sampling.sample(patch, total, module_mm, s, 0.02), axis

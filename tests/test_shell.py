@@ -10,18 +10,9 @@ from shadowqr.code import qr
 from shadowqr.surface.shell import check_inward, inward_limit_mm, limit_on_lattice, wall_behind_mm
 from shadowqr.datatypes import CarvePlan
 from conftest import box_mesh
-from shell_mesh import thin_vase
+from shell_mesh import region, thin_vase
 
 MIN_WALL = 0.8
-
-
-def _region(mesh, at, total, module_mm, s=5):
-    """(frame, patch, field, light_axis) of a region of ``total`` modules at ``at``."""
-    half = 0.5 * total * module_mm
-    origin, face = orient.snap_to_surface(mesh, at, module_mm)
-    frame, axis = orient.make_frame(origin, orient.region_normal(mesh, origin, face, half), 90.0)
-    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
-    return frame, patch, sampling.sample(patch, total, module_mm, s, 0.02), axis
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +23,7 @@ def vase():
 @pytest.fixture(scope="module")
 def vase_region(vase):
     # The widest ring (r = 35 mm at z = 20): a 14.5 mm region on the outer wall.
-    return _region(vase, (35.0, 0.0, 20.0), 29, 0.5)
+    return region(vase, (35.0, 0.0, 20.0), 29, 0.5)
 
 
 # -- inward_limit_mm --------------------------------------------------------------------------
@@ -57,18 +48,18 @@ def test_limit_on_a_thin_vase_is_wall_minus_min_wall(vase, vase_region):
 
 def test_limit_on_a_solid_box_is_its_thickness():
     box = box_mesh()                                            # 80 x 80 x 20 mm
-    frame, _, field, _ = _region(box, (0.0, 0.0, 10.0), 25, 1.5)
+    frame, _, field, _ = region(box, (0.0, 0.0, 10.0), 25, 1.5)
     limit = inward_limit_mm(box, frame, field, MIN_WALL)
     np.testing.assert_allclose(limit, 20.0 - MIN_WALL, atol=1e-3)
     # The bottom face, 20 mm thick as well.
-    frame, _, field, _ = _region(box, (3.0, -2.0, -10.0), 25, 1.5)
+    frame, _, field, _ = region(box, (3.0, -2.0, -10.0), 25, 1.5)
     np.testing.assert_allclose(inward_limit_mm(box, frame, field, 2.0), 18.0, atol=1e-3)
 
 
 def test_nothing_behind_an_open_mesh_is_unlimited():
     box = box_mesh().subdivide().subdivide()
     open_box = trimesh.Trimesh(box.vertices, box.faces[box.face_normals[:, 2] > -0.5])
-    frame, _, field, _ = _region(open_box, (0.0, 0.0, 10.0), 25, 1.0)
+    frame, _, field, _ = region(open_box, (0.0, 0.0, 10.0), 25, 1.0)
     assert np.all(np.isinf(inward_limit_mm(open_box, frame, field, MIN_WALL)))
 
 
@@ -163,7 +154,7 @@ def test_the_pipelines_carving_breaks_through_a_thin_wall(vase):
     total = grid.total_modules
 
     def carved(mesh, at):
-        frame, patch, field, axis = _region(mesh, at, total, 0.8)
+        frame, patch, field, axis = region(mesh, at, total, 0.8)
         plan = CarvePlan(dark=grid.padded_dark(), rates=np.zeros((total, total)),
                          light_axis=axis, shadow_margin_mm=0.01)
         carving = carve.carve(field, patch, plan, np.tan(np.radians(12.0)))

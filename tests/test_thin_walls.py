@@ -12,7 +12,7 @@ from shadowqr.datatypes import CarvePlan
 from shadowqr.errors import WallError
 from shadowqr.fabrication.printers import print_profile
 from shadowqr.surface import orient, sampling, shell
-from shell_mesh import thin_vase
+from shell_mesh import region, thin_vase
 
 #: The smooth revolved vase of the report: 2 mm wall, Ø 84 mm x 120 mm.
 AT = (42.0, 0.0, 60.0)
@@ -21,14 +21,6 @@ AT = (42.0, 0.0, 60.0)
 @pytest.fixture(scope="module")
 def smooth_vase():
     return thin_vase(wall_mm=2.0, radius_mm=42.0, amplitude_mm=0.0, height_mm=120.0)
-
-
-def _region(mesh, at, total, module_mm, s=5):
-    half = 0.5 * total * module_mm
-    origin, face = orient.snap_to_surface(mesh, at, module_mm)
-    frame, axis = orient.make_frame(origin, orient.region_normal(mesh, origin, face, half), 90.0)
-    patch = sampling.SurfacePatch(mesh, frame, half, face, margin_mm=0.1)
-    return frame, patch, sampling.sample(patch, total, module_mm, s, 0.02), axis
 
 
 def _is_whole_lines(wall_mm, line_mm):
@@ -60,7 +52,7 @@ def test_a_clamped_carving_leaves_exactly_the_printable_wall(smooth_vase):
     """The §4.1 carving of a v1 code cuts far past the bound on the 2 mm wall; clamped, it
     passes the wall check and leaves 2 lines of 0.45 mm where it was clamped."""
     grid = qr.encode("hi", version=1, ecc="M")
-    frame, patch, field, axis = _region(smooth_vase, AT, grid.total_modules, 1.2)
+    frame, patch, field, axis = region(smooth_vase, AT, grid.total_modules, 1.2)
     plan = CarvePlan(dark=grid.padded_dark(), rates=np.zeros((grid.total_modules,) * 2),
                      light_axis=axis, shadow_margin_mm=0.01)
     raw = carve.carve(field, patch, plan, np.tan(np.radians(14.75)))
