@@ -90,10 +90,10 @@ def choose(normal: np.ndarray, lamp_direction: np.ndarray,
     reads; larger reads better), a wall first among those that read alike; ties keep the
     earlier candidate.
 
-    Why walls first: on FDM toolpaths path-traced, codes printed face up (the top solid
-    infill's lines across the modules) did not read in 4 of 4 cases whose simulation read,
-    and codes on a wall (the layers' edges across the code) read in 4 of 4
-    (benchmarks/results/print.md); the simulator's layered surface cannot tell them apart.
+    Why walls first: path-traced on FDM toolpaths (benchmarks/results/print.md), codes
+    printed face up read at all three test elevations in 0 of 8 cases, codes on a wall (the
+    layers' edges across the code) in 9 of 14; the simulator's layered surface cannot tell
+    them apart.
     """
     judged = [(label, up, tuple(score(up))) for label, up in candidates(normal, lamp_direction)]
 
