@@ -133,6 +133,11 @@ def post_job(client, mesh_id, at=(0.0, 0.0, 10.0), text=SHORT_PAYLOAD, **options
     ([0, 0, 10], "x" * 200, {"version": 1}, "text", ""),
     ([0, 0, 10], "", {}, "text", "--text"),
     ([0, 0, 10], SHORT_PAYLOAD, {"colour": "red"}, None, "the options are"),
+    ([0, 0, 10], SHORT_PAYLOAD, {"material": "gold"}, "material", "--material must be one of"),
+    ([0, 0, 10], SHORT_PAYLOAD, {"material": 1.5}, "material", "an albedo is"),
+    ([0, 0, 10], SHORT_PAYLOAD, {"printer": "laser"}, "printer", "--printer must be one of"),
+    ([0, 0, 10], SHORT_PAYLOAD, {"print_up": "sideways"}, "print_up", "--print-up must be"),
+    ([0, 0, 10], SHORT_PAYLOAD, {"print_up": "0,0,0"}, "print_up", "--print-up has zero"),
 ])
 def test_bad_job_requests_name_the_field(client, at, text, options, field, words):
     mesh_id = upload(client, stl_bytes(box_mesh())).json()["id"]
@@ -185,6 +190,26 @@ def test_the_defaults_served_are_the_library_defaults(client):
     # The page starts from them rather than numbers of its own.
     page = (STATIC / "index.html").read_text()
     assert 'id="module-size" type="number" value=' not in page and "selected" not in page
+
+
+def test_the_defaults_list_the_materials_printers_and_bed_axes(client):
+    from shadowqr.config import Options
+    from shadowqr.fabrication.materials import MATERIALS
+    from shadowqr.fabrication.printers import PRINTERS
+
+    served = client.get("/api/defaults").json()
+    assert [m["name"] for m in served["materials"]] == list(MATERIALS)
+    assert [p["name"] for p in served["printers"]] == list(PRINTERS)
+    white = next(m for m in served["materials"] if m["name"] == "pla-white")
+    assert white["words"] == MATERIALS["pla-white"].words == "white PLA, satin"
+    assert all(p["words"] == PRINTERS[p["name"]].words for p in served["printers"])
+    assert served["print_up"] == ["auto", "+X", "-X", "+Y", "-Y", "+Z", "-Z"]
+    options = served["options"]
+    assert (options["material"], options["printer"], options["print_up"]) == \
+        (Options().material, Options().printer, Options().print_up)
+    # The page fills its selects from here: no material or printer name of its own.
+    script = (STATIC / "app.js").read_text() + (STATIC / "index.html").read_text()
+    assert "pla-white" not in script and "fdm-fine" not in script
 
 
 def test_a_full_queue_answers_429_with_retry_after(tmp_path):
@@ -304,6 +329,22 @@ def test_an_embed_job_writes_the_part_report_and_previews(embedded):
     three_mf = client.get(f"/api/jobs/{job}/files/part.3mf")
     assert three_mf.headers["content-type"] == "model/3mf" and three_mf.content[:2] == b"PK"
     assert client.get(f"/api/jobs/{job}/files/U.png").content[:4] == b"\x89PNG"
+
+
+@pytest.mark.slow
+def test_an_embed_job_takes_the_material_printer_and_bed_up(embedded):
+    client, mesh_id, _ = embedded
+    job = post_job(client, mesh_id, version=2, material="pla-white", printer="resin",
+                   print_up="+Y").json()
+    state = wait(client, job["id"])
+    assert state["state"] == "done", state["error"]
+    report = state["report"]
+    assert report["options"]["material"] == "pla-white" and report["material"]["name"] == \
+        "pla-white"
+    assert report["options"]["printer"] == "resin" and report["print"]["printer"] == "resin"
+    assert report["print"]["up_model"] == [0.0, 1.0, 0.0]
+    assert report["print"]["up_words"].startswith("print with the model's +Y up")
+    assert isinstance(report["material"]["predicted_reads_in"], list)
 
 
 @pytest.mark.slow

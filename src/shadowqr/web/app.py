@@ -27,6 +27,8 @@ from ..code import qr
 from ..config import AUTO_MIN_MODULE_MM, Options, is_auto, parse_module_size, parse_point
 from ..data import DEMO_TEXT
 from ..errors import OptionError, PlacementError, ShadowQRError, UserError
+from ..fabrication.materials import MATERIALS
+from ..fabrication.printers import AXES, PRINTERS
 from ..guide.scan import axis_words
 from . import worker
 from .jobs import JobPool, QueueFullError, error_field
@@ -47,6 +49,8 @@ DEFAULTS = Options()
 EMBED_STAGES = ("qr", "load", "place", "sample", "initial_carve", "shade", "modules",
                 "modules_eval", "carve", "carve_eval", "post", "check", "window", "build",
                 "write")
+#: The page's control of each print setting's flag (the messages start with the flag).
+PRINT_FIELDS = {"--material": "material", "--printer": "printer", "--print-up": "print_up"}
 
 
 @dataclass(frozen=True)
@@ -155,8 +159,19 @@ async def _sweep(store: MeshStore, pool: JobPool, every_s: float = 60.0) -> None
         pool.expire()
 
 
+def page_field(exc: Exception) -> str | None:
+    """The page control an error belongs to: a print setting's (``PRINT_FIELDS``) when the
+    message is about it, else the worker's ``error_field``."""
+    message = str(exc)
+    if isinstance(exc, OptionError):
+        for flag, name in PRINT_FIELDS.items():
+            if message.startswith(flag + " ") or message.startswith(flag + ":"):
+                return name
+    return error_field(exc)
+
+
 def _error(exc: Exception, status: int) -> JSONResponse:
-    return JSONResponse({"error": str(exc), "field": error_field(exc)}, status_code=status)
+    return JSONResponse({"error": str(exc), "field": page_field(exc)}, status_code=status)
 
 
 def _error_handlers(app: FastAPI) -> None:
@@ -221,13 +236,24 @@ def defaults_router(settings: Settings, pool: JobPool) -> APIRouter:
     def defaults():
         """The settings the page starts with (``Options()``, None meaning 'auto') and this
         server's limits, so that the page and the command line start alike."""
-        return {"text": DEMO_TEXT, "options": default_options(),
+        return {"text": DEMO_TEXT, "options": default_options(), **print_choices(),
                 "limits": {"max_upload_mb": settings.max_upload_mb,
                            "max_faces": settings.max_faces,
                            "job_timeout_s": settings.job_timeout_s,
                            "max_queue": settings.max_queue, "workers": pool.workers}}
 
     return router
+
+
+def print_choices() -> dict:
+    """The print settings' choices, from the library's tables: ``materials`` (name, words,
+    albedo, glossy), ``printers`` (name, words, layer and line in mm) and ``print_up`` (the
+    model axes 'up on the bed' may name, after 'auto')."""
+    return {"materials": [{"name": m.name, "words": m.words, "albedo": m.albedo,
+                           "glossy": m.glossy} for m in MATERIALS.values()],
+            "printers": [{"name": p.name, "words": p.words, "layer_mm": p.layer_mm,
+                          "line_mm": p.line_mm} for p in PRINTERS.values()],
+            "print_up": ["auto"] + [axis.upper() for axis in AXES]}
 
 
 def default_options() -> dict:

@@ -139,7 +139,49 @@ function jobOptions() {
   const options = { ecc: $('ecc').value, scale: state.mesh.scale };
   options.module_size_mm = $('module-auto').checked ? 'auto' : Number($('module-size').value);
   options.light_elevation_deg = $('elevation-auto').checked ? 'auto' : Number($('elevation').value);
-  return options;
+  return { ...options, ...printOptions() };
+}
+
+// ---- print settings (the choices are the server's: MATERIALS, PRINTERS, the model axes) --
+
+const OTHER = 'other';  // the select's entry for an albedo or a direction typed in
+
+function printOptions() {
+  const material = $('material').value === OTHER ? $('material-albedo').value.trim() : $('material').value;
+  const up = $('print-up').value === OTHER ? $('print-up-direction').value.trim() : $('print-up').value;
+  return { material: material === '' || isNaN(Number(material)) ? material : Number(material),
+    printer: $('printer').value, print_up: up };
+}
+
+function fillSelect(select, entries) {
+  select.innerHTML = '';
+  for (const [value, text] of entries) select.add(new Option(text, value));
+}
+
+// The selects from /api/defaults, set to the library's defaults (a number or a direction
+// default goes into the box beside its select).
+function showPrintChoices(defaults) {
+  const { materials, printers, print_up: axes, options } = defaults;
+  fillSelect($('material'), materials.map((m) => [m.name, `${m.name}: ${m.words}`])
+    .concat([[OTHER, 'a matte surface of albedo…']]));
+  fillSelect($('printer'), printers.map((p) => [p.name, `${p.name}: ${p.words}`]));
+  fillSelect($('print-up'), axes.map((a) => [a, a.replace('-', '−')]).concat([[OTHER, 'a direction x,y,z…']]));
+  const known = (select, value) => [...select.options].some((o) => o.value === value);
+  const material = String(options.material);
+  $('material').value = known($('material'), material) ? material : OTHER;
+  $('material-albedo').value = known($('material'), material) ? '' : material;
+  $('printer').value = options.printer;
+  const up = Array.isArray(options.print_up) ? options.print_up.join(',') : String(options.print_up);
+  const axis = [...$('print-up').options].find((o) => o.value.toLowerCase() === up.toLowerCase());
+  $('print-up').value = axis ? axis.value : OTHER;
+  $('print-up-direction').value = axis ? '' : up;
+  otherBoxes();
+}
+
+// The typed-in box shows beside its select when that asks for it.
+function otherBoxes() {
+  $('material-albedo').hidden = $('material').value !== OTHER;
+  $('print-up-direction').hidden = $('print-up').value !== OTHER;
 }
 
 // ---- 3. spot -----------------------------------------------------------------------------
@@ -288,6 +330,7 @@ function showMetrics(report) {
     ['symbol contrast', fmt(m.symbol_contrast, 2)],
     ['modules flipped', m.flipped_modules],
     ['decodes (simulated)', m.decoded ? '<span class="ok">yes</span>' : '<span class="bad">no</span>'],
+    ['material / printer', `${escape((report.material || {}).name)} / ${escape((report.print || {}).printer)}`],
     ['carving time', `${fmt(report.timings_s.total)} s`],
   ];
   const warnings = (report.warnings || []).map((w) => `<tr><td>warning</td><td>${escape(w)}</td></tr>`).join('');
@@ -295,7 +338,20 @@ function showMetrics(report) {
     warnings + '</table>';
 }
 
+// How to print it and what it should read in, beside the lamp and phone lines.
+function showPrint(report) {
+  const block = report.print || {}, material = report.material || {};
+  const reads = material.predicted_reads_in;
+  const lines = [
+    block.words && `${block.words}; ${block.up_words || 'printed as the model stands'}`,
+    material.words && `in ${material.words}`,
+    reads && `reads (predicted) in: ${reads.length ? reads.join(', ') : 'none of the table'}`,
+  ];
+  $('print-words').innerHTML = lines.filter(Boolean).map((l) => `<li>${escape(l)}</li>`).join('');
+}
+
 function showGuide(job) {
+  showPrint(job.report);
   const scan = job.report.scan;
   const words = $('scan-words');
   words.innerHTML = '';
@@ -401,7 +457,9 @@ async function verify() {
 
 // The controls start at the library's defaults (shadowqr.Options()), as the server gives them.
 async function loadDefaults() {
-  const { text, options } = await api('GET', '/api/defaults');
+  const defaults = await api('GET', '/api/defaults');
+  const { text, options } = defaults;
+  showPrintChoices(defaults);
   $('text').value = text;
   const autoSize = options.module_size_mm === 'auto';
   $('module-auto').checked = autoSize;
@@ -437,6 +495,7 @@ function wire() {
     .then(showMesh).catch((error) => showError('file', error.message));
   $('module-auto').onchange = () => { $('module-size').disabled = $('module-auto').checked; };
   $('elevation-auto').onchange = () => { $('elevation').disabled = $('elevation-auto').checked; };
+  $('material').onchange = $('print-up').onchange = otherBoxes;
   $('find-spots').onclick = findSpots;
   $('embed').onclick = embed;
   $('light-room').onclick = () => setLight(false);
