@@ -184,3 +184,82 @@ def test_the_page_from_the_bunny_to_a_part_that_scans(server, tmp_path):
     assert written["payload"] == report["payload"]
     verdict = run_verification(mesh, written).verdict
     assert verdict["passed"], verdict["reason"]
+
+
+def open_page(playwright, server: str):
+    """Chromium on the page, once it is ready: (browser, page, the page's errors)."""
+    if not CHROMIUM.exists():
+        pytest.skip(f"no {CHROMIUM}: the browser test needs Debian's chromium package "
+                    "(apt-get install chromium)")
+    browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    problems = []
+    page.on("pageerror", lambda error: problems.append(str(error)))
+    page.goto(server)
+    page.wait_for_selector("body[data-ready='1']", timeout=30000)
+    return browser, page, problems
+
+
+def check_the_print_selects(page) -> None:
+    """Material, printer and bed-up selects list the server's tables, at the defaults."""
+    from shadowqr.config import Options
+    from shadowqr.fabrication.materials import MATERIALS
+    from shadowqr.fabrication.printers import PRINTERS
+
+    values = "(id) => [...document.getElementById(id).options].map((o) => [o.value, o.text])"
+    materials = dict(page.evaluate(values, "material"))
+    assert set(MATERIALS) <= set(materials)
+    assert materials["pla-white"] == "pla-white: white PLA, satin"
+    assert list(dict(page.evaluate(values, "printer"))) == list(PRINTERS)
+    assert "FDM printer, 0.2 mm layers" in dict(page.evaluate(values, "printer"))["fdm"]
+    ups = dict(page.evaluate(values, "print-up"))
+    assert ups["auto"] == "auto" and ups["-X"] == "−X" and len(ups) == 8
+    defaults = Options()
+    assert page.input_value("#material") == defaults.material
+    assert page.input_value("#printer") == defaults.printer
+    assert page.input_value("#print-up") == defaults.print_up
+    assert page.locator("#material-albedo").is_hidden()
+
+
+def test_the_print_settings_reach_the_embed(server, tmp_path):
+    """The print selects start at Options()'s, a bad albedo is refused next to its select, and
+    white PLA on the resin printer with +Y up is what the embed's report records."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    shots = Path(os.environ.get("SHADOWQR_SCREENSHOTS") or tmp_path)
+    shots.mkdir(parents=True, exist_ok=True)
+    box = tmp_path / "box.stl"
+    trimesh.creation.box((80.0, 80.0, 20.0)).export(box)
+    with sync_api.sync_playwright() as playwright:
+        browser, page, problems = open_page(playwright, server)
+        check_the_print_selects(page)
+        page.set_input_files("#file-input", str(box))
+        wait_for(page, "window.shadowqr.viewer.mesh", "file", 60)
+        page.select_option("#material", "other")
+        assert page.locator("#material-albedo").is_visible()
+        page.fill("#material-albedo", "1.5")
+        page.click("#embed")
+        page.wait_for_function("document.querySelector('.error[data-for=material]')"
+                               ".textContent", timeout=30000)
+        assert "albedo" in page.text_content(".error[data-for=material]")
+        page.locator("#step-code").scroll_into_view_if_needed()
+        page.locator("aside").screenshot(path=shots / "web_print_settings.png")
+        page.select_option("#material", "pla-white")
+        page.select_option("#printer", "resin")
+        page.select_option("#print-up", "+Y")
+        with page.expect_request("**/api/jobs") as sent:
+            page.click("#embed")
+        options = sent.value.post_data_json["options"]
+        assert (options["material"], options["printer"], options["print_up"]) == \
+            ("pla-white", "resin", "+Y")
+        wait_for(page, "window.shadowqr.state.job",
+                 "embed at text module_size_mm material printer print_up", 900)
+        report = page.evaluate("window.shadowqr.state.job.report")
+        assert report["material"]["name"] == "pla-white"
+        assert report["print"]["printer"] == "resin"
+        page.wait_for_function("document.getElementById('print-words').textContent")
+        words = page.text_content("#print-words")
+        assert report["print"]["up_words"] in words and "reads (predicted) in:" in words
+        page.locator("#step-scan").scroll_into_view_if_needed()
+        page.locator("aside").screenshot(path=shots / "web_print_result.png")
+        browser.close()
+    assert not problems, problems

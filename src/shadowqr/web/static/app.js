@@ -164,7 +164,7 @@ function showPrintChoices(defaults) {
   const { materials, printers, print_up: axes, options } = defaults;
   fillSelect($('material'), materials.map((m) => [m.name, `${m.name}: ${m.words}`])
     .concat([[OTHER, 'a matte surface of albedo…']]));
-  fillSelect($('printer'), printers.map((p) => [p.name, `${p.name}: ${p.words}`]));
+  fillSelect($('printer'), printers.map((p) => [p.name, `${p.name}: ${p.words.replace(/^an? /, '')}`]));
   fillSelect($('print-up'), axes.map((a) => [a, a.replace('-', '−')]).concat([[OTHER, 'a direction x,y,z…']]));
   const known = (select, value) => [...select.options].some((o) => o.value === value);
   const material = String(options.material);
