@@ -13,6 +13,9 @@ from shadowqr.data import bundled_model
 from shadowqr.config import Options
 
 TEXT = "https://example.com/p/42"
+#: The fallback-ladder and compensation tests count the judge's checks: on the paper's print
+#: (grey resin, resin printer) no print orientation is judged and the surface is the mesh's.
+PAPER_PRINT = dict(material="resin-grey", printer="resin")
 
 
 @pytest.mark.parametrize("version,ecc", [(2, "L"), (4, "M"), (7, "Q")])
@@ -160,7 +163,7 @@ def test_brightness_compensation_lifts_white_modules_that_read_dark():
     code read darker than the threshold; compensation tilts them and fewer remain, which the
     report's stage metrics and the previews show."""
     result = shadowqr.embed(bundled_model(), TEXT, at=(1.6, -25.3, 123.8), version=3,
-                            module_size_mm=1.2, elevation_margin_deg=4.0)
+                            module_size_mm=1.2, elevation_margin_deg=4.0, **PAPER_PRINT)
     metrics = result.report["metrics"]
     # (With this little margin the light 2.5° lower leaves too little for the full plan: a
     # fallback plan is used, post-processed the same way.)
@@ -221,10 +224,9 @@ def test_an_unreadable_optimized_carving_falls_back_gradually(monkeypatch, failu
 
     monkeypatch.setattr(readability, "failure_reason", first_fail)
     box = trimesh.creation.box((120, 120, 20))
-    # The turn and the print orientation fixed: with automatic ones the other turns' full
-    # plans, or the orientations, are judged first.
+    # The turn fixed: with an automatic one the other turns' full plans are tried first.
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, rotate_deg=90.0,
-                            print_up="+Z")
+                            **PAPER_PRINT)
     metrics = result.report["metrics"]
     assert metrics["method"] == method
     assert any("forced failure" in w and note in w for w in result.report["warnings"])
@@ -263,7 +265,7 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
     box = trimesh.creation.box((120, 120, 20))
     candidates = choose_layouts(TEXT, Options(version=3))
     failing(1)
-    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, **PAPER_PRINT)
     metrics = result.report["metrics"]
     assert metrics["method"] == "optimized" and metrics["decoded"]
     second_grid, second_turn = candidates[1]
@@ -273,13 +275,13 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
                for w in result.report["warnings"])
     # Every turn's full plan fails: each layout's first rung reads; the shallowest is used.
     failing(len(candidates))
-    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3)
+    result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, **PAPER_PRINT)
     assert result.report["metrics"]["method"] == "optimized (no lit steps)"
     depths = {}
     for grid, rotate in candidates:
         failing(1)
         alone = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, mask=grid.mask,
-                               rotate_deg=rotate).report["metrics"]
+                               rotate_deg=rotate, **PAPER_PRINT).report["metrics"]
         assert alone["method"] == "optimized (no lit steps)"
         depths[(grid.mask, rotate)] = alone["mean_depth_mm"]
     best = min(depths, key=depths.get)
