@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import socket
 import threading
 import time
@@ -177,12 +178,15 @@ def test_the_page_from_the_bunny_to_a_part_that_scans(server, tmp_path):
     assert not problems, problems
 
     from shadowqr.verify import run_verification
+    from shadowqr.verify.printed import check_printed, decided, layered
 
     mesh = trimesh.load(part, file_type="stl")
     assert mesh.is_watertight
     written = json.loads((tmp_path / "report.json").read_text())
     assert written["payload"] == report["payload"]
     verdict = run_verification(mesh, written).verdict
+    if layered(written) and shutil.which("prusa-slicer"):  # FDM: the part as printed decides
+        verdict = decided(verdict, check_printed(mesh, written, spp=16).verdict, written)
     assert verdict["passed"], verdict["reason"]
 
 

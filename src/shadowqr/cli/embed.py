@@ -298,17 +298,10 @@ def _verify_into(result, args) -> bool:
         progress("rendering")
         verdict = verify_result(result, seed=args.seed, original_mesh=result.model.mesh)
         if getattr(args, "printed", False):
-            from ..verify.printed import check_printed, decision
+            from ..verify.printed import check_printed, decided
             progress("slicing the printed part")
-            verdict["printed"] = check_printed(result.mesh, result.report,
-                                               seed=args.seed).verdict
-            verdict["decision"] = decided = decision(verdict, result.report)
-            if decided["by"] == "the part as printed":
-                verdict["reason"] = (f"{verdict['printed']['reason']} (decided by the part as "
-                                     f"printed; the ideal mesh: {verdict['reason']})")
-            elif not verdict["printed"]["passed"]:
-                verdict["reason"] += f"; {verdict['printed']['reason']}"
-            verdict["passed"] = decided["passed"]
+            printed = check_printed(result.mesh, result.report, seed=args.seed).verdict
+            verdict = decided(verdict, printed, result.report)
     result.report["verification"] = verdict
     if not verdict["passed"]:
         result.report.setdefault("warnings", []).append(

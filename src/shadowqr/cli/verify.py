@@ -248,7 +248,7 @@ def run(args) -> int:
     if args.printed:
         verification = with_printed(verification, mesh, report, args)
     from ..verify.printed import decision
-    decided = verification.verdict["decision"] = decision(verification.verdict, report)
+    choice = verification.verdict.setdefault("decision", decision(verification.verdict, report))
     path = write_verdict(verification, folder, extra, overwrite=args.overwrite, inputs=inputs)
     print(f"verify: {summary(verification.verdict)} [{path}]")
     print(f"verify: {grade_line(verification.verdict['grade'])}")
@@ -257,10 +257,10 @@ def run(args) -> int:
     if args.printed:
         for line in printed_lines(verification.verdict["printed"]):
             print(f"verify: {line}")
-    print(f"verify: {'PASSED' if decided['passed'] else 'FAILED'}, decided by {decided['by']}"
+    print(f"verify: {'PASSED' if choice['passed'] else 'FAILED'}, decided by {choice['by']}"
           + (" (a layered printer does not make the ideal mesh)"
-             if decided["by"] == "the part as printed" else ""))
-    return 0 if decided["passed"] else 1
+             if choice["by"] == "the part as printed" else ""))
+    return 0 if choice["passed"] else 1
 
 
 def check_printed_args(args) -> None:
@@ -277,7 +277,7 @@ def check_printed_args(args) -> None:
 def with_printed(verification, mesh, report: dict, args):
     """The verification with the check of the part as printed added (verdict 'printed',
     its photos as printed_*.png)."""
-    from ..verify.printed import check_printed
+    from ..verify.printed import check_printed, decided
     from ..verify.run import Verification
 
     with step_bar("slicing and rendering the printed part") as progress:
@@ -286,7 +286,7 @@ def with_printed(verification, mesh, report: dict, args):
                                 printer=args.printed_printer,
                                 slicer_config=args.slicer_config,
                                 timeout_s=args.slicer_timeout)
-    verdict = {**verification.verdict, "printed": printed.verdict}
+    verdict = decided(verification.verdict, printed.verdict, report)
     return Verification(verdict=verdict, images={**verification.images, **printed.images})
 
 

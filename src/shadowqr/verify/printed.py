@@ -23,8 +23,8 @@ from .run import run_verification
 from .slicer import SLICER_TIMEOUT_S, slice_mesh, slice_settings, slicer_path
 from .toolpaths import Toolpaths, bead_mesh, gcode_settings, parse_gcode
 
-__all__ = ["PrintedCheck", "check_printed", "decision", "up_rotation", "surface_heights",
-           "code_chunk"]
+__all__ = ["PrintedCheck", "check_printed", "decision", "decided", "layered", "up_rotation",
+           "surface_heights", "code_chunk"]
 
 #: The chunk reaches this far beyond the rendered view on each side (mm): its cut walls, and
 #: the perimeters PrusaSlicer lays along them, stay out of the picture.
@@ -46,6 +46,16 @@ class PrintedCheck:
     images: dict = field(default_factory=dict)
 
 
+def layered(report: dict) -> bool:
+    """Whether the report's printer lays steps the ideal mesh does not have (FDM): its
+    ``print.layer_mm`` or ``line_mm`` above what the simulator treats as ideal."""
+    block = report.get("print") or {}
+    if block.get("layer_mm") is None:
+        return False
+    return not is_ideal(PrintProfile("report", float(block["layer_mm"]),
+                                     float(block.get("line_mm") or 0.0), 0.0))
+
+
 def decision(verdict: dict, report: dict) -> dict:
     """Which check decides whether the part scans: ``{"passed", "by"}``.
 
@@ -55,13 +65,24 @@ def decision(verdict: dict, report: dict) -> dict:
     printed = verdict.get("printed")
     if printed is None:
         return {"passed": bool(verdict["passed"]), "by": "the ideal mesh"}
-    block = report.get("print") or {}
-    layered = block.get("layer_mm") is not None and not is_ideal(
-        PrintProfile("report", float(block["layer_mm"]), float(block.get("line_mm") or 0.0), 0.0))
-    if layered:
+    if layered(report):
         return {"passed": bool(printed["passed"]), "by": "the part as printed"}
     return {"passed": bool(verdict["passed"]) and bool(printed["passed"]),
             "by": "the ideal mesh and the part as printed"}
+
+
+def decided(verdict: dict, printed: dict, report: dict) -> dict:
+    """``verdict`` (the ideal mesh's) with the printed check's verdict ``printed`` added and
+    ``passed``/``reason`` those of the :func:`decision`: what every face reports."""
+    out = {**verdict, "printed": printed}
+    out["decision"] = choice = decision(out, report)
+    if choice["by"] == "the part as printed":
+        out["reason"] = (f"{printed['reason']} (decided by the part as printed; the ideal "
+                         f"mesh: {verdict['reason']})")
+    elif not printed["passed"]:
+        out["reason"] = f"{verdict['reason']}; {printed['reason']}"
+    out["passed"] = choice["passed"]
+    return out
 
 
 def up_rotation(up) -> np.ndarray:

@@ -141,10 +141,27 @@ def later_task(reporter: Reporter, folder: str, name: str):
     return None, {name: make() if callable(make) else make}
 
 
+def _as_printed(result, verdict: dict, seed: int) -> tuple[dict, dict]:
+    """The verdict with the check on PrusaSlicer's toolpaths deciding, or saying why it could
+    not run (no slicer here: the ideal mesh decides)."""
+    from ..errors import MissingDependencyError
+    from ..verify.printed import check_printed, decided
+    from ..verify.slicer import slicer_path
+
+    try:
+        slicer_path()
+    except MissingDependencyError as exc:
+        return {**verdict, "decision": {"passed": bool(verdict["passed"]),
+                                        "by": f"the ideal mesh ({exc})"}}, {}
+    printed = check_printed(result.mesh, result.report, seed=seed)
+    return decided(verdict, printed.verdict, result.report), printed.images
+
+
 def verify_task(reporter: Reporter, folder: str, original_path: str, scale: float,
                 seed: int = 0):
     """The independent physically based check of the finished embed in ``folder``."""
     from ..verify import DEFAULT_ELEVATION_OFFSETS_DEG, DEFAULT_SPP, image_files
+    from ..verify.printed import layered
     from ..verify.result import verify_with_progress
 
     result = kept_result(Path(folder))
@@ -153,8 +170,12 @@ def verify_task(reporter: Reporter, folder: str, original_path: str, scale: floa
         result.mesh, result.report, seed=seed, spp=DEFAULT_SPP,
         elevation_offsets_deg=DEFAULT_ELEVATION_OFFSETS_DEG, original_mesh=original,
         progress=reporter.steps)
-    images = image_files(verification.images)
-    verdict = {**verification.verdict, "seed": seed, "images": list(images)}
+    verdict, images = verification.verdict, dict(verification.images)
+    if layered(result.report):  # an FDM print: the part as printed decides (verify.printed)
+        verdict, printed_images = _as_printed(result, verdict, seed)
+        images.update(printed_images)
+    images = image_files(images)
+    verdict = {**verdict, "seed": seed, "images": list(images)}
     report = {**result.report, "verification": verdict}
     files = {**images, "verdict.json": (json.dumps(verdict, indent=2) + "\n").encode(),
              "report.json": results.report_bytes(report)}
