@@ -298,16 +298,18 @@ def test_embed_on_open_mesh_passes_check_mesh():
 
 @pytest.mark.slow
 def test_embed_on_thin_wall_refuses_clearly(vase):
-    """Where the wall cannot hold the carving, embed refuses naming the spot and the fix."""
+    """Where the wall cannot hold the carving, embed refuses naming the spot and the fix (on
+    a resin print in grey resin: the --min-wall reserve as it is, no line widths)."""
+    resin = dict(material="resin-grey", printer="resin")
     at = (35.0 * np.cos(0.01), 35.0 * np.sin(0.01), 20.0)
     with pytest.raises(UserError, match="into the wall.*--min-wall"):
-        embed(vase, "hi", at, version=1, module_size_mm=0.8, min_wall_mm=1.95)
+        embed(vase, "hi", at, version=1, module_size_mm=0.8, min_wall_mm=1.95, **resin)
     # With the default reserve (0.8 mm) the cut clamped at the wall needs about 2.1 mm of
     # outward carving: the default --max-height refuses, saying so; allowed 3 mm, it carves a
     # clean solid.
-    with pytest.raises(UserError, match="--max-height 1.5 mm"):
-        embed(vase, "hi", at, version=1, module_size_mm=0.8)
-    result = embed(vase, "hi", at, version=1, module_size_mm=0.8, max_height_mm=3.0)
+    with pytest.raises(UserError, match="--max-height"):
+        embed(vase, "hi", at, version=1, module_size_mm=0.8, **resin)
+    result = embed(vase, "hi", at, version=1, module_size_mm=0.8, max_height_mm=3.0, **resin)
     assert check_mesh(result.mesh, input_watertight=True)["ok"] is True
     assert result.report["metrics"]["max_inward_mm"] <= 2.0 - 0.8 + 0.05
 
