@@ -70,7 +70,7 @@ def build(result: LayoutResult, times: dict, total_s: float) -> dict:
     thinnest = result.thinnest_mm
     metrics["thinnest_wall_behind_mm"] = round(thinnest, 4) if np.isfinite(thinnest) else None
     metrics["min_wall_mm"] = options.min_wall_mm
-    # Issue 26: the thinnest wall left, the (printable) bound and what the clamp touched.
+    # The thinnest wall left, the (printable) bound and what the clamp touched.
     metrics.update(result.judge.wall_report(carving))
     if outcome.baseline_info is not None:
         report["baseline"] = jsonable(outcome.baseline_info)
