@@ -41,7 +41,7 @@ AZIMUTH_REACH_DEG = 20.0
 
 @dataclass(frozen=True)
 class ClampedCarving(Carving):
-    """A carving whose inward cut was clamped at the wall bound (issue 26): what is shaded,
+    """A carving whose inward cut was clamped at the wall bound: what is shaded,
     judged and built."""
 
     clamp: shell.Clamp | None = None
@@ -61,7 +61,7 @@ class Judge:
             spot, lamp, grid, options, timer
         self.field, self.frame = spot.field, spot.frame
         self.inward_limit = inward_limit
-        # The wall the carving leaves must print: whole lines on an FDM printer (issue 26).
+        # The wall the carving leaves must print: whole lines on an FDM printer.
         self.bound = shell.WallBound.measure(spot.patch.mesh, spot.frame, spot.field,
                                              options.min_wall_mm, options.print_profile)
         elevation = lamp.elevation_deg

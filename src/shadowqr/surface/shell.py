@@ -220,7 +220,7 @@ def check_inward(displacement: np.ndarray, limit: np.ndarray, frame: Frame, fiel
             f"deep{wall}); {FIX}")
 
 
-# -- the wall bound a carving is clamped at (issue 26) -----------------------------------------
+# -- the wall bound a carving is clamped at ------------------------------------------------------
 
 #: Printers whose walls are laid as whole extrusion lines (profile names starting so): the wall
 #: a carving leaves must be a whole number of their ``line_mm``.
