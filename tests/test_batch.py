@@ -182,7 +182,7 @@ def test_the_region_is_computed_once_and_travels_with_the_embedder(flat_box):
     carver = Embedder(flat_box, (0, 0, 10), version=2, light_azimuth_deg=90.0, rotate_deg=0.0)
     first = carver.share(qr.encode("A-1", version=2), 0.0)
     assert carver.share(qr.encode("B-2", version=2), 0.0) is first
-    assert not first.inward_limit.flags.writeable
+    assert not first.bound.thickness.flags.writeable
     copy = pickle.loads(pickle.dumps(carver))
     shared = copy.share(qr.encode("C-3", version=2), 0.0)
     assert (shared.field.heights_mm == first.field.heights_mm).all()

@@ -282,10 +282,9 @@ class Embedder:
                                         rotate, options, model=model)
         with timer.stage("sample"):
             field = spot.sample_region(region, grid.total_modules, options)
-            inward_limit = shell.inward_limit_mm(model.mesh, region.frame, field,
-                                                 options.min_wall_mm)
-        inward_limit.flags.writeable = False       # shared: nothing may change it in place
-        shared = _Shared(region, field, inward_limit)
+            bound = shell.WallBound.measure(model.mesh, region.frame, field,
+                                            options.min_wall_mm, options.print_profile)
+        shared = _Shared(region, field, bound)
         if options.light_azimuth_deg is not None:
             self._shared[key] = shared
         return shared
@@ -304,7 +303,7 @@ class Embedder:
             if options.mark != "none":
                 # Refused now, not after the carving: the mark's room is the surface's.
                 mark.check_room(model.mesh, model.topology, located, lamp, options)
-        judge = Judge(located, lamp, grid, options, timer, shared.inward_limit)
+        judge = Judge(located, lamp, grid, options, timer, shared.bound)
         outcome = yield from methods.carve_layout(judge)
         return _finish(model, judge, outcome, rotate)
 
@@ -315,7 +314,8 @@ class _Shared:
 
     region: spot.Region
     field: Heightfield
-    inward_limit: np.ndarray
+    bound: shell.WallBound
+    """The wall behind the region and the reserve the carving leaves (measured once)."""
 
 
 def _check_text(text) -> None:
@@ -449,7 +449,7 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
     with timer.stage("build"):
         carved, mesh_check, warnings, marked = _build_checked(
             model, judge.spot, outcome.carving, grid, options, judge.lamp, rotate)
-    thinnest = float(np.min(judge.inward_limit)) + options.min_wall_mm
+    thinnest = judge.bound.thinnest_mm(options.min_wall_mm)
     reads_in = judge.materials_read(outcome.plan, outcome.carving)
     result = report.LayoutResult(
         model=model, grid=grid, rotate=rotate, options=options, spot=judge.spot,

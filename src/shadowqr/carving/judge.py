@@ -56,14 +56,13 @@ class Judge:
     keep each labelled plan's numbers and displacement for the report)."""
 
     def __init__(self, spot, lamp: Light, grid: ModuleGrid, options, timer,
-                 inward_limit: np.ndarray):
+                 bound: shell.WallBound):
         self.spot, self.lamp, self.grid, self.options, self.timer = \
             spot, lamp, grid, options, timer
         self.field, self.frame = spot.field, spot.frame
-        self.inward_limit = inward_limit
-        # The wall the carving leaves must print: whole lines on an FDM printer.
-        self.bound = shell.WallBound.measure(spot.patch.mesh, spot.frame, spot.field,
-                                             options.min_wall_mm, options.print_profile)
+        # The wall behind the region and what the carving must leave of it (whole lines on an
+        # FDM printer): measured once per spot and turn, shared by every payload and light.
+        self.bound = bound
         elevation = lamp.elevation_deg
         # The shadow lines are cut for a light a little steeper than designed, so black modules
         # stay dark when the user's lamp is a few degrees off (§4.1 with a tolerance).

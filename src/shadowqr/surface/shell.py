@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from ..fabrication.printed import is_ideal
+
 from ..datatypes import Frame, Heightfield
 
 #: Hits closer than this (mm) to the start point are the start surface itself.
@@ -222,9 +224,10 @@ def check_inward(displacement: np.ndarray, limit: np.ndarray, frame: Frame, fiel
 
 # -- the wall bound a carving is clamped at ------------------------------------------------------
 
-#: Printers whose walls are laid as whole extrusion lines (profile names starting so): the wall
-#: a carving leaves must be a whole number of their ``line_mm``.
-LINE_PRINTERS = ("fdm",)
+def lays_lines(profile) -> bool:
+    """Whether ``profile`` (a ``PrintProfile``) builds walls of extrusion lines: a printer whose
+    steps show (``fabrication.printed.is_ideal`` is False), i.e. FDM."""
+    return profile is not None and not is_ideal(profile)
 
 
 def wall_reserve_mm(min_wall_mm: float, profile=None) -> float:
@@ -233,7 +236,7 @@ def wall_reserve_mm(min_wall_mm: float, profile=None) -> float:
     wall as whole lines: a fraction is dropped or over-extruded, not printed as the model says).
     """
     min_wall = float(min_wall_mm)
-    if profile is None or not str(profile.name).startswith(LINE_PRINTERS):
+    if not lays_lines(profile):
         return min_wall
     line = float(profile.line_mm)
     return max(1, int(np.ceil(min_wall / line - 1e-9))) * line
@@ -256,15 +259,20 @@ class WallBound:
     def measure(cls, mesh: trimesh.Trimesh, frame: Frame, field: Heightfield,
                 min_wall_mm: float, profile=None) -> "WallBound":
         thickness, cosine = wall_behind_mm(mesh, frame, field)
-        lines = profile is not None and str(profile.name).startswith(LINE_PRINTERS)
+        thickness.flags.writeable = False      # shared by every layout's judge: read only
         return cls(thickness=thickness, cosine=np.maximum(cosine, MIN_OBLIQUITY),
                    reserve_mm=wall_reserve_mm(min_wall_mm, profile),
-                   line_mm=float(profile.line_mm) if lines else None)
+                   line_mm=float(profile.line_mm) if lays_lines(profile) else None)
 
     @property
     def limit(self) -> np.ndarray:
         """(H, W) deepest inward cut (``inward_limit_mm`` with this reserve)."""
         return self.thickness - self.reserve_mm / self.cosine
+
+    def thinnest_mm(self, min_wall_mm: float) -> float:
+        """The report's ``thinnest_wall_behind_mm``: the least of ``inward_limit_mm`` (at
+        ``min_wall_mm``) plus ``min_wall_mm``; inf where nothing is behind."""
+        return float(np.min(self.thickness - float(min_wall_mm) / self.cosine)) + min_wall_mm
 
     def wall_left_mm(self, displacement: np.ndarray, lattice: np.ndarray | None = None,
                      field: Heightfield | None = None) -> float:
