@@ -150,3 +150,19 @@ def lamp_across_layers(options, normal: np.ndarray, reference_axes: Callable) ->
     normal = np.asarray(normal, dtype=np.float64)
     azimuth = wall_azimuth(normal, up, reference_axes(normal))
     return options if azimuth is None else replace(options, light_azimuth_deg=round(azimuth, 6))
+
+
+def up_rotation(up) -> np.ndarray:
+    """(3, 3) rotation taking the model direction ``up`` to +Z (the smallest such turn);
+    the identity for None (the model printed as it stands)."""
+    if up is None:
+        return np.eye(3)
+    a = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    z = np.array([0.0, 0.0, 1.0])
+    axis, c = np.cross(a, z), float(a @ z)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * K + (1 - c) * (K @ K)

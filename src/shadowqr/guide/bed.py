@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from ..fabrication.orientation import up_rotation as rotation_to_up
 from . import raycast
 from .raycast import View
 from .scan import axis_words, frame_arrays, region_corners
@@ -46,22 +47,6 @@ PLATE_TOP, PLATE_SIDE, PLATE_EDGE, UP_COLOUR = "#cfd8dc", "#90a4ae", "#546e7a", 
 def _unit(vector) -> np.ndarray:
     v = np.asarray(vector, dtype=np.float64).reshape(3)
     return v / np.linalg.norm(v)
-
-
-def rotation_to_up(up) -> np.ndarray:
-    """(3, 3) the smallest rotation taking the unit ``up`` to +Z (Rodrigues' formula); for
-    ``up`` = -Z, the half turn about X (every half turn about a level axis is as small)."""
-    u = _unit(up)
-    c = float(u[2])
-    if c > 1.0 - 1e-12:
-        return np.eye(3)
-    if c < -1.0 + 1e-12:
-        return np.diag([1.0, -1.0, -1.0])
-    axis = np.cross(u, [0.0, 0.0, 1.0])
-    s = float(np.linalg.norm(axis))
-    k = axis / s
-    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * skew + (1.0 - c) * skew @ skew
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
+from ..fabrication.orientation import up_rotation
 from ..fabrication.printed import is_ideal
 from ..fabrication.printers import PRINTERS, PrintProfile
 from .render import frame_from_report, select_variant
@@ -83,22 +84,6 @@ def decided(verdict: dict, printed: dict, report: dict) -> dict:
         out["reason"] = f"{verdict['reason']}; {printed['reason']}"
     out["passed"] = choice["passed"]
     return out
-
-
-def up_rotation(up) -> np.ndarray:
-    """(3, 3) rotation taking the model direction ``up`` to +Z (the smallest such turn);
-    the identity for None (the model printed as it stands)."""
-    if up is None:
-        return np.eye(3)
-    a = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    z = np.array([0.0, 0.0, 1.0])
-    axis, c = np.cross(a, z), float(a @ z)
-    s = float(np.linalg.norm(axis))
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = axis / s
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
 
 
 def _frame_axes(view) -> np.ndarray:
