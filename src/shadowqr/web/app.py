@@ -49,8 +49,6 @@ DEFAULTS = Options()
 EMBED_STAGES = ("qr", "load", "place", "sample", "initial_carve", "shade", "modules",
                 "modules_eval", "carve", "carve_eval", "post", "check", "window", "build",
                 "write")
-#: The page's control of each print setting's flag (the messages start with the flag).
-PRINT_FIELDS = {"--material": "material", "--printer": "printer", "--print-up": "print_up"}
 
 
 @dataclass(frozen=True)
@@ -159,19 +157,8 @@ async def _sweep(store: MeshStore, pool: JobPool, every_s: float = 60.0) -> None
         pool.expire()
 
 
-def page_field(exc: Exception) -> str | None:
-    """The page control an error belongs to: a print setting's (``PRINT_FIELDS``) when the
-    message is about it, else the worker's ``error_field``."""
-    message = str(exc)
-    if isinstance(exc, OptionError):
-        for flag, name in PRINT_FIELDS.items():
-            if message.startswith(flag + " ") or message.startswith(flag + ":"):
-                return name
-    return error_field(exc)
-
-
 def _error(exc: Exception, status: int) -> JSONResponse:
-    return JSONResponse({"error": str(exc), "field": page_field(exc)}, status_code=status)
+    return JSONResponse({"error": str(exc), "field": error_field(exc)}, status_code=status)
 
 
 def _error_handlers(app: FastAPI) -> None:

@@ -32,7 +32,8 @@ from ..surface.model import prepare
 RESULT_FILE = "result.pickle"
 #: Form fields the page has for each command-line flag an error message may name.
 _FIELD_OF_FLAG = {**{flag: name for name, flag in FLAGS.items() if flag.startswith("--")},
-                  "--text": "text", "--at": "at", "--ecc": "ecc", "--method": "method"}
+                  "--text": "text", "--at": "at", "--ecc": "ecc", "--method": "method",
+                  "--material": "material", "--printer": "printer", "--print-up": "print_up"}
 
 log = logging.getLogger("shadowqr.web")
 
