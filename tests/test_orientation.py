@@ -61,3 +61,13 @@ def test_a_layered_print_off_a_wall_is_warned_about():
     assert print_warnings(report) == []
     report["print"].update(up_model=[0.0, 0.0, 1.0], shaded_as_printed=False)  # resin
     assert print_warnings(report) == []
+
+
+def test_a_code_faces_the_layers_within_45_degrees_of_up_or_down():
+    tilted = lambda deg: np.array([np.sin(np.radians(deg)), 0.0, np.cos(np.radians(deg))])
+    assert orientation.faces_layers(UP, tilted(0.0))
+    assert orientation.faces_layers(UP, tilted(40.0))
+    assert not orientation.faces_layers(UP, tilted(50.0))
+    assert not orientation.faces_layers(UP, tilted(90.0))          # a wall
+    assert orientation.faces_layers(UP, tilted(180.0))             # facing down
+    assert orientation.tilt_from_up_deg(UP, tilted(50.0)) == pytest.approx(50.0)

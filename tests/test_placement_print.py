@@ -78,8 +78,9 @@ def test_auto_never_lands_on_the_trophy_base_underside(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("up, banned_z", [("+Z", -10.0), ("-Z", 10.0)])
 def test_flat_box_never_on_the_bed_face(up, banned_z):
-    spots = find_spots(flat_box(), TEXT, options=Options(module_size_mm=1.5, print_up=up),
-                       count=5)
+    # On resin: an FDM printer given an up takes no spot facing its layers (test below).
+    spots = find_spots(flat_box(), TEXT, options=Options(module_size_mm=1.5, print_up=up,
+                                                         printer="resin"), count=5)
     assert spots and all(abs(s["at"][2] - banned_z) > 1.0 for s in spots)
     assert spots.left_out.startswith(f"left out the base ({'−Z' if up == '+Z' else '+Z'}, "
                                      "120 × 120 mm)")
@@ -93,7 +94,16 @@ def test_flat_box_never_on_the_bed_face(up, banned_z):
 def test_small_face_keeps_one_spot():
     # An 80 mm face holds one 40 mm code with room to spare, not two: one spot per face.
     box = trimesh.creation.box((80.0, 80.0, 20.0))
-    spots = find_spots(box, TEXT, options=Options(module_size_mm=1.2, print_up="+Z"),
-                       count=5)
+    spots = find_spots(box, TEXT, options=Options(module_size_mm=1.2, print_up="+Z",
+                                                  printer="resin"), count=5)
     tops = [s for s in spots if s["normal"][2] > 0.99]
     assert len(tops) == 1 and all(s["normal"][2] > -0.99 for s in spots)
+
+
+@pytest.mark.slow
+def test_fdm_with_an_up_given_takes_no_spot_facing_the_layers():
+    # A cube's sides have room; its top and bottom face the layers of a +Z-up FDM print.
+    cube = trimesh.creation.box((60.0, 60.0, 60.0))
+    spots = find_spots(cube, TEXT, options=Options(module_size_mm=1.2, print_up="+Z",
+                                                   printer="fdm"), count=5)
+    assert spots and all(abs(s["normal"][2]) < np.cos(np.radians(45.0)) for s in spots)

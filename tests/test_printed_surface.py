@@ -9,6 +9,7 @@ import trimesh
 from shadowqr import embed
 from shadowqr.cli import main
 from shadowqr.config import Options
+from shadowqr.errors import FacesLayersError
 from shadowqr.fabrication import orientation, printed
 from shadowqr.fabrication.printers import PRINTERS
 
@@ -147,14 +148,34 @@ def _box(printer, up):
                          print_up=up))
 
 
+def test_fdm_face_up_is_refused_naming_what_prints(tmp_path, capsys):
+    # Path-traced on the toolpaths, codes printed facing the layers read in 0 of 8 cases:
+    # the embed refuses at once, in one line, and names a wall and resin.
+    with pytest.raises(FacesLayersError) as caught:
+        _box("fdm", "+Z")
+    message = str(caught.value)
+    for part in ("faces the layers", "0° from the bed's up", "--print-up auto",
+                 "--printer resin"):
+        assert part in message, (part, message)
+    assert "larger modules" not in message          # the layered-print hint would mislead
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box((80, 80, 20)).export(mesh)
+    code = main(["embed", str(mesh), "--text", "HELLO-26", "--at", "0,0,10", "--printer",
+                 "fdm", "--print-up", "-Z", "--out", str(tmp_path / "o.stl")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "180° from the bed's up" in err[0], err
+    assert not (tmp_path / "o.stl").exists()
+
+
 @pytest.mark.slow
-def test_fdm_on_the_flat_box_reads_as_printed():
-    result = _box("fdm", "+Z")
+def test_fdm_face_up_with_write_unreadable_is_carved_as_printed():
+    result = embed(trimesh.creation.box((80, 80, 20)), "HELLO-26", (0, 0, 10),
+                   Options(version=2, light_azimuth_deg=90, rotate_deg=0, printer="fdm",
+                           print_up="+Z", write_unreadable=True))
     block = result.report["print"]
     assert block["shaded_as_printed"] and block["up_model"] == [0.0, 0.0, 1.0]
-    assert result.report["metrics"]["decoded"]
-    # The images are the layered surface's: the 0.2 mm layers quantise the carved depths.
     assert "orient" not in result.report["timings_s"]
+    assert any("wall" in w for w in result.report["warnings"])
 
 
 @pytest.mark.slow

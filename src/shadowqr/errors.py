@@ -38,6 +38,11 @@ class UnreadableError(UserError):
     """The carved code would not decode; nothing was written (--write-unreadable writes it)."""
 
 
+class FacesLayersError(UnreadableError):
+    """A layer printer would print the code facing its layers (as a top surface), where the
+    carving does not read as printed; the message names the orientations that do."""
+
+
 class OutputError(UserError):
     """An output cannot be written (it exists, it is the input, the disk is full, no
     permission); nothing was written and existing files are unchanged."""

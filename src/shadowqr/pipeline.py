@@ -16,8 +16,8 @@ from .carving.judge import Judge
 from .code import qr
 from .config import Options, is_auto, options_with, parse_point
 from .datatypes import EmbedResult, Heightfield, ModuleGrid
-from .errors import (HeightError, OptionError, PlacementError, ShadowQRError, UnreadableError,
-                     UserError, WallError)
+from .errors import (FacesLayersError, HeightError, OptionError, PlacementError, ShadowQRError,
+                     UnreadableError, UserError, WallError)
 from .fabrication import orientation
 from .fabrication.printed import is_ideal
 from .simulate import readability
@@ -204,7 +204,7 @@ class Embedder:
     def _as_printed_hint(self, error: UnreadableError) -> UnreadableError:
         """``error`` with what would work when it was judged on a layered print's surface."""
         profile = self.options.print_profile
-        if is_ideal(profile):
+        if is_ideal(profile) or isinstance(error, FacesLayersError):
             return error
         up = "at the orientation --print-up auto chose" if self.options.up_model is None \
             else "with the --print-up given"

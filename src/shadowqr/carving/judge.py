@@ -11,7 +11,8 @@ from typing import Callable
 import numpy as np
 
 from ..datatypes import Carving, CarvePlan, Light, ModuleGrid
-from ..errors import HeightError, UnreadableError, UserError, WallError
+from ..errors import (FacesLayersError, HeightError, UnreadableError, UserError,
+                      WallError)
 from ..fabrication import orientation, printed
 from ..simulate import materials, readability, shade
 from ..surface import orient, shell
@@ -93,6 +94,9 @@ class Judge:
             with self.timer.stage("orient"):
                 chosen = orientation.choose(normal, lamp, self._orientation_score)
         if not ideal:
+            if orientation.faces_layers(chosen.up_model, normal) and \
+                    not self.options.write_unreadable:
+                raise FacesLayersError(faces_layers_refusal(chosen.up_model, normal, profile))
             self.set_printing(printed.printing(self.frame, chosen.up_model, profile))
         return chosen
 
@@ -123,7 +127,8 @@ class Judge:
                                  self.as_printed(self._initial_carving.sample_heights_mm),
                                  self.light_frame)
         found = self.readable(trial, lit)
-        reads = readability.failure_reason(found) is None
+        reads = readability.failure_reason(found) is None and \
+            not orientation.faces_layers(up, self.frame.normal)
         return (float(reads), -float(found.module_errors), float(found.symbol_contrast))
 
     def initial_plan(self) -> CarvePlan:
@@ -342,6 +347,19 @@ class Judge:
 def _up(mm: float) -> str:
     """``mm`` rounded up to the next 0.1 mm, for advice."""
     return f"{np.ceil(mm * 10.0 - 1e-6) / 10.0:.1f} mm"
+
+
+def faces_layers_refusal(up: np.ndarray, normal: np.ndarray, profile) -> str:
+    """The one-line refusal of a code printed facing a layer printer's layers."""
+    tilt = orientation.tilt_from_up_deg(up, normal)
+    lo = orientation.FACES_LAYERS_DEG
+    return (f"printed with the model's {orientation.axis_label(up)} up on {profile.words}, the "
+            f"code faces the layers (its normal {tilt:.0f}° from the bed's up): its carving "
+            f"would print as flat terraces ringed by perimeter grooves, lit like the surface "
+            f"around them (path-traced on PrusaSlicer's toolpaths, such codes read in 0 of 8 "
+            f"cases); put the code on a wall (--print-up auto, or an up "
+            f"{lo:g}–{180 - lo:g}° from the code's normal) or print it on resin "
+            f"(--printer resin)")
 
 
 def initial_plan(grid: ModuleGrid, light_axis: int, options) -> CarvePlan:

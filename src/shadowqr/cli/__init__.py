@@ -24,6 +24,26 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+#: Flags whose values may start with '-' ("--at -1,0,10", "--print-up -Z"), which argparse
+#: would otherwise read as an option.
+_SIGNED_FLAGS = ("--at", "--print-up")
+
+
+def _bind_negative_values(argv: list[str]) -> list[str]:
+    """``argv`` with each signed flag and a value starting with '-' joined by '='."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in _SIGNED_FLAGS and i + 1 < len(argv) and argv[i + 1].startswith("-") \
+                and not argv[i + 1].startswith("--"):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _Parser(
         prog="shadowqr",
@@ -34,12 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, module in COMMANDS.items():
         module.add_args(sub.add_parser(name, help=module.HELP, description=module.HELP))
     argv = list(sys.argv[1:] if argv is None else argv)
-    # "--at -1,0,10": a negative first coordinate would read as an option; bind it explicitly.
-    for i in range(len(argv) - 1):
-        if argv[i] == "--at" and argv[i + 1].startswith("-"):
-            argv[i:i + 2] = [f"--at={argv[i + 1]}"]
-            break
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_bind_negative_values(argv))
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2

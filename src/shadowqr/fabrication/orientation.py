@@ -120,6 +120,28 @@ def given(up: np.ndarray, normal: np.ndarray, lamp_direction: np.ndarray) -> Ori
 WALL_DEG = 15.0
 
 
+#: A code whose normal lies within this many degrees of up or down faces the layers: a layer
+#: printer makes it of top (or bottom) surfaces.
+FACES_LAYERS_DEG = 45.0
+
+
+def faces_layers(up: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether printing with ``up`` up makes the code (``normal``) face the layers.
+
+    Why it matters: path-traced on PrusaSlicer's toolpaths (benchmarks/results/print.md),
+    FDM codes facing the layers read at all three test elevations in 0 of 8 cases: the
+    carving's sloped floors print as flat terraces lit like the surface, and each pit is
+    ringed by perimeters whose grooves shadow the white modules. The height-field simulator
+    does not resolve either, so such a print is not judged readable on a layer printer.
+    """
+    return abs(float(np.dot(up, normal))) > np.cos(np.radians(FACES_LAYERS_DEG))
+
+
+def tilt_from_up_deg(up: np.ndarray, normal: np.ndarray) -> float:
+    """The angle (degrees) between the code's normal and the bed's up."""
+    return float(np.degrees(np.arccos(np.clip(float(np.dot(up, normal)), -1.0, 1.0))))
+
+
 def on_wall(up: np.ndarray, normal: np.ndarray) -> bool:
     """Whether printing with ``up`` up puts the code (``normal``) on a wall: its normal within
     ``WALL_DEG`` of horizontal."""

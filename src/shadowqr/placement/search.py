@@ -19,6 +19,8 @@ from ..carving.judge import initial_plan
 from ..code import qr
 from ..config import Options
 from ..errors import OptionError, PlacementError
+from ..fabrication.orientation import FACES_LAYERS_DEG
+from ..fabrication.printed import is_ideal
 from ..surface import fit, light, orient, sampling, shell, spot as locating
 from ..surface.fit import SMALLEST_MODULE_MM
 from ..surface.model import LocalMesh, prepare
@@ -264,11 +266,16 @@ class SpotSearch:
         return out
 
     def allowed(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        """(k,) bool: facing ``prefer_side`` closely enough, and clear of the ``avoid`` boxes
-        (the region's circumscribed ball around the point misses every box)."""
+        """(k,) bool: off the bed face, not facing a given layer printer's layers, facing
+        ``prefer_side`` closely enough, and clear of the ``avoid`` boxes (the region's
+        circumscribed ball around the point misses every box)."""
         keep = np.ones(len(points), dtype=bool)
         if self.bed is not None:
             keep &= ~self.bed.on_bed(points, normals)
+        up = self.options.up_model
+        if up is not None and not is_ideal(self.options.print_profile):
+            # A layer printer does not print a code that faces its layers readably.
+            keep &= np.abs(normals @ up) <= math.cos(math.radians(FACES_LAYERS_DEG))
         if self.side is not None:
             keep &= normals @ self.side >= math.cos(math.radians(SIDE_LIMIT_DEG))
         for lower, upper in self.boxes:
