@@ -228,6 +228,8 @@ class Embedder:
         attempts = [self._layout(timer, grid, rotate) for grid, rotate in layouts]
         try:
             return _first_that_reads(layouts, attempts)
+        except FacesLayersError:
+            raise
         except (WallError, UnreadableError) as exc:
             if self.options.azimuth_tolerance_deg == 0:
                 raise
@@ -356,6 +358,8 @@ def _first_that_reads(layouts, attempts) -> EmbedResult:
     for k, attempt in enumerate(attempts):
         try:
             result, reason = _until_fallback(attempt)
+        except FacesLayersError:
+            raise                        # the orientation, not the layout: every turn faces it
         except UserError as exc:
             refused.append((k, exc))
             continue
