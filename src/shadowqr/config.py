@@ -9,6 +9,7 @@ from .errors import OptionError
 from .datatypes import ShadeConfig
 from .fabrication import materials, printers
 from .fabrication.materials import Material
+from .fabrication.printed import is_ideal
 from .fabrication.printers import PrintProfile
 
 METHODS = ("optimized", "initial", "engrave", "pit")
@@ -18,6 +19,8 @@ MARKS = ("none", "arrow")
 AUTO = "auto"
 #: The smallest module size ``module_size_mm='auto'`` tries (the paper's readability floor).
 AUTO_MIN_MODULE_MM = 1.2
+#: The paper's §4.1 delta, kept for an ideal printer (``Options.shadow_margin``).
+IDEAL_SHADOW_MARGIN_MM = 0.01
 #: Settings that may be AUTO; None means AUTO too (the older spelling).
 _AUTO_FIELDS = ("light_elevation_deg", "light_azimuth_deg", "rotate_deg")
 #: Command-line flag of each numeric field, for messages.
@@ -113,8 +116,9 @@ class Options:
     """Height-field samples along each module side (>= 5, the paper's 5 x 5)."""
     wall_mm: float = 0.02
     """Horizontal width of the near-vertical walls between modules."""
-    shadow_margin_mm: float = 0.01
-    """Delta of §4.1: black samples sit this far below the shadow line."""
+    shadow_margin_mm: float | None = None
+    """Delta of §4.1: black samples sit this far below the shadow line (None: 0.01 mm on an
+    ideal printer, one layer on a layered one; see ``shadow_margin``)."""
     elevation_margin_deg: float = 7.0
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
@@ -200,6 +204,16 @@ class Options:
         return printers.print_profile(self.printer, self.layer_height_mm, self.line_width_mm)
 
     @property
+    def shadow_margin(self) -> float:
+        """The shadow margin carved (mm): ``shadow_margin_mm``, or by default 0.01 mm for an
+        ideal printer and one layer for a layered one (a printed rim is rounded by its line and
+        moved by up to half a layer, so the shadow line must clear it by about a layer)."""
+        if self.shadow_margin_mm is not None:
+            return float(self.shadow_margin_mm)
+        profile = self.print_profile
+        return IDEAL_SHADOW_MARGIN_MM if is_ideal(profile) else float(profile.layer_mm)
+
+    @property
     def up_model(self):
         """(3,) unit vector, model axes, that points up on the bed; None for 'auto'."""
         return printers.print_up(self.print_up)
@@ -257,6 +271,9 @@ class Options:
         if self.max_depth_mm is not None and not 0 < self.max_depth_mm <= 100:
             raise OptionError(f"--max-depth is how deep the carving may cut, above 0 and at most "
                               f"100 mm; got {self.max_depth_mm:g}")
+        if self.shadow_margin_mm is not None and not 0 <= self.shadow_margin_mm <= 1:
+            raise OptionError(f"shadow_margin_mm is how far black samples sit below the shadow "
+                              f"line, 0-1 mm (None: by printer); got {self.shadow_margin_mm:g}")
         if not 0 <= self.elevation_margin_deg <= 45:
             raise OptionError(f"--light-margin must be 0-45 degrees, got "
                               f"{self.elevation_margin_deg}")

@@ -217,8 +217,38 @@ class Embedder:
         """``embed`` after the payload's first encoding ``first`` (timed by ``timer``)."""
         try:
             return self._carve(text, first, timer)
+        except FacesLayersError:
+            raise
         except UnreadableError as exc:
-            raise self._as_printed_hint(exc) from None
+            result = self._steeper(text, first, timer, exc)
+            if result is None:
+                raise self._as_printed_hint(exc) from None
+            return result
+
+    def _steeper(self, text: str, first: ModuleGrid, timer: _Timer,
+                 why: UnreadableError) -> EmbedResult | None:
+        """With the elevation automatic, ``carve`` for a lamp ``CLIMB_STEPS_DEG`` steeper
+        (the first that reads, with a warning), or None. Why: a steeper lamp asks deeper pits
+        of the same width, which bounce less of the lit surface back out; bright materials
+        read only there (docs/materials.md)."""
+        if self.options.light_elevation_deg is not None:
+            return None
+        for step in CLIMB_STEPS_DEG:
+            twin = copy.copy(self)       # shares the caches: none depends on the elevation
+            twin.options = replace(self.options,
+                                   elevation_margin_deg=self.options.elevation_margin_deg + step,
+                                   elevation_floor_deg=self.options.elevation_floor_deg + step)
+            try:
+                result = twin._carve(text, first, timer)
+            except UnreadableError:
+                continue
+            elevation = result.report["light"]["elevation_deg"]
+            result.report["warnings"].insert(
+                0, f"no carving read with the lamp at the lowest automatic elevation "
+                   f"({elevation - step:.1f}°: {str(why).split(';')[0]}); carved for a lamp "
+                   f"{step:g}° steeper, at {elevation:.1f}°")
+            return result
+        return None
 
     def _carve(self, text: str, first: ModuleGrid, timer: _Timer) -> EmbedResult:
         with timer.stage("place"):
@@ -346,6 +376,11 @@ def _rough_normal(model: Model, origin, seed_face: int, code: "fit.Code") -> np.
         return model.region_normal(origin, seed_face, radius)
     except PlacementError:
         return np.asarray(model.mesh.face_normals[seed_face], dtype=np.float64)
+
+
+#: How much steeper than the automatic elevation ``Embedder.carve`` tries, in turn, when no
+#: carving reads there.
+CLIMB_STEPS_DEG = (5.0, 10.0)
 
 
 def _first_that_reads(layouts, attempts) -> EmbedResult:

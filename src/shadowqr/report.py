@@ -151,6 +151,7 @@ def print_block(options, orientation=None, as_printed: bool = False) -> dict:
     if orientation is not None:
         block.update(orientation.to_dict())
     block["shaded_as_printed"] = bool(as_printed)
+    block["shadow_margin_mm"] = options.shadow_margin
     return block
 
 

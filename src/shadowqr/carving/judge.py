@@ -367,7 +367,7 @@ def initial_plan(grid: ModuleGrid, light_axis: int, options) -> CarvePlan:
     predicts and what the methods start from)."""
     dark = grid.padded_dark()
     return CarvePlan(dark=dark, rates=np.zeros(dark.shape), light_axis=light_axis,
-                     shadow_margin_mm=options.shadow_margin_mm,
+                     shadow_margin_mm=options.shadow_margin,
                      azimuth_tolerance_deg=options.azimuth_tolerance_deg,
                      turned_light_modules=finder_modules(grid))
 
