@@ -9,7 +9,7 @@ import trimesh
 from shadowqr import embed
 from shadowqr.cli import main
 from shadowqr.config import Options
-from shadowqr.errors import FacesLayersError
+from shadowqr.errors import FacesLayersError, OptionError
 from shadowqr.fabrication import orientation, printed
 from shadowqr.fabrication.printers import PRINTERS
 
@@ -204,3 +204,12 @@ def test_on_a_wall_the_lamp_comes_from_above_across_the_layers():
                       Options(printer="fdm", print_up="+X", module_size_mm=1.2)):
         assert orientation.lamp_across_layers(unchanged, wall, orient.reference_axes) \
             is unchanged
+
+
+def test_the_shadow_margin_is_a_layer_on_a_layered_printer_unless_given():
+    assert Options().shadow_margin == pytest.approx(0.2)                  # fdm's 0.2 mm layers
+    assert Options(printer="fdm", layer_height_mm=0.12).shadow_margin == pytest.approx(0.12)
+    assert Options(printer="resin").shadow_margin == pytest.approx(0.01)  # the paper's delta
+    assert Options(printer="fdm", shadow_margin_mm=0.05).shadow_margin == pytest.approx(0.05)
+    with pytest.raises(OptionError, match="shadow_margin_mm"):
+        Options(shadow_margin_mm=-0.1)
