@@ -34,6 +34,15 @@ def check_folder(folder) -> Path:
         raise OptionError(f"output folder is not a folder: {folder}")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise OptionError(f"output folder is not writable: {folder}; choose another place")
+    try:
+        # os.access says yes to root everywhere (/proc, a read-only mount): create and drop an
+        # empty file, so the refusal comes before the work, not after it.
+        with tempfile.TemporaryFile(dir=folder, prefix=".shadowqr-probe-"):
+            pass
+    except OSError as exc:
+        why = _REASONS.get(exc.errno, exc.strerror or "it cannot hold a new file")
+        raise OptionError(f"output folder is not writable: {folder} ({why}); choose another "
+                          f"place") from None
     return folder
 
 
