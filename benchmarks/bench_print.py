@@ -35,6 +35,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import shadowqr
+from shadowqr.errors import UnreadableError
 from benchmarks.bench_agreement import OFFSETS, mark, simulated, write_atomic
 from benchmarks.common import (ROOT, RESULTS, SUITE_MODELS, TEXT, load_average, machine,
                                short_error, table)
@@ -159,10 +160,25 @@ def run_case(model: str, material: str, printer: str, args) -> dict:
             result = shadowqr.embed(mesh, text, at=at, material=material,
                                     printer=row["embed_printer"], print_up=row["print_up"],
                                     **options)
+    except UnreadableError as exc:
+        # The simulator's verdict is "does not read": the carving it refused is checked too,
+        # so a refusal counts in the agreement like a reading carving.
+        refusal = f"{type(exc).__name__}: {exc}"
+        try:
+            with deadline(args.embed_timeout, "embed"):
+                result = shadowqr.embed(mesh, text, at=at, material=material,
+                                        printer=row["embed_printer"], print_up=row["print_up"],
+                                        write_unreadable=True, **options)
+        except Exception:  # noqa: BLE001 - nothing to check: the refusal is the row
+            return {**row, "status": "embed failed", "error": refusal,
+                    "embed_s": round(time.perf_counter() - t0, 1)}
+        row.update({"status": "refused", "error": refusal})
     except Exception as exc:  # noqa: BLE001 - any failure is a row, not a crash
         return {**row, "status": "embed failed", "error": f"{type(exc).__name__}: {exc}",
                 "embed_s": round(time.perf_counter() - t0, 1)}
     row.update({"embed_s": round(time.perf_counter() - t0, 1), **report_fields(result.report)})
+    if row.get("status") == "refused":
+        row["simulated"] = {str(o): False for o in OFFSETS}
     t1 = time.perf_counter()
     try:
         with deadline(args.check_timeout, "the check"):
@@ -174,7 +190,8 @@ def run_case(model: str, material: str, printer: str, args) -> dict:
         folder = Path(args.photos) / row["key"].replace(" | ", "_").replace(" ", "-")
         folder.mkdir(parents=True, exist_ok=True)
         save_images({k: v for k, v in images.items() if "photo" in k}, folder)
-    row.update({"status": "ok", **fields, "check_s": round(time.perf_counter() - t1, 1)})
+    row.update({"status": row.get("status", "ok"), **fields,
+                "check_s": round(time.perf_counter() - t1, 1)})
     return row
 
 
@@ -211,8 +228,9 @@ def cells(row: dict) -> list:
         return head + [f"embed fails: {brief(row['error'])}"] + [""] * 6 \
             + [f"{row['embed_s']:.0f}"]
     keys = [str(o) for o in OFFSETS]
-    mid = [f"{row['mean_depth_mm']:.3f}", f"{row['ambient_disparity']:.3f}",
-           " ".join(mark(row["simulated"][k]) for k in keys)]
+    sim = "refused" if row["status"] == "refused" else \
+        " ".join(mark(row["simulated"][k]) for k in keys)
+    mid = [f"{row['mean_depth_mm']:.3f}", f"{row['ambient_disparity']:.3f}", sim]
     if row["status"] == "check failed":
         return head + mid + [f"check fails: {brief(row['error'])}", "", "", "",
                              f"{row['embed_s'] + row['check_s']:.0f}"]
@@ -240,6 +258,15 @@ def tilt_line(tool: list) -> str:
         parts.append(f"{words}: {sum(map(all_three, mine))}/{len(mine)} read at all three, "
                      f"agreement {percent(a, n)}")
     return "- On the toolpaths, " + "; ".join(parts) + "."
+
+
+def tilt_agreement_line(judged: list) -> str:
+    """Agreement on the toolpath rows (refused ones included) split by the code's tilt."""
+    parts = []
+    for words, test in (("facing up", lambda t: t < 45), ("on a wall", lambda t: t >= 45)):
+        a, n, _ = agreement([r for r in judged if tilt(r) is not None and test(tilt(r))])
+        parts.append(f"{words} {percent(a, n)}")
+    return "- Agreement on the toolpaths with refusals counted: " + ", ".join(parts) + "."
 
 
 def all_three(row: dict) -> bool:
@@ -289,8 +316,9 @@ def summary(rows: list) -> list[str]:
     done = [r for r in rows if r["status"] == "ok"]
     tool = [r for r in done if r["checked_on"] == "toolpaths"]
     ideal = [r for r in done if r["checked_on"] == "ideal mesh"]
-    a, n, per = agreement(done)
-    ta, tn, _ = agreement(tool)
+    judged = [r for r in rows if r["status"] in ("ok", "refused")]
+    a, n, per = agreement(judged)
+    ta, tn, _ = agreement([r for r in judged if r["checked_on"] == "toolpaths"])
     lines = [f"- Read at all three offsets (−2.5, 0, +2.5°) **on the toolpath surface**: "
              f"{sum(map(all_three, tool))} of {len(tool)} cases; per material: "
              f"{count_line(tool, 'material', MATERIALS)}; per printer: "
@@ -302,8 +330,11 @@ def summary(rows: list) -> list[str]:
     lines += [f"- Simulator and path tracer agree on {percent(a, n)} of (case, offset) "
               f"verdicts (acceptance: ≥ 90 %); per offset: "
               + ", ".join(f"{offset(o)} {percent(*per[o])}" for o in OFFSETS)
-              + f"; on the toolpath rows alone {percent(ta, tn)}.",
+              + f"; on the toolpath rows alone {percent(ta, tn)}. A refused embed is the "
+              f"simulator's ✗ at all three; its carving (``write_unreadable``) is path-traced "
+              f"like the others ({sum(r['status'] == 'refused' for r in rows)} refused cases).",
               tilt_line(tool),
+              tilt_agreement_line([r for r in judged if r["checked_on"] == "toolpaths"]),
               f"- Failed: {sum(r['status'] == 'embed failed' for r in rows)} embeds, "
               f"{sum(r['status'] == 'check failed' for r in rows)} checks."]
     return lines
@@ -312,7 +343,7 @@ def summary(rows: list) -> list[str]:
 def disagreements(rows: list) -> list[str]:
     out = []
     for r in rows:
-        if r["status"] != "ok":
+        if r["status"] not in ("ok", "refused"):
             continue
         for o in OFFSETS:
             sim, pbr = r["simulated"][str(o)], r["path_traced"][str(o)]
@@ -322,6 +353,11 @@ def disagreements(rows: list) -> list[str]:
                            f"{'reads' if pbr else 'fails'} on the {r['checked_on']} "
                            f"(photo contrast {r['contrast'][str(o)]:.3f})")
     return out or ["- (none)"]
+
+
+def refusals(rows: list) -> list[str]:
+    return [f"- {r['model']}, {r['material']}, {printer_cell(r)}: {brief(r['error'])}"
+            for r in rows if r["status"] == "refused"] or ["- (none)"]
 
 
 def matrix() -> list[str]:
@@ -358,6 +394,8 @@ def render_md(state: dict) -> str:
             "message's first clause (print.json has it whole). \"fdm, auto → +Y\": the "
             "orientation `print_up=\"auto\"` chose (model axis up on the bed). Time: embed "
             "and check, seconds (the only column that changes from run to run).", "",
+            "Refused (the simulator's ✗; the carving written with `write_unreadable` was "
+            "checked):", "", *refusals(rows), "",
             "Disagreements:", "", *disagreements(rows), ""]
     return "\n".join(text)
 
