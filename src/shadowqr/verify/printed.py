@@ -313,6 +313,17 @@ def _conditions(verdict: dict) -> list[dict]:
     return [{k: c[k] for k in keys} for c in verdict["conditions"]]
 
 
+def toolpath_surface(mesh, report: dict, *, printer: str | None = None, slicer_config=None,
+                     timeout_s: float = SLICER_TIMEOUT_S) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) in model axes: the code's chunk of ``mesh`` sliced as the report
+    prints it and rebuilt bead by bead (what ``check_printed`` renders)."""
+    view = frame_from_report(report)
+    gcode, rotation, t, low, *_ = _slice(mesh, view, _printer(report, printer), report,
+                                         slicer_config, timeout_s, {})
+    vertices, faces, _ = _printed_mesh(gcode, rotation, t, view, low)
+    return vertices, faces
+
+
 def check_printed(mesh, report: dict, *, seed: int = 0, spp: int = 32,
                   elevation_offsets_deg: Sequence[float] = (-2.5, 0.0, 2.5),
                   printer: str | None = None, slicer_config=None,
