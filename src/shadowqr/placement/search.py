@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from ..carving import carve, layouts
 from ..carving.judge import initial_plan
 from ..code import qr
-from ..config import Options
+from ..config import IDEAL_SHADOW_MARGIN_MM, Options
 from ..errors import OptionError, PlacementError
 from ..fabrication.orientation import FACES_LAYERS_DEG
 from ..fabrication.printed import is_ideal
@@ -463,7 +463,10 @@ class SpotSearch:
         """Mean and deepest cut (mm) of the paper's initial carving at this elevation (and,
         ``with_map``, its displacement over the sample grid)."""
         options = self.options
-        plan = initial_plan(self.grid, axis, options)
+        # With the paper's margin: the embed clamps a layered print's extra margin at a thin
+        # wall and judges it again, so a spot is not refused for it here.
+        plan = initial_plan(self.grid, axis,
+                            replace(options, shadow_margin_mm=IDEAL_SHADOW_MARGIN_MM))
         tan_e = math.tan(math.radians(min(elevation + options.elevation_tolerance_deg, 89.0)))
         carved = carve.carve_samples(field, patch, plan, tan_e)
         d = carved - field.heights_mm
