@@ -24,10 +24,13 @@ def box(tmp_path):
 
 
 def _one_error_line(capsys) -> str:
+    """The one error line a failed write ends in (the carving's own warnings may come
+    before it)."""
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("shadowqr: error: "), err
-    assert "Traceback" not in err[0]
-    return err[0]
+    rest = [line for line in err if not line.startswith("shadowqr: warning: ")]
+    assert len(rest) == 1 and rest[0].startswith("shadowqr: error: "), err
+    assert err[-1] == rest[0] and "Traceback" not in "".join(err)
+    return rest[0]
 
 
 @pytest.mark.parametrize("link", ["symlink", "hardlink"])
