@@ -221,19 +221,16 @@ def test_the_part_as_printed_decides_for_a_layered_printer():
 
 @pytest.mark.slow
 @needs_slicer
-def test_the_demo_in_white_pla_reads_on_its_fdm_toolpaths_with_a_steeper_lamp():
-    # At the automatic 20.6° no carving of the demo spot reads in white PLA (the path tracer
-    # agrees); 5° steeper, with a layer of shadow margin, the toolpaths read at all three.
+def test_the_demo_in_white_pla_reads_on_its_fdm_toolpaths():
+    # With the paper's 0.01 mm shadow margin no carving of the demo spot read in white PLA
+    # (the path tracer agreed); with 1.5 layers of it the toolpaths read at all three.
     pytest.importorskip("mitsuba", reason="the printed check renders with Mitsuba 3")
     from shadowqr import embed
     from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
     from shadowqr.verify.printed import check_printed
 
-    result = embed(str(bundled_model()), DEMO_TEXT, at=tuple(DEMO_AT), material="pla-white",
-                   **DEMO_OPTIONS)
-    warning = result.report["warnings"][0]
-    assert "lowest automatic elevation (20.6°" in warning and "5° steeper" in warning, warning
-    assert result.report["light"]["elevation_deg"] == pytest.approx(25.65, abs=0.01)
-    assert result.report["print"]["shadow_margin_mm"] == pytest.approx(0.2)
-    printed = check_printed(result.mesh, result.report, spp=16).verdict
+    result = embed(str(bundled_model()), DEMO_TEXT, at=tuple(DEMO_AT), **DEMO_OPTIONS)
+    assert result.report["material"]["name"] == "pla-white"          # the default
+    assert result.report["print"]["shadow_margin_mm"] == pytest.approx(0.3)
+    printed = check_printed(result.mesh, result.report, spp=32).verdict
     assert printed["reads_at_offsets"] == [-2.5, 0.0, 2.5], printed["conditions"]

@@ -207,9 +207,39 @@ def test_on_a_wall_the_lamp_comes_from_above_across_the_layers():
 
 
 def test_the_shadow_margin_is_a_layer_on_a_layered_printer_unless_given():
-    assert Options().shadow_margin == pytest.approx(0.2)                  # fdm's 0.2 mm layers
-    assert Options(printer="fdm", layer_height_mm=0.12).shadow_margin == pytest.approx(0.12)
+    assert Options().shadow_margin == pytest.approx(0.3)          # 1.5 of fdm's 0.2 mm layers
+    assert Options(printer="fdm", layer_height_mm=0.12).shadow_margin == pytest.approx(0.18)
     assert Options(printer="resin").shadow_margin == pytest.approx(0.01)  # the paper's delta
     assert Options(printer="fdm", shadow_margin_mm=0.05).shadow_margin == pytest.approx(0.05)
     with pytest.raises(OptionError, match="shadow_margin_mm"):
         Options(shadow_margin_mm=-0.1)
+
+
+def test_a_refused_automatic_elevation_is_tried_again_steeper(monkeypatch):
+    from shadowqr.pipeline import Embedder
+    from shadowqr.errors import UnreadableError
+
+    calls = []
+
+    def fake_carve(self, text, first, timer):
+        calls.append((self.options.elevation_margin_deg, self.options.elevation_floor_deg))
+        if len(calls) < 3:
+            raise UnreadableError("6 finder-pattern module(s) darker; try a larger --module-size")
+        class Result:
+            report = {"light": {"elevation_deg": 32.0}, "warnings": []}
+        return Result()
+
+    monkeypatch.setattr(Embedder, "_carve", fake_carve)
+    embedder = Embedder(trimesh.creation.box((80, 80, 20)), (0, 0, 10),
+                        Options(module_size_mm=1.2, version=2))
+    result = embedder.embed("HELLO-26")
+    assert calls == [(7.0, 12.0), (12.0, 17.0), (17.0, 22.0)]     # as is, 5° and 10° steeper
+    assert result.report["warnings"][0] == (
+        "no carving read with the lamp at the lowest automatic elevation (22.0°: 6 "
+        "finder-pattern module(s) darker); carved for a lamp 10° steeper, at 32.0°")
+    calls.clear()
+    given = Embedder(trimesh.creation.box((80, 80, 20)), (0, 0, 10),
+                     Options(module_size_mm=1.2, version=2, light_elevation_deg=20))
+    with pytest.raises(UnreadableError, match="finder"):
+        given.embed("HELLO-26")
+    assert len(calls) == 1                                          # a given lamp stays

@@ -21,6 +21,8 @@ AUTO = "auto"
 AUTO_MIN_MODULE_MM = 1.2
 #: The paper's §4.1 delta, kept for an ideal printer (``Options.shadow_margin``).
 IDEAL_SHADOW_MARGIN_MM = 0.01
+#: ... and a layered printer's, in layers.
+LAYERED_SHADOW_MARGIN_LAYERS = 1.5
 #: Settings that may be AUTO; None means AUTO too (the older spelling).
 _AUTO_FIELDS = ("light_elevation_deg", "light_azimuth_deg", "rotate_deg")
 #: Command-line flag of each numeric field, for messages.
@@ -118,7 +120,7 @@ class Options:
     """Horizontal width of the near-vertical walls between modules."""
     shadow_margin_mm: float | None = None
     """Delta of §4.1: black samples sit this far below the shadow line (None: 0.01 mm on an
-    ideal printer, one layer on a layered one; see ``shadow_margin``)."""
+    ideal printer, 1.5 layers on a layered one; see ``shadow_margin``)."""
     elevation_margin_deg: float = 7.0
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0
@@ -163,7 +165,7 @@ class Options:
     below what the spot needs, or that the carving cuts into the --min-wall reserve)."""
     seed: int = 0
     """Seed for every random choice, so runs are reproducible."""
-    material: str | float = "pla-grey"
+    material: str | float = "pla-white"
     """What the part is printed in (``fabrication.materials.MATERIALS``: resin-grey,
     pla-white, ...) or an albedo in (0, 1) for a matte surface; the light simulator, the
     verifier and ``shade.albedo`` follow it."""
@@ -206,12 +208,15 @@ class Options:
     @property
     def shadow_margin(self) -> float:
         """The shadow margin carved (mm): ``shadow_margin_mm``, or by default 0.01 mm for an
-        ideal printer and one layer for a layered one (a printed rim is rounded by its line and
-        moved by up to half a layer, so the shadow line must clear it by about a layer)."""
+        ideal printer and ``LAYERED_SHADOW_MARGIN_LAYERS`` layers for a layered one (a printed
+        rim is rounded by its bead and moved by up to half a layer by the slicing, so the
+        shadow line must clear it; the share is measured: docs/method/printed_surface.md)."""
         if self.shadow_margin_mm is not None:
             return float(self.shadow_margin_mm)
         profile = self.print_profile
-        return IDEAL_SHADOW_MARGIN_MM if is_ideal(profile) else float(profile.layer_mm)
+        if is_ideal(profile):
+            return IDEAL_SHADOW_MARGIN_MM
+        return LAYERED_SHADOW_MARGIN_LAYERS * float(profile.layer_mm)
 
     @property
     def up_model(self):
