@@ -33,6 +33,8 @@ def run(args) -> int:
     options = Options(**DEMO_OPTIONS)
     with stage_progress("demo") as progress:
         result = embed(bundled_model(), DEMO_TEXT, DEMO_AT, options, progress=progress)
+    for warning in result.report.get("warnings", []):
+        print(f"shadowqr: warning: {warning}", file=sys.stderr)
     results.write(result, mesh_path, out / "report.json", out, overwrite=args.overwrite)
     print(f"wrote {out}/: {summary(result.report)}", file=sys.stderr)
     return 0
