@@ -356,8 +356,8 @@ def faces_layers_refusal(up: np.ndarray, normal: np.ndarray, profile) -> str:
     return (f"printed with the model's {orientation.axis_label(up)} up on {profile.words}, the "
             f"code faces the layers (its normal {tilt:.0f}° from the bed's up): its carving "
             f"would print as flat terraces ringed by perimeter grooves, lit like the surface "
-            f"around them (path-traced on PrusaSlicer's toolpaths, such codes read in 0 of 8 "
-            f"cases); put the code on a wall (--print-up auto, or an up "
+            f"around them (path-traced on PrusaSlicer's toolpaths, such codes rarely read: "
+            f"benchmarks/results/print.md); put the code on a wall (--print-up auto, or an up "
             f"{lo:g}–{180 - lo:g}° from the code's normal) or print it on resin "
             f"(--printer resin)")
 

@@ -129,10 +129,10 @@ def faces_layers(up: np.ndarray, normal: np.ndarray) -> bool:
     """Whether printing with ``up`` up makes the code (``normal``) face the layers.
 
     Why it matters: path-traced on PrusaSlicer's toolpaths (benchmarks/results/print.md),
-    FDM codes facing the layers read at all three test elevations in 0 of 8 cases: the
-    carving's sloped floors print as flat terraces lit like the surface, and each pit is
-    ringed by perimeters whose grooves shadow the white modules. The height-field simulator
-    does not resolve either, so such a print is not judged readable on a layer printer.
+    FDM codes facing the layers rarely read at all three test elevations, codes on a wall
+    mostly do: the carving's sloped floors print as flat terraces lit like the surface, and
+    each pit is ringed by perimeters whose grooves shadow the white modules. The height-field
+    simulator resolves neither, so such a print is not judged readable on a layer printer.
     """
     return abs(float(np.dot(up, normal))) > np.cos(np.radians(FACES_LAYERS_DEG))
 
