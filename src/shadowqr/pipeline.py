@@ -229,8 +229,9 @@ class Embedder:
                  why: UnreadableError) -> EmbedResult | None:
         """With the elevation automatic, ``carve`` for a lamp ``CLIMB_STEPS_DEG`` steeper
         (the first that reads, with a warning), or None. Why: a steeper lamp asks deeper pits
-        of the same width, which bounce less of the lit surface back out; bright materials
-        read only there (docs/materials.md)."""
+        of the same width, which bounce less of the lit surface back out
+        (docs/method/printed_surface.md). A steeper try refused for any reason is passed over:
+        the refusal told is the lowest lamp's."""
         if self.options.light_elevation_deg is not None:
             return None
         for step in CLIMB_STEPS_DEG:
@@ -240,7 +241,7 @@ class Embedder:
                                    elevation_floor_deg=self.options.elevation_floor_deg + step)
             try:
                 result = twin._carve(text, first, timer)
-            except UnreadableError:
+            except UserError:
                 continue
             elevation = result.report["light"]["elevation_deg"]
             result.report["warnings"].insert(
