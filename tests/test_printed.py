@@ -229,8 +229,8 @@ def test_the_demo_in_white_pla_reads_on_its_fdm_toolpaths():
     from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
     from shadowqr.verify.printed import check_printed
 
-    result = embed(str(bundled_model()), DEMO_TEXT, at=tuple(DEMO_AT), **DEMO_OPTIONS)
-    assert result.report["material"]["name"] == "pla-white"          # the default
+    result = embed(str(bundled_model()), DEMO_TEXT, at=tuple(DEMO_AT), material="pla-white",
+                   **DEMO_OPTIONS)
     assert result.report["print"]["shadow_margin_mm"] == pytest.approx(0.3)
     printed = check_printed(result.mesh, result.report, spp=32).verdict
     assert printed["reads_at_offsets"] == [-2.5, 0.0, 2.5], printed["conditions"]

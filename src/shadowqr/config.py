@@ -165,7 +165,7 @@ class Options:
     below what the spot needs, or that the carving cuts into the --min-wall reserve)."""
     seed: int = 0
     """Seed for every random choice, so runs are reproducible."""
-    material: str | float = "pla-white"
+    material: str | float = "pla-grey"
     """What the part is printed in (``fabrication.materials.MATERIALS``: resin-grey,
     pla-white, ...) or an albedo in (0, 1) for a matte surface; the light simulator, the
     verifier and ``shade.albedo`` follow it."""
