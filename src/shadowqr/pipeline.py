@@ -14,7 +14,7 @@ from .carving import build, mark, methods, printability
 from .carving.layouts import choose_layouts
 from .carving.judge import Judge
 from .code import qr
-from .config import Options, is_auto, options_with, parse_point
+from .config import IDEAL_SHADOW_MARGIN_MM, Options, is_auto, options_with, parse_point
 from .datatypes import EmbedResult, Heightfield, ModuleGrid
 from .errors import (FacesLayersError, HeightError, OptionError, PlacementError, ShadowQRError,
                      UnreadableError, UserError, WallError)
@@ -219,11 +219,36 @@ class Embedder:
             return self._carve(text, first, timer)
         except FacesLayersError:
             raise
-        except UnreadableError as exc:
-            result = self._steeper(text, first, timer, exc)
+        except (WallError, UnreadableError) as exc:
+            result = self._paper_margin(text, first, timer, exc)
+            if result is None and isinstance(exc, UnreadableError):
+                result = self._steeper(text, first, timer, exc)
             if result is None:
-                raise self._as_printed_hint(exc) from None
+                raise (self._as_printed_hint(exc) if isinstance(exc, UnreadableError)
+                       else exc) from None
             return result
+
+    def _paper_margin(self, text: str, first: ModuleGrid, timer: _Timer,
+                      why: UserError) -> EmbedResult | None:
+        """``carve`` with the paper's shadow margin where a layered print's default one (1.5
+        layers) is refused: a thin wall or a small module may not hold the deeper pits. With a
+        warning, since the printed rims may then sit lower than the carving assumes."""
+        options = self.options
+        if options.shadow_margin_mm is not None or \
+                options.shadow_margin <= IDEAL_SHADOW_MARGIN_MM:
+            return None
+        twin = copy.copy(self)           # shares the caches: none depends on the margin
+        twin.options = replace(options, shadow_margin_mm=IDEAL_SHADOW_MARGIN_MM)
+        try:
+            result = twin._carve(text, first, timer)
+        except UserError:
+            return None
+        result.report["warnings"].insert(
+            0, f"no carving passed with the layered print's {options.shadow_margin:g} mm shadow "
+               f"margin ({str(why).split(';')[0]}); carved with the paper's "
+               f"{IDEAL_SHADOW_MARGIN_MM:g} mm, whose printed rims may cast shorter shadows: "
+               f"check it with shadowqr verify --printed")
+        return result
 
     def _steeper(self, text: str, first: ModuleGrid, timer: _Timer,
                  why: UnreadableError) -> EmbedResult | None:
