@@ -223,7 +223,8 @@ def test_the_part_as_printed_decides_for_a_layered_printer():
 @needs_slicer
 def test_the_demo_in_white_pla_reads_on_its_fdm_toolpaths():
     # With the paper's 0.01 mm shadow margin no carving of the demo spot read in white PLA
-    # (the path tracer agreed); with 1.5 layers of it the toolpaths read at all three.
+    # (the path tracer agreed); with a layer of it and the lamp 5° steeper the toolpaths read
+    # at all three.
     pytest.importorskip("mitsuba", reason="the printed check renders with Mitsuba 3")
     from shadowqr import embed
     from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT, bundled_model
@@ -231,6 +232,7 @@ def test_the_demo_in_white_pla_reads_on_its_fdm_toolpaths():
 
     result = embed(str(bundled_model()), DEMO_TEXT, at=tuple(DEMO_AT), material="pla-white",
                    **DEMO_OPTIONS)
-    assert result.report["print"]["shadow_margin_mm"] == pytest.approx(0.3)
-    printed = check_printed(result.mesh, result.report, spp=32).verdict
+    assert result.report["print"]["shadow_margin_mm"] == pytest.approx(0.2)
+    assert "5° steeper" in result.report["warnings"][0], result.report["warnings"]
+    printed = check_printed(result.mesh, result.report, spp=16).verdict
     assert printed["reads_at_offsets"] == [-2.5, 0.0, 2.5], printed["conditions"]

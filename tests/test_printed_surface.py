@@ -207,8 +207,8 @@ def test_on_a_wall_the_lamp_comes_from_above_across_the_layers():
 
 
 def test_the_shadow_margin_is_a_layer_on_a_layered_printer_unless_given():
-    assert Options().shadow_margin == pytest.approx(0.3)          # 1.5 of fdm's 0.2 mm layers
-    assert Options(printer="fdm", layer_height_mm=0.12).shadow_margin == pytest.approx(0.18)
+    assert Options().shadow_margin == pytest.approx(0.2)          # one of fdm's 0.2 mm layers
+    assert Options(printer="fdm", layer_height_mm=0.12).shadow_margin == pytest.approx(0.12)
     assert Options(printer="resin").shadow_margin == pytest.approx(0.01)  # the paper's delta
     assert Options(printer="fdm", shadow_margin_mm=0.05).shadow_margin == pytest.approx(0.05)
     with pytest.raises(OptionError, match="shadow_margin_mm"):

@@ -21,8 +21,9 @@ AUTO = "auto"
 AUTO_MIN_MODULE_MM = 1.2
 #: The paper's §4.1 delta, kept for an ideal printer (``Options.shadow_margin``).
 IDEAL_SHADOW_MARGIN_MM = 0.01
-#: ... and a layered printer's, in layers.
-LAYERED_SHADOW_MARGIN_LAYERS = 1.5
+#: ... and a layered printer's, in layers (1.5 was measured too: benchmarks/results/print.md
+#: read fewer FDM cases at all three elevations, docs/method/printed_surface.md).
+LAYERED_SHADOW_MARGIN_LAYERS = 1.0
 #: Settings that may be AUTO; None means AUTO too (the older spelling).
 _AUTO_FIELDS = ("light_elevation_deg", "light_azimuth_deg", "rotate_deg")
 #: Command-line flag of each numeric field, for messages.
@@ -120,7 +121,7 @@ class Options:
     """Horizontal width of the near-vertical walls between modules."""
     shadow_margin_mm: float | None = None
     """Delta of §4.1: black samples sit this far below the shadow line (None: 0.01 mm on an
-    ideal printer, 1.5 layers on a layered one; see ``shadow_margin``)."""
+    ideal printer, one layer on a layered one; see ``shadow_margin``)."""
     elevation_margin_deg: float = 7.0
     """Auto elevation = minimal elevation (every white module lit) + this margin ..."""
     elevation_floor_deg: float = 12.0

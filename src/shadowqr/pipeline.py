@@ -230,8 +230,8 @@ class Embedder:
 
     def _paper_margin(self, text: str, first: ModuleGrid, timer: _Timer,
                       why: UserError) -> EmbedResult | None:
-        """``carve`` with the paper's shadow margin where a layered print's default one (1.5
-        layers) is refused: a thin wall or a small module may not hold the deeper pits. With a
+        """``carve`` with the paper's shadow margin where a layered print's default one (a
+        layer) is refused: a thin wall or a small module may not hold the deeper pits. With a
         warning, since the printed rims may then sit lower than the carving assumes."""
         options = self.options
         if options.shadow_margin_mm is not None or \
