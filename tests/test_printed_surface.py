@@ -222,8 +222,9 @@ def test_a_refused_automatic_elevation_is_tried_again_steeper(monkeypatch):
     calls = []
 
     def fake_carve(self, text, first, timer):
-        calls.append((self.options.elevation_margin_deg, self.options.elevation_floor_deg))
-        if len(calls) < 3:
+        calls.append((self.options.elevation_margin_deg, self.options.elevation_floor_deg,
+                      self.options.shadow_margin))
+        if len(calls) < 4:
             raise UnreadableError("6 finder-pattern module(s) darker; try a larger --module-size")
         class Result:
             report = {"light": {"elevation_deg": 32.0}, "warnings": []}
@@ -233,7 +234,8 @@ def test_a_refused_automatic_elevation_is_tried_again_steeper(monkeypatch):
     embedder = Embedder(trimesh.creation.box((80, 80, 20)), (0, 0, 10),
                         Options(module_size_mm=1.2, version=2))
     result = embedder.embed("HELLO-26")
-    assert calls == [(7.0, 12.0), (12.0, 17.0), (17.0, 22.0)]     # as is, 5° and 10° steeper
+    # As is, with the paper's margin, then 5° and 10° steeper with the layer's.
+    assert calls == [(7.0, 12.0, 0.2), (7.0, 12.0, 0.01), (12.0, 17.0, 0.2), (17.0, 22.0, 0.2)]
     assert result.report["warnings"][0] == (
         "no carving read with the lamp at the lowest automatic elevation (22.0°: 6 "
         "finder-pattern module(s) darker); carved for a lamp 10° steeper, at 32.0°")
@@ -242,4 +244,4 @@ def test_a_refused_automatic_elevation_is_tried_again_steeper(monkeypatch):
                      Options(module_size_mm=1.2, version=2, light_elevation_deg=20))
     with pytest.raises(UnreadableError, match="finder"):
         given.embed("HELLO-26")
-    assert len(calls) == 1                                          # a given lamp stays
+    assert [c[2] for c in calls] == [0.2, 0.01]                     # a given lamp stays
