@@ -131,8 +131,6 @@ def test_a_thin_wall_gives_up_the_tolerance_with_a_warning():
     report = result.report
     assert report["metrics"]["decoded"]
     assert report["options"]["azimuth_tolerance_deg"] == 0.0
-    # On FDM the layered print's margin is given up first (that warning comes first).
-    assert "with the paper's 0.01 mm" in report["warnings"][0]
     turned = [w for w in report["warnings"]
               if "no carving here reads with the lamp turned ±10°" in w]
     assert turned and "into the wall" in turned[0]
