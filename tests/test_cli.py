@@ -83,7 +83,10 @@ def test_demo(tmp_path):
     for name in ("U.png", "Qa.png", "Qad.png", "depth.png"):
         assert (tmp_path / name).stat().st_size > 0
     lit = np.asarray(Image.open(tmp_path / "Qad.png").convert("L"), dtype=np.float64) / 255
-    assert decode.decode_zxing(lit) == report["payload"]
+    # The preview shows the layered print's stair lines pixel-sharp; a phone's optics blur
+    # them (the simulator decodes through its camera model), so one pixel of blur here.
+    from scipy import ndimage
+    assert decode.decode_zxing(ndimage.gaussian_filter(lit, 1.0)) == report["payload"]
 
 
 @pytest.mark.slow
