@@ -56,8 +56,10 @@ def test_zero_budget_flips_nothing():
 def box_pair():
     box = trimesh.creation.box((120, 120, 20))
     args = (box, "https://example.com/p/42")
-    return (shadowqr.embed(*args, at=(0, 0, 10), version=4, method="initial", rotate_deg=0),
-            shadowqr.embed(*args, at=(0, 0, 10), version=4, rotate_deg=0))
+    # The paper's print: its depth target is for the ideal mesh in grey resin.
+    return (shadowqr.embed(*args, at=(0, 0, 10), version=4, method="initial", rotate_deg=0,
+                           **PAPER_PRINT),
+            shadowqr.embed(*args, at=(0, 0, 10), version=4, rotate_deg=0, **PAPER_PRINT))
 
 
 @pytest.mark.slow
@@ -84,7 +86,8 @@ def test_flat_face_meets_the_depth_target(box_pair):
     design azimuth; the default ±10° turn tolerance costs at most 30 % more."""
     initial, optimized = box_pair
     straight = shadowqr.embed(trimesh.creation.box((120, 120, 20)), TEXT, at=(0, 0, 10),
-                              version=4, rotate_deg=0, azimuth_tolerance_deg=0.0)
+                              version=4, rotate_deg=0, azimuth_tolerance_deg=0.0,
+                              **PAPER_PRINT)
     report = straight.report
     assert report["light"]["elevation_deg"] == pytest.approx(12.0)
     assert report["qr"]["module_size_mm"] == 1.5
