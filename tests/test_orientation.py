@@ -34,9 +34,11 @@ def test_an_off_axis_up_is_named_by_its_nearest_axis():
 
 
 @pytest.mark.slow
+@pytest.mark.slow
 def test_a_refusal_on_fdm_names_what_would_work():
-    """The demo spot in white PLA does not read as printed on FDM at any orientation 'auto'
-    judged (measured: the path tracer agrees, docs/materials.md); the error says what may."""
+    """With the lamp held at the automatic 20.6°, the demo spot in white PLA does not read as
+    printed on FDM at any orientation 'auto' judged, with either shadow margin (the path
+    tracer agrees: docs/method/printed_surface.md); the error says what may."""
     import shadowqr
     from shadowqr.data import DEMO_AT, DEMO_TEXT, bundled_model
     from shadowqr.errors import UnreadableError
@@ -44,7 +46,7 @@ def test_a_refusal_on_fdm_names_what_would_work():
     with pytest.raises(UnreadableError) as caught:
         shadowqr.embed(str(bundled_model()), DEMO_TEXT, at=DEMO_AT, module_size_mm=1.2,
                        ecc="L", version=2, material="pla-white", printer="fdm",
-                       print_up="auto")
+                       print_up="auto", light_elevation_deg=20.65)
     message = str(caught.value)
     assert "judged as printed on an FDM printer, 0.2 mm layers" in message
     assert "--printer resin" in message and "--material" in message and "\n" not in message
