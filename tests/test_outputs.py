@@ -126,9 +126,11 @@ def test_a_full_disk_is_one_line(box, tmp_path):
         done = subprocess.run([sys.executable, "-m", "shadowqr", "embed", str(box), "-o",
                                str(disk / "part.stl"), *EMBED, "--version", "3"],
                               capture_output=True, text=True)
-        err = done.stderr.strip().splitlines()
+        err = [line for line in done.stderr.strip().splitlines()
+               if not line.startswith("shadowqr: warning: ")]       # the carving's own
         assert done.returncode == 2, done.stderr
         assert len(err) == 1 and "the disk is full" in err[0], done.stderr
+        assert done.stderr.strip().splitlines()[-1] == err[0]
         assert _listing(disk) == ["keep.txt"]
         assert (disk / "keep.txt").read_text() == "mine\n"
     finally:
