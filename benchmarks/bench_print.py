@@ -7,7 +7,9 @@ orientation), every one of them with material, printer and print_up passed expli
 case: the report's mean depth and ambient disparity, the simulator's verdicts with the light
 −2.5°, 0 and +2.5° off the design elevation (from ``light.predicted_window_deg``), and the path
 tracer's on the surface a printer makes (``verify.printed.check_printed``: PrusaSlicer, beads
-rebuilt from the G-code, Mitsuba, both decoders), and whether the two agree.
+rebuilt from the G-code, Mitsuba, both decoders), and whether the two agree. A refused embed
+is the simulator's ✗ at all three; its carving is written anyway (``write_unreadable``) and
+path-traced, so refusals count in the agreement too.
 
 Resin rows are checked on the ideal mesh (``run_verification``, what ``shadowqr verify``
 does; the simulator treats resin as ideal too) unless ``--resin-toolpaths`` is given: a
@@ -18,7 +20,8 @@ every case; ``--resume`` keeps the rows already there and runs only the missing 
 Run time, measured on 2 cores shared with other jobs (load average 4-7), spp 16: an FDM
 case 40-100 s (embed 10-55 s; slice, rebuild and four path-traced renders of 25-80 thousand
 beads 20-65 s), a resin case on the ideal mesh 8-40 s, a refused embed 25-55 s; the whole
-matrix of 45 cases about 35 min. ``--resin-toolpaths`` makes a resin case 3 min on the box
+matrix of 45 cases about 35 min (the 30 FDM cases alone: 31 min on a quiet machine, with
+refusals climbing the refusal ladder). ``--resin-toolpaths`` makes a resin case 3 min on the box
 (215 thousand beads, check 167 s) and far longer on a curved spot (the demo's was stopped
 after 20 min in docs/method/printed.md).
 """
