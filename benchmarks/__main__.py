@@ -7,9 +7,9 @@ import time
 
 import benchmarks
 
-#: Benchmarks too long for the default run (hours): they run only when named,
-#: ``python -m benchmarks bench_print``.
-ONLY_WHEN_NAMED = {"bench_print"}
+#: Benchmarks that slice with PrusaSlicer (long, and the slicer may be absent): they run only
+#: when named, ``python -m benchmarks bench_print``.
+ONLY_WHEN_NAMED = {"bench_print", "bench_print_cross", "bench_toolpath_shading"}
 
 
 def main() -> int:
