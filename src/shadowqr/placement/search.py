@@ -407,10 +407,15 @@ class SpotSearch:
         axis, elevation = located.region.light_axis, lamp.elevation_deg
         xs, heights = field.sample_x_mm, field.heights_mm
         patch_faces = patch.faces if faces is None else faces[patch.faces]
-        mean_depth, max_depth, displacement = self._initial_depth(field, patch, axis, elevation,
-                                                                  with_map=True)
-        wall = None if fine else self._wall_reserve(frame, xs, heights, displacement,
-                                                    patch_faces)
+        mean_depth, max_depth = self._initial_depth(field, patch, axis, elevation)
+        wall = None
+        if not fine:
+            # Screened with the paper's margin: the embed clamps a layered print's extra margin
+            # at a thin wall and judges it again, so a spot is not refused for it here.
+            _, _, displacement = self._initial_depth(field, patch, axis, elevation,
+                                                     with_map=True,
+                                                     margin_mm=IDEAL_SHADOW_MARGIN_MM)
+            wall = self._wall_reserve(frame, xs, heights, displacement, patch_faces)
         spot = self._finish(origin, located.region.normal, frame, lamp.azimuth_deg,
                             lamp.min_elevation_deg, elevation, mean_depth, max_depth, wall,
                             heights, item["normal_spread"], check_wall=False)
@@ -459,14 +464,15 @@ class SpotSearch:
 
     # Shared pieces -------------------------------------------------------------------------------
 
-    def _initial_depth(self, field, patch, axis: int, elevation: float, with_map=False):
+    def _initial_depth(self, field, patch, axis: int, elevation: float, with_map=False,
+                       margin_mm: float | None = None):
         """Mean and deepest cut (mm) of the paper's initial carving at this elevation (and,
-        ``with_map``, its displacement over the sample grid)."""
+        ``with_map``, its displacement over the sample grid), with the options' shadow margin
+        or ``margin_mm``."""
         options = self.options
-        # With the paper's margin: the embed clamps a layered print's extra margin at a thin
-        # wall and judges it again, so a spot is not refused for it here.
-        plan = initial_plan(self.grid, axis,
-                            replace(options, shadow_margin_mm=IDEAL_SHADOW_MARGIN_MM))
+        if margin_mm is not None:
+            options = replace(options, shadow_margin_mm=margin_mm)
+        plan = initial_plan(self.grid, axis, options)
         tan_e = math.tan(math.radians(min(elevation + options.elevation_tolerance_deg, 89.0)))
         carved = carve.carve_samples(field, patch, plan, tan_e)
         d = carved - field.heights_mm
