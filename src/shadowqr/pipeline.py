@@ -228,6 +228,16 @@ class Embedder:
                        else exc) from None
             return result
 
+    def _carve_with(self, text: str, first: ModuleGrid, timer: _Timer,
+                    **changes) -> EmbedResult | None:
+        """``_carve`` with ``changes`` to the options, or None where that is refused too."""
+        twin = copy.copy(self)           # shares the caches: none depends on these options
+        twin.options = replace(self.options, **changes)
+        try:
+            return twin._carve(text, first, timer)
+        except UserError:
+            return None
+
     def _paper_margin(self, text: str, first: ModuleGrid, timer: _Timer,
                       why: UserError) -> EmbedResult | None:
         """``carve`` with the paper's shadow margin where a layered print's default one (a
@@ -237,11 +247,8 @@ class Embedder:
         if options.shadow_margin_mm is not None or \
                 options.shadow_margin <= IDEAL_SHADOW_MARGIN_MM:
             return None
-        twin = copy.copy(self)           # shares the caches: none depends on the margin
-        twin.options = replace(options, shadow_margin_mm=IDEAL_SHADOW_MARGIN_MM)
-        try:
-            result = twin._carve(text, first, timer)
-        except UserError:
+        result = self._carve_with(text, first, timer, shadow_margin_mm=IDEAL_SHADOW_MARGIN_MM)
+        if result is None:
             return None
         result.report["warnings"].insert(
             0, f"no carving passed with the layered print's {options.shadow_margin:g} mm shadow "
@@ -260,13 +267,11 @@ class Embedder:
         if self.options.light_elevation_deg is not None:
             return None
         for step in CLIMB_STEPS_DEG:
-            twin = copy.copy(self)       # shares the caches: none depends on the elevation
-            twin.options = replace(self.options,
-                                   elevation_margin_deg=self.options.elevation_margin_deg + step,
-                                   elevation_floor_deg=self.options.elevation_floor_deg + step)
-            try:
-                result = twin._carve(text, first, timer)
-            except UserError:
+            result = self._carve_with(
+                text, first, timer,
+                elevation_margin_deg=self.options.elevation_margin_deg + step,
+                elevation_floor_deg=self.options.elevation_floor_deg + step)
+            if result is None:
                 continue
             elevation = result.report["light"]["elevation_deg"]
             result.report["warnings"].insert(
