@@ -133,6 +133,7 @@ CASES = [
     ("light-elevation-text", lambda t: _box_args(t, "--light-elevation", "high"),
      "--light-elevation"),
     ("light-azimuth-nan", lambda t: _box_args(t, "--light-azimuth", "nan"), "--light-azimuth"),
+    ("tilt-tolerance-40", lambda t: _box_args(t, "--tilt-tolerance", "40"), "--tilt-tolerance"),
     ("scale-0", lambda t: _box_args(t, "--scale", "0"), "--scale"),
     ("scale-inf", lambda t: _box_args(t, "--scale", "inf"), "--scale"),
     ("mask-out-of-range", lambda t: _box_args(t, "--mask", "9"), "mask"),

@@ -165,8 +165,11 @@ def test_brightness_compensation_lifts_white_modules_that_read_dark():
     """§5.4 on a scanned surface with little light margin: some white modules of the carved
     code read darker than the threshold; compensation tilts them and fewer remain, which the
     report's stage metrics and the previews show."""
+    # The paper's square-on view (tilt tolerance 0): a tilted-phone check picks another plan,
+    # whose dim modules are not where this test looks for them.
     result = shadowqr.embed(bundled_model(), TEXT, at=(1.6, -25.3, 123.8), version=3,
-                            module_size_mm=1.2, elevation_margin_deg=4.0, **PAPER_PRINT)
+                            module_size_mm=1.2, elevation_margin_deg=4.0,
+                            tilt_tolerance_deg=0.0, **PAPER_PRINT)
     metrics = result.report["metrics"]
     # (With this little margin the light 2.5° lower leaves too little for the full plan: a
     # fallback plan is used, post-processed the same way.)

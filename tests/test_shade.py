@@ -602,3 +602,22 @@ def test_input_validation():
         Shader(0.0, S)
     with pytest.raises(ValueError):
         Shader(DX, 0)
+
+
+def test_grey_in_room_at_the_design_ambient_is_q_ad_and_fades_brighter():
+    from shadowqr.datatypes import ShadeConfig
+    from shadowqr.simulate.shade import Shader
+
+    s = 4
+    flat = np.zeros((8 * s, 8 * s))
+    pit = flat.copy()
+    pit[3 * s:5 * s, 3 * s:5 * s] = -1.0
+    light = np.array([0.0, np.cos(np.radians(20)), np.sin(np.radians(20))])
+    shader = Shader(0.25, s, ShadeConfig())
+    lit = shader.images(flat, pit, light)
+    term = shader.lit_term(pit, light, directional=lit.directional)
+    assert np.allclose(shader.grey_in_room(lit.ambient_occlusion, term, light, 1.0), lit.Qad)
+    # A brighter room lifts the shadowed pit toward the lit surface: less contrast.
+    bright = shader.grey_in_room(lit.ambient_occlusion, term, light, 10.0)
+    assert bright[4 * s, 4 * s] > lit.Qad[4 * s, 4 * s]
+    assert bright[0, 0] == pytest.approx(1.0)

@@ -24,6 +24,10 @@ IDEAL_SHADOW_MARGIN_MM = 0.01
 #: ... and a layered printer's, in layers (1.5 was measured too: benchmarks/results/print.md
 #: read fewer FDM cases at all three elevations, docs/method/printed_surface.md).
 LAYERED_SHADOW_MARGIN_LAYERS = 1.0
+#: How far the phone must be able to lean (``Options.tilt_tolerance_deg``). 0: the tilt window is
+#: predicted and promised, not enforced -- enforcing 5° changed carvings that read as printed in
+#: white PLA into ones that did not (docs/method/tilted_phone.md).
+DEFAULT_TILT_TOLERANCE_DEG = 0.0
 #: Settings that may be AUTO; None means AUTO too (the older spelling).
 _AUTO_FIELDS = ("light_elevation_deg", "light_azimuth_deg", "rotate_deg")
 #: Command-line flag of each numeric field, for messages.
@@ -40,6 +44,7 @@ FLAGS = {"module_size_mm": "--module-size", "light_elevation_deg": "--light-elev
           "elevation_tolerance_deg": "elevation_tolerance_deg",
           "low_light_tolerance_deg": "low_light_tolerance_deg",
           "azimuth_tolerance_deg": "--azimuth-tolerance",
+          "tilt_tolerance_deg": "--tilt-tolerance",
           "layer_height_mm": "--layer-height", "line_width_mm": "--line-width"}
 _INTEGERS = ("version", "mask", "seed", "samples_per_module")
 
@@ -135,6 +140,9 @@ class Options:
     azimuth_tolerance_deg: float = 10.0
     """The code must also read with the lamp turned this far about the surface normal either
     way (a hand-held lamp is rarely aimed better than 10°): carved for it and checked there."""
+    tilt_tolerance_deg: float = DEFAULT_TILT_TOLERANCE_DEG
+    """The code must also read with the phone tilted this far off the normal toward the lamp,
+    away from it and sideways (simulated through the guide's phone at its distance)."""
 
     min_feature_mm: float = 0.3
     """Smallest step, wall or ridge the printer makes (0.3 resin; about 0.8 for FDM)."""
@@ -287,6 +295,10 @@ class Options:
             raise OptionError(f"--azimuth-tolerance is how far the lamp may be turned about the "
                               f"surface normal, 0-30 degrees; got {self.azimuth_tolerance_deg:g}: "
                               "use about 10 for a hand-held lamp")
+        if not 0 <= self.tilt_tolerance_deg <= 30:
+            raise OptionError(f"--tilt-tolerance is how far the phone may lean off the code's "
+                              f"normal, 0-30 degrees; got {self.tilt_tolerance_deg:g}: use "
+                              f"5 for a hand-held phone")
         if not (0 < self.scale < math.inf):
             raise OptionError(f"--scale must be a positive number, got {self.scale}")
         self.surface, self.print_profile, self.up_model    # each raises its own OptionError

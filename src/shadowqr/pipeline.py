@@ -228,13 +228,17 @@ class Embedder:
                        else exc) from None
             return result
 
+    def _twin(self, **changes) -> "Embedder":
+        """A copy with ``changes`` to the options; the caches it shares depend on none."""
+        twin = copy.copy(self)
+        twin.options = replace(self.options, **changes)
+        return twin
+
     def _carve_with(self, text: str, first: ModuleGrid, timer: _Timer,
                     **changes) -> EmbedResult | None:
         """``_carve`` with ``changes`` to the options, or None where that is refused too."""
-        twin = copy.copy(self)           # shares the caches: none depends on these options
-        twin.options = replace(self.options, **changes)
         try:
-            return twin._carve(text, first, timer)
+            return self._twin(**changes)._carve(text, first, timer)
         except UserError:
             return None
 
@@ -300,9 +304,7 @@ class Embedder:
                     why: UserError) -> EmbedResult:
         """``carve`` without the azimuth tolerance (where the wall or the error correction
         cannot pay for the deeper finder patterns), with a warning saying so."""
-        twin = copy.copy(self)           # shares the caches: none depends on the tolerance
-        twin.options = replace(self.options, azimuth_tolerance_deg=0.0)
-        result = twin._carve(text, first, timer)
+        result = self._twin(azimuth_tolerance_deg=0.0)._carve(text, first, timer)
         turn = self.options.azimuth_tolerance_deg
         window = result.report["light"]["predicted_azimuth_window_deg"] or [0.0, 0.0]
         result.report["warnings"].insert(
@@ -511,11 +513,10 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
                               "--module-size, a flatter spot, or --write-unreadable to write "
                               "it anyway")
-    window = azimuth_window = None
+    windows = None
     if options.method != "pit" and reason is None:
         with timer.stage("window"):
-            window = judge.decode_window(outcome.plan, outcome.carving)
-            azimuth_window = judge.azimuth_window(outcome.plan, outcome.carving)
+            windows = judge.windows(outcome.plan, outcome.carving)
     with timer.stage("build"):
         carved, mesh_check, warnings, marked = _build_checked(
             model, judge.spot, outcome.carving, grid, options, judge.lamp, rotate)
@@ -523,8 +524,7 @@ def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
     reads_in = judge.materials_read(outcome.plan, outcome.carving)
     result = report.LayoutResult(
         model=model, grid=grid, rotate=rotate, options=options, spot=judge.spot,
-        lamp=judge.lamp, outcome=outcome, judge=judge, ambient=ambient, window=window,
-        azimuth_window=azimuth_window,
+        lamp=judge.lamp, outcome=outcome, judge=judge, ambient=ambient, windows=windows,
         carved=carved, mesh_check=mesh_check, warnings=warnings, thinnest_mm=thinnest)
     built = report.build(result, timer.times, timer.total())
     built["material"]["predicted_reads_in"] = reads_in

@@ -31,10 +31,9 @@ class LayoutResult:
     """The Judge (per-stage depth metrics and displacements)."""
     ambient: object
     """Readability under ambient light alone."""
-    window: list | None
-    """[low, high] elevations (degrees) at which the simulated code reads."""
-    azimuth_window: list | None
-    """[low, high] turns of the lamp about the normal (degrees from the design azimuth)."""
+    windows: object
+    """The simulator's windows of the carving (``carving.judge.Windows``; None for pit
+    carvings and codes that do not read)."""
     carved: object
     """The carved trimesh.Trimesh."""
     mesh_check: dict
@@ -49,9 +48,15 @@ def build(result: LayoutResult, times: dict, total_s: float) -> dict:
     lamp, options, outcome = result.lamp, result.options, result.outcome
     report["light"]["margin_deg"] = round(lamp.margin_deg, 4) \
         if np.isfinite(lamp.min_elevation_deg) else None
-    report["light"]["predicted_window_deg"] = result.window
-    report["light"]["predicted_azimuth_window_deg"] = result.azimuth_window
+    windows = result.windows
+    report["light"]["predicted_window_deg"] = windows and windows.elevation_deg
+    report["light"]["predicted_azimuth_window_deg"] = windows and windows.azimuth_deg
     report["light"]["azimuth_tolerance_deg"] = options.azimuth_tolerance_deg
+    report["light"]["predicted_tilt_window_deg"] = windows and windows.tilt_deg
+    report["light"]["tilt_tolerance_deg"] = options.tilt_tolerance_deg
+    report["light"]["predicted_room_scale"] = windows and windows.room_scale
+    report["light"]["ambient_lux"] = options.shade.ambient_lux
+    report["light"]["directional_lux"] = options.shade.directional_lux
     warnings = general_warnings(result) + list(result.warnings) + print_warnings(report)
     report["warnings"] = warnings
     metrics = report["metrics"]

@@ -14,7 +14,7 @@ from ..datatypes import Carving, CarvePlan, Light, ModuleGrid
 from ..errors import (FacesLayersError, HeightError, UnreadableError, UserError,
                       WallError)
 from ..fabrication import orientation, printed
-from ..simulate import materials, readability, shade
+from ..simulate import materials, readability, shade, view
 from ..surface import orient, shell
 from . import carve, optimize
 
@@ -38,6 +38,15 @@ WINDOW_REACH_DEG = 15.0
 #: The azimuth window (report: light.predicted_azimuth_window_deg) likewise.
 AZIMUTH_STEP_DEG = 2.0
 AZIMUTH_REACH_DEG = 20.0
+#: The phone tilts the simulator reads at (report: scan.phone.tilt_window_deg), in steps of
+#: this many degrees off the normal, at most this far.
+TILT_STEP_DEG = 2.5
+TILT_REACH_DEG = 20.0
+#: Room light the simulator tries (report: scan.room), as multiples of the paper's ambient
+#: (``ShadeConfig.ambient_lux``) with the lamp unchanged.
+ROOM_SCALES = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 20.0)
+#: The phone's sides, as :meth:`Judge.phone_side` names them.
+PHONE_SIDES = ("toward_lamp", "away_from_lamp", "sideways")
 
 
 @dataclass(frozen=True)
@@ -50,6 +59,21 @@ class ClampedCarving(Carving):
     unreadable: str | None = None
     """Why the clamped carving does not read under the design light (None: it reads, or the
     clamp changed nothing)."""
+
+
+@dataclass(frozen=True)
+class Windows:
+    """What the simulator predicts of the chosen carving around the design conditions (the
+    report's ``light.predicted_*``)."""
+
+    elevation_deg: list[float]
+    """[low, high] elevations at which it reads."""
+    azimuth_deg: list[float]
+    """[low, high] turns of the lamp about the normal, from the design azimuth."""
+    tilt_deg: dict[str, float]
+    """The largest phone tilt it reads at, for each of :data:`PHONE_SIDES`."""
+    room_scale: float
+    """The brightest room it reads in, times the paper's ambient light."""
 
 
 class Judge:
@@ -225,7 +249,25 @@ class Judge:
                                       azimuth)
             if why is not None:
                 return f"{why} {how}"
+        return self.tilt_problem(trial, carved)
+
+    def tilt_problem(self, trial: CarvePlan, carved) -> str | None:
+        """Why the simulated code would not read with the phone tilted by the tilt tolerance
+        toward the lamp, away from it or sideways (None: it reads at all of them)."""
+        tilt = self.options.tilt_tolerance_deg
+        if tilt <= 0:
+            return None
+        with self.timer.stage("robustness"):
+            lit = self._design_images(carved)
+            for side in PHONE_SIDES:
+                why = self.tilt_failure(trial, carved, tilt, side, lit)
+                if why is not None:
+                    return f"{why} with the phone tilted {tilt:g}° {side.replace('_', ' ')}"
         return None
+
+    def _design_images(self, carved):
+        return self.shader.images(self.as_printed(self.field.heights_mm, original=True),
+                                  self.as_printed(carved.sample_heights_mm), self.light_frame)
 
     def decode_window(self, trial: CarvePlan, carved) -> list[float]:
         """The light elevations around the design one at which the simulated code reads."""
@@ -239,6 +281,74 @@ class Judge:
         return decode_window(lambda a: self.failure_at(trial, carved, elevation, 0.0, a) is None,
                              0.0, step=AZIMUTH_STEP_DEG, reach=AZIMUTH_REACH_DEG,
                              limits=(-AZIMUTH_REACH_DEG, AZIMUTH_REACH_DEG))
+
+    def phone_side(self, side: str) -> list[tuple[int, int]]:
+        """The in-plane frame axes a phone tilted to ``side`` (of :data:`PHONE_SIDES`) leans
+        toward; 'sideways' is both ways across the light's plane."""
+        lu, lv = self.light_frame[0], self.light_frame[1]
+        along = (int(np.sign(lu)), 0) if abs(lu) >= abs(lv) else (0, int(np.sign(lv)))
+        if side == "toward_lamp":
+            return [along]
+        if side == "away_from_lamp":
+            return [(-along[0], -along[1])]
+        across = (along[1], along[0])
+        return [across, (-across[0], -across[1])]
+
+    def tilt_failure(self, trial: CarvePlan, carved, tilt_deg: float, side: str,
+                     lit=None) -> str | None:
+        """Why the simulated code of ``carved`` would not read under the design light with
+        the phone (at the guide's distance) tilted ``tilt_deg``° to ``side`` (``lit``: the
+        carving's design-light images, when the caller has them)."""
+        heights = self.as_printed(carved.sample_heights_mm)
+        lit = self._design_images(carved) if lit is None else lit
+        for toward in self.phone_side(side):
+            picture = view.phone_view(self.shader, heights, lit, self.light_frame,
+                                      view.PhoneView(tilt_deg, toward, self.phone_distance_mm))
+            why = readability.failure_reason(self.readable(trial, replace(lit, Qad=picture),
+                                                           always_decode=False))
+            if why is not None:
+                return why
+        return None
+
+    @property
+    def phone_distance_mm(self) -> float:
+        """The scan guide's recommended phone distance for this code."""
+        from ..guide.phone import phone_distance_mm
+
+        module = self.options.module_size_mm
+        return float(phone_distance_mm(module, module * self.grid.total_modules)[1])
+
+    def windows(self, trial: CarvePlan, carved) -> Windows:
+        """Every window of ``carved`` (the tilt and the room from one shading of it)."""
+        lit = self._design_images(carved)
+        return Windows(self.decode_window(trial, carved), self.azimuth_window(trial, carved),
+                       self.tilt_window(trial, carved, lit), self.room_scale(trial, carved, lit))
+
+    def tilt_window(self, trial: CarvePlan, carved, lit=None) -> dict[str, float]:
+        """The largest phone tilt (degrees off the normal, in ``TILT_STEP_DEG`` steps to
+        ``TILT_REACH_DEG``) at which the simulated code reads, for each of
+        :data:`PHONE_SIDES`; found by bisection (a code that reads leaning further reads
+        leaning less). ``lit``: the carving's design-light images, when the caller has them."""
+        lit = self._design_images(carved) if lit is None else lit
+        steps = np.arange(1, int(round(TILT_REACH_DEG / TILT_STEP_DEG)) + 1) * TILT_STEP_DEG
+        return {side: largest(steps, lambda tilt: self.tilt_failure(
+                    trial, carved, float(tilt), side, lit) is None)
+                for side in PHONE_SIDES}
+
+    def room_scale(self, trial: CarvePlan, carved, lit=None) -> float:
+        """The brightest room (of ``ROOM_SCALES``, times the paper's ambient light) in which
+        the simulated code of ``carved`` reads under the design lamp; 0 if none does (found by
+        bisection: a code that reads in a bright room reads in a darker one)."""
+        heights = self.as_printed(carved.sample_heights_mm)
+        lit = self._design_images(carved) if lit is None else lit
+        term = self.shader.lit_term(heights, self.light_frame, directional=lit.directional)
+
+        def reads(scale: float) -> bool:
+            grey = self.shader.grey_in_room(lit.ambient_occlusion, term, self.light_frame, scale)
+            found = self.readable(trial, replace(lit, Qad=grey), always_decode=False)
+            return readability.failure_reason(found) is None
+
+        return largest(np.asarray(ROOM_SCALES), reads)
 
     def wall_problem(self, carving) -> str | None:
         """A message when the carving cuts into the wall reserve (samples or mesh lattice), or
@@ -379,6 +489,19 @@ def finder_modules(grid: ModuleGrid) -> np.ndarray:
     for r, c in ((0, 0), (0, n - 7), (n - 7, 0)):
         mask[q + r:q + r + 7, q + c:q + c + 7] = True
     return mask
+
+
+def largest(levels: np.ndarray, holds: Callable[[float], bool]) -> float:
+    """The largest of the increasing ``levels`` at which ``holds`` (true up to some level and
+    false beyond it), by bisection; 0.0 when it holds at none."""
+    low, high = -1, len(levels)          # holds at levels[low] (or none), not at levels[high]
+    while high - low > 1:
+        middle = (low + high) // 2
+        if holds(float(levels[middle])):
+            low = middle
+        else:
+            high = middle
+    return 0.0 if low < 0 else float(levels[low])
 
 
 def decode_window(decodes_at: Callable[[float], bool], elevation: float,

@@ -68,6 +68,12 @@ def _add_symbol_args(parser, defaults: Options) -> None:
                         help="the code must also read with the lamp turned this far about the "
                              "surface normal either way (default %(default)s: a hand-held "
                              "lamp); 0 carves shallowest")
+    parser.add_argument("--tilt-tolerance", type=float,
+                        default=defaults.tilt_tolerance_deg, metavar="DEG",
+                        help="the code must also read with the phone tilted this far off the "
+                             "code's normal, toward the lamp, away and sideways (default "
+                             "%(default)s: the tilt window is predicted and reported, not "
+                             "enforced)")
     parser.add_argument("--rotate", default="auto", metavar="DEG|auto",
                         help="turn the code by a multiple of 90 degrees relative to the light "
                              "(0: light from the code's top); default auto: the turn that needs "
@@ -237,13 +243,16 @@ def print_lines(report: dict) -> str:
 
 
 def scan_lines(scan: dict | None) -> str:
-    """The scan guidance as two more lines (lamp; phone), or nothing for a report without it."""
+    """The scan guidance as more lines (lamp; phone; room), or nothing for a report without
+    it."""
     if not scan:
         return ""
     windows = window_words(scan)
     lamp = scan["lamp"]["words"] + (f" (reads {', '.join(windows)})" if windows else "")
+    room = scan.get("room")
     return (f"\n  lamp: {lamp}; a separate lamp, not the phone's flash"
-            f"\n  phone: {scan['phone']['words']}")
+            f"\n  phone: {scan['phone']['words']}"
+            + (f"\n  room: {room['words']}" if room else ""))
 
 
 def run(args) -> int:

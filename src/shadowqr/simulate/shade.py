@@ -290,6 +290,19 @@ class Shader:
             ao = self.ambient_occlusion(h)
         return self.tone_map(self._combine(ao, None), None)
 
+    def grey_in_room(self, ambient_occlusion, lit_term, light_frame,
+                     ambient_scale: float) -> np.ndarray:
+        """``Q_ad`` with the room's light ``ambient_scale`` times ``ShadeConfig.ambient_lux``
+        (the lamp unchanged), from the carved surface's ``O_a`` and :meth:`lit_term`: the grey
+        image in a brighter (or darker) room, without shading the surface again."""
+        c = self.config
+        scaled = c.ambient_lux * float(ambient_scale)
+        illum = scaled * c.albedo * math.pi * np.asarray(ambient_occlusion) \
+            + c.directional_lux * c.albedo * np.asarray(lit_term)
+        reference = scaled * c.albedo * math.pi + c.directional_lux * c.albedo * \
+            self._light(light_frame)[2]
+        return np.clip(illum / reference, 0.0, 1.0) ** c.gamma
+
     def images(self, original_heights, carved_heights, light_frame) -> Images:
         """The three simulated images of §4.2 plus the carved surface's occlusion terms.
 
