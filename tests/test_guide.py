@@ -240,6 +240,12 @@ def test_embed_report_has_scan_block_and_summary_lines(carved_box):
     lines = summary(report).splitlines()
     assert lines[1].startswith("  lamp: from the model's ") and "flash" in lines[1]
     assert lines[2].startswith("  phone: hold the phone ")
+    # The tilt and the room the simulator predicts, in the block and in words.
+    window = scan["phone"]["tilt_window_deg"]
+    assert set(window) == {"toward_lamp", "away_from_lamp", "sideways"}
+    assert min(window.values()) >= report["light"]["tilt_tolerance_deg"]
+    assert scan["room"]["ambient_scale"] >= 1.0
+    assert lines[3] == f"  room: {scan['room']['words']}"
 
 
 @pytest.mark.slow
@@ -263,3 +269,48 @@ def test_embed_cli_refuses_an_existing_scan_guide(tmp_path, capsys):
                  "0,0,10", "--preview", str(preview)]) == 2
     assert "scan_guide.png already exists" in capsys.readouterr().err
     assert (preview / "scan_guide.png").read_bytes() == b"mine"
+
+
+# -- the phone's tilt ---------------------------------------------------------------------------
+
+
+def test_phone_words_follow_the_predicted_tilt_window():
+    narrow, wide = make_report((0, 0, 10), (0, 0, 1), 90), make_report((0, 0, 10), (0, 0, 1), 90)
+    narrow["light"]["predicted_tilt_window_deg"] = {"toward_lamp": 7.5, "away_from_lamp": 5.0,
+                                                    "sideways": 10.0}
+    wide["light"]["predicted_tilt_window_deg"] = {"toward_lamp": 15.0, "away_from_lamp": 15.0,
+                                                  "sideways": 15.0}
+    narrow_phone, wide_phone = scan_block(narrow)["phone"], scan_block(wide)["phone"]
+    # The promise is the window less one 2.5° step (the simulator's measured optimism),
+    # rounded down: 7.5° predicted is 5° promised.
+    assert "leaning up to 5° toward the lamp, 2° away from it and 7° sideways" \
+        in narrow_phone["words"]
+    assert narrow_phone["lean_deg"] == {"toward_lamp": 5, "away_from_lamp": 2, "sideways": 7}
+    assert "leaning up to 12° any way" in wide_phone["words"]
+    assert narrow_phone["tilt_window_deg"]["away_from_lamp"] == 5.0
+    # No window predicted (an older report, a --method pit carving): the old advice.
+    assert "within about 5°" in scan_block(make_report((0, 0, 10), (0, 0, 1), 90))["phone"][
+        "words"]
+    zero = make_report((0, 0, 10), (0, 0, 1), 90)
+    zero["light"]["predicted_tilt_window_deg"] = {"toward_lamp": 2.5, "away_from_lamp": 5.0,
+                                                  "sideways": 5.0}
+    assert "in any tilted view" in scan_block(zero)["phone"]["words"]
+
+
+def test_room_words_follow_the_predicted_room():
+    dim, bright = make_report((0, 0, 10), (0, 0, 1), 90), make_report((0, 0, 10), (0, 0, 1), 90)
+    dim["light"]["predicted_room_scale"] = 1.0
+    bright["light"]["predicted_room_scale"] = 10.0
+    dim_room, bright_room = scan_block(dim)["room"], scan_block(bright)["room"]
+    # The paper's room and lamp as it measured them: 32.6 lux against 1227.6 lux, 2.7 %.
+    assert dim_room["room_to_lamp"] == pytest.approx(32.6 / 1227.6, abs=1e-4)
+    assert "up to 3 % of the lamp's" in dim_room["words"]
+    assert dim_room["words"].endswith("a room up to about 27 lux, a dark room")
+    # An office (about 300 lux and more) is 10 times the paper's room.
+    assert "up to 27 % of the lamp's" in bright_room["words"]
+    assert "a lit living room or kitchen or darker" in bright_room["words"]
+    none = make_report((0, 0, 10), (0, 0, 1), 90)
+    none["light"]["predicted_room_scale"] = 0.0
+    assert "scan it in the dark" in scan_block(none)["room"]["words"]
+    # An older report without a predicted room has no room block.
+    assert scan_block(make_report((0, 0, 10), (0, 0, 1), 90))["room"] is None

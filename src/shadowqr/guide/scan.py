@@ -7,9 +7,12 @@ distance and position (see :mod:`shadowqr.guide.phone`).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .phone import phone_distance_mm
+from .room import room_block
 
 #: Model axis names, in coordinate order.
 AXES = "XYZ"
@@ -114,21 +117,55 @@ def scan_block(report: dict) -> dict:
                                 f"at ({', '.join(f'{c:.1f}' for c in origin)}) mm"},
         "elevation_window_deg": _window(light.get("predicted_window_deg")),
         "azimuth_window_deg": _window(light.get("predicted_azimuth_window_deg")),
+        "room": room_block(light),
         "phone": _phone(origin, normal, float(qr["module_size_mm"]),
-                        float(qr["region_size_mm"])),
+                        float(qr["region_size_mm"]), light.get("predicted_tilt_window_deg")),
         "advice": ADVICE,
     }
 
 
-def _phone(origin: np.ndarray, normal: np.ndarray, module_mm: float, region_mm: float) -> dict:
+#: The guide promises this much less lean than the simulator predicts: against the path tracer
+#: its window was about one 2.5° step wide (docs/method/tilted_phone.md).
+TILT_MARGIN_DEG = 2.5
+
+
+def promised_lean(window: dict | None) -> dict[str, int] | None:
+    """How far (whole degrees) the guide tells the user the phone may lean each way: the
+    predicted tilt window less ``TILT_MARGIN_DEG``, rounded down (None: no window)."""
+    if not window:
+        return None
+    return {side: max(0, int(math.floor(float(window[side]) - TILT_MARGIN_DEG + 1e-9)))
+            for side in ("toward_lamp", "away_from_lamp", "sideways")}
+
+
+def tilt_words(window: dict | None) -> str:
+    """How far the phone may lean, in words, from the predicted tilt window (degrees toward
+    the lamp, away from it and sideways; None: no window predicted)."""
+    lean = promised_lean(window)
+    if lean is None:
+        return "square to it (within about 5°: the carving's relief shifts the modules in a " \
+               "tilted view)"
+    toward, away, side = lean["toward_lamp"], lean["away_from_lamp"], lean["sideways"]
+    if min(toward, away, side) <= 0:
+        return "square to it: the carving's relief shifts the modules in any tilted view"
+    if toward == away == side:
+        return f"square to it, or leaning up to {toward}° any way"
+    return (f"square to it, or leaning up to {toward}° toward the lamp, {away}° away from it "
+            f"and {side}° sideways")
+
+
+def _phone(origin: np.ndarray, normal: np.ndarray, module_mm: float, region_mm: float,
+           window: dict | None = None) -> dict:
     nearest, recommended, farthest = phone_distance_mm(module_mm, region_mm)
     words = (f"hold the phone {recommended:.0f} mm from the code ({nearest:.0f}–{farthest:.0f} "
-             "mm), straight out along the code's normal and square to it (within about 5°: "
-             "the carving's relief shifts the modules in a tilted view)")
+             f"mm), straight out along the code's normal and {tilt_words(window)}")
     if farthest <= nearest:
         words = (f"hold the phone as close as it focuses ({nearest:.0f} mm), straight out along "
                  "the code's normal: the modules are small for a phone camera")
     return {"distance_mm": round(recommended, 1),
             "distance_range_mm": [round(nearest, 1), round(farthest, 1)],
             "position_model": _rounded(origin + recommended * normal, 3),
-            "looking_along_model": _rounded(-normal), "words": words}
+            "looking_along_model": _rounded(-normal),
+            "tilt_window_deg": None if not window else {k: float(v) for k, v in window.items()},
+            "lean_deg": promised_lean(window),
+            "words": words}

@@ -212,7 +212,9 @@ def step_lines(scan: dict, report: dict, *, width: int = STEP_WIDTH,
         + (" The arrow carved beside the code points toward the lamp." if report.get("mark")
            else ""),
         f"Phone: {phone['words']}.",
-        "Light: " + scan["advice"] + ". Dim the room lights: the shadows show best.",
+        "Light: " + scan["advice"] + ". " + (
+            f"Room: {scan['room']['words']}." if scan.get("room")
+            else "Dim the room lights: the shadows show best."),
     ]
     steps = ([print_step] if print_step else []) + steps
     lines = []

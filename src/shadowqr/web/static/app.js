@@ -357,7 +357,7 @@ function showGuide(job) {
   words.innerHTML = '';
   if (scan) {
     for (const line of [scan.code_faces && scan.code_faces.words, scan.lamp && scan.lamp.words,
-      scan.phone && scan.phone.words, scan.advice]) {
+      scan.phone && scan.phone.words, scan.room && scan.room.words, scan.advice]) {
       if (line) words.insertAdjacentHTML('beforeend', `<li>${escape(line)}</li>`);
     }
   }
