@@ -11,7 +11,7 @@ from shadowqr.io.meshes import mesh_bytes
 PAYLOAD = "hello"
 FAST = ["--spp", "16"]
 #: Only the conditions that decide (a failing verdict's reason is the test).
-NO_EXTRAS = ["--azimuth-offsets", "none", "--tilts", "none"]
+NO_EXTRAS = ["--azimuth-offsets", "none", "--tilts", "none", "--side-tilts", "none"]
 
 
 @pytest.fixture(scope="module")
@@ -48,13 +48,19 @@ def test_verify_passes_and_measures_unobtrusiveness(carved, tmp_path, capsys):
     verdict = json.loads((out / "verdict.json").read_text())
     assert {"passed", "reason", "payload", "conditions", "ambient", "grade", "unobtrusiveness",
             "render", "timings_s", "images", "mesh", "report", "seed", "elevation_offsets_deg",
-            "azimuth_offsets_deg", "tilts_deg", "window", "tilts"} <= set(verdict)
+            "azimuth_offsets_deg", "tilts_deg", "side_tilts_deg", "window",
+            "tilts"} <= set(verdict)
     assert verdict["passed"] is True
     assert verdict["elevation_offsets_deg"] == [-2.5, 0.0, 2.5]
     # -T, 0, +T with T the azimuth tolerance the box was carved for (else 10).
     tolerance = carved[1].report.get("options", {}).get("azimuth_tolerance_deg", 10.0)
     assert verdict["azimuth_offsets_deg"] == [-tolerance, 0.0, tolerance]
-    assert verdict["tilts_deg"] == [0.0, 15.0, 30.0]
+    # The phone leans as far as the box's guide promises (no tilt tolerance was enforced): in
+    # the light's plane both ways, and sideways both ways.
+    tilt = float(min(carved[1].report["scan"]["phone"]["lean_deg"].values()))
+    assert tilt > 0
+    assert verdict["tilts_deg"] == [-tilt, 0.0, tilt]
+    assert verdict["side_tilts_deg"] == [-tilt, tilt]
     design = verdict["conditions"][0]
     assert design["elevation_offset_deg"] == 0.0 and design["azimuth_offset_deg"] == 0.0
     assert PAYLOAD in design["decoded"].values()
@@ -68,7 +74,9 @@ def test_verify_passes_and_measures_unobtrusiveness(carved, tmp_path, capsys):
     assert window["azimuth_offsets_read"] == sorted(
         c["azimuth_offset_deg"] for c in verdict["conditions"]
         if c["ok"] and c["elevation_offset_deg"] == 0.0)
-    assert [t["tilt_deg"] for t in verdict["tilts"]] == verdict["tilts_deg"]
+    assert [t["tilt_deg"] for t in verdict["tilts"]] == \
+        verdict["tilts_deg"] + verdict["side_tilts_deg"]
+    assert [t["across"] for t in verdict["tilts"]] == [False] * 3 + [True] * 2
     # One line per light condition, the window, and the tilts, each naming who read it.
     lines = stdout.splitlines()
     light = [line for line in lines if line.startswith("verify: light elevation")]
@@ -77,8 +85,9 @@ def test_verify_passes_and_measures_unobtrusiveness(carved, tmp_path, capsys):
                         f"+0° (design, decides): {', '.join(design['decoded_by'])}")
     assert any(line.startswith("verify: light window: elevation offsets read") for line in lines)
     tilt_line = [line for line in lines if line.startswith("verify: phone at ")]
-    assert len(tilt_line) == 1 and "(+ toward the lamp)" in tilt_line[0]
-    assert ("reads at " + ", ".join(f"{t['tilt_deg']:+g}°" for t in verdict["tilts"]
+    assert len(tilt_line) == 2 and "(+ toward the lamp)" in tilt_line[0]
+    assert "sideways" in tilt_line[1]
+    assert ("reads at " + ", ".join(f"{t['tilt_deg']:+g}°" for t in verdict["tilts"][:3]
                                     if t["ok"])) in tilt_line[0]
     # Unobtrusive: ambient light alone reads nothing, and the carved and original surfaces
     # differ by a measured (non-zero, bounded) amount.
@@ -243,3 +252,37 @@ def test_progress_bar_only_on_a_terminal(monkeypatch, capsys, terminal):
     text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", captured.err)
     assert "verifying: light conditions" in text and "2/2" in text
     assert captured.err.endswith("\x1b[2K")  # transient: the bar's line is erased at the end
+
+
+@pytest.mark.parametrize("light, expected", [
+    ({"tilt_tolerance_deg": 5.0}, ((-5.0, 0.0, 5.0), (-5.0, 5.0))),
+    # No tolerance enforced: the lean the guide promises, the window's narrowest side less
+    # one 2.5° step.
+    ({"tilt_tolerance_deg": 0.0, "predicted_tilt_window_deg": {
+        "toward_lamp": 7.5, "away_from_lamp": 10.0, "sideways": 12.5}},
+     ((-5.0, 0.0, 5.0), (-5.0, 5.0))),
+    ({"tilt_tolerance_deg": 0.0}, ((0.0, 15.0, 30.0), ())),
+    ({}, ((0.0, 15.0, 30.0), ())),
+])
+def test_default_phone_tilts_follow_the_reports_tolerance(light, expected):
+    from shadowqr.cli.verify import phone_tilts
+
+    report = {"light": light}
+    assert phone_tilts(report, None, None) == expected
+    # Given lists win; 'none' turns a kind off; a sideways 0 is the square view, not sideways.
+    assert phone_tilts(report, "none", "-10,0,10") == ((), (-10.0, 10.0))
+
+
+def test_room_scales_default_to_the_reports_room():
+    from shadowqr.cli.verify import room_scales
+    from shadowqr.errors import OptionError
+
+    report = {"scan": {"room": {"ambient_scale": 4.0}}}
+    assert room_scales(report, None) == (4.0,)
+    # The render's own ambient (1x) is already the design photo; no room, no extra photo.
+    assert room_scales({"scan": {"room": {"ambient_scale": 1.0}}}, None) == ()
+    assert room_scales({}, None) == ()
+    assert room_scales(report, "none") == ()
+    assert room_scales(report, "2,10") == (2.0, 10.0)
+    with pytest.raises(OptionError, match="--room-scales"):
+        room_scales(report, "0,bright")

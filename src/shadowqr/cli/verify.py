@@ -18,7 +18,7 @@ from ..io.outputs import check_folder, check_outputs, folder_of
 from ..verify.report_file import load_report
 from ..verify.slicer import SLICER_TIMEOUT_S
 from ..verify.result import DEFAULT_SPP, verify_with_progress, write_verdict
-from ..verify.tilt import DEFAULT_TILTS_DEG
+from ..verify.tilt import DEFAULT_TILTS_DEG, report_rooms, report_tilts
 from .progress import interactive
 
 HELP = ("check that a carved mesh scans: path-trace it under the report's light, photograph it "
@@ -59,11 +59,18 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                              "with T the report's azimuth tolerance, else "
                              f"{DEFAULT_AZIMUTH_TOLERANCE_DEG:g}; 'none' = no azimuth offsets; "
                              "they do not decide)")
-    parser.add_argument("--tilts", default=DEFAULT_TILTS, metavar="DEG,DEG,...",
+    parser.add_argument("--tilts", default=None, metavar="DEG,DEG,...",
                         help="phone camera tilts off the code's normal under the design light, "
                              "+ toward the lamp, - away from it, at the scan guide's distance "
-                             f"(default {DEFAULT_TILTS}; 'none' = no tilted views; they do not "
-                             "decide)")
+                             "(default -T,0,+T with T the report's tilt tolerance, else "
+                             f"{DEFAULT_TILTS}; 'none' = no tilted views; they do not decide)")
+    parser.add_argument("--room-scales", default=None, metavar="X,X,...",
+                        help="rooms this many times brighter than the render's ambient to "
+                             "photograph under the design lamp (default: the brightest the "
+                             "report's scan.room promises; 'none' = none; they do not decide)")
+    parser.add_argument("--side-tilts", default=None, metavar="DEG,DEG,...",
+                        help="phone tilts across the light's plane, sideways (default -T,+T "
+                             "with T the report's tilt tolerance, else none; 'none' = none)")
     add_printed_args(parser)
     accept_negative_lists(parser)
 
@@ -130,6 +137,34 @@ def default_azimuth_offsets(report: dict) -> tuple[float, ...]:
     return tuple(sorted({-tolerance, 0.0, tolerance}))
 
 
+def phone_tilts(report: dict, tilts: str | None, side_tilts: str | None):
+    """(tilts in the light's plane, tilts across it): the given lists ('none' = none), else
+    the report's (``verify.tilt.report_tilts``)."""
+    default_in, default_across = report_tilts(report)
+    in_plane = default_in if tilts is None else _optional_offsets(tilts, "--tilts", 80.0)
+    across = default_across
+    if side_tilts is not None:
+        across = () if side_tilts.strip().lower() == "none" else tuple(
+            t for t in parse_offsets(side_tilts, "--side-tilts", 80.0) if t != 0.0)
+    return in_plane, across
+
+
+def room_scales(report: dict, given: str | None) -> tuple[float, ...]:
+    """``--room-scales``: the given multiples ('none' = none), else the report's room."""
+    if given is None:
+        return report_rooms(report)
+    if given.strip().lower() == "none":
+        return ()
+    try:
+        values = tuple(float(v) for v in given.replace(" ", "").split(","))
+    except ValueError:
+        values = ()
+    if not values or not all(math.isfinite(v) and 0.0 < v <= 100.0 for v in values):
+        raise OptionError(f"--room-scales must be comma-separated multiples of the ambient "
+                          f"light, above 0 and at most 100, got {given!r}")
+    return values
+
+
 def output_folder(out, mesh_path: Path, suffix: str) -> Path:
     """``out``, or ``<mesh folder>/<mesh name><suffix>`` (the whole name: part.stl and
     part.3mf keep their own); checked (not created) here."""
@@ -190,13 +225,22 @@ def condition_lines(verdict: dict) -> list[str]:
                  f"{_degrees(window['elevation_offsets_read'])}; azimuth offsets read "
                  f"{_degrees(window['azimuth_offsets_read'])}; "
                  + ("every condition reads" if window["all_read"] else "not every one reads"))
-    tilts = verdict.get("tilts") or []
-    if tilts:
-        read = [t["tilt_deg"] for t in tilts if t["ok"]]
-        unread = [t["tilt_deg"] for t in tilts if not t["ok"]]
-        lines.append(f"phone at {tilts[0]['distance_mm']:.0f} mm tilted in the light's plane "
-                     f"(+ toward the lamp): reads at {_degrees(read)}"
-                     + (f"; not at {_degrees(unread)}" if unread else ""))
+    views = verdict.get("tilts") or []
+    for across, plane in ((False, "in the light's plane (+ toward the lamp)"),
+                          (True, "sideways, across the light's plane")):
+        tilts = [t for t in views if bool(t.get("across")) == across]
+        if tilts:
+            read = [t["tilt_deg"] for t in tilts if t["ok"]]
+            unread = [t["tilt_deg"] for t in tilts if not t["ok"]]
+            lines.append(f"phone at {tilts[0]['distance_mm']:.0f} mm tilted {plane}: reads at "
+                         f"{_degrees(read)}" + (f"; not at {_degrees(unread)}" if unread else ""))
+    rooms = verdict.get("rooms") or []
+    for scale in sorted({r["ambient_scale"] for r in rooms}):
+        at = [r for r in rooms if r["ambient_scale"] == scale]
+        read = [r["elevation_offset_deg"] for r in at if r["ok"]]
+        unread = [r["elevation_offset_deg"] for r in at if not r["ok"]]
+        lines.append(f"room light {scale:g}x the render's ambient: lamp offsets read "
+                     f"{_degrees(read)}" + (f"; not {_degrees(unread)}" if unread else ""))
     return lines
 
 
@@ -221,13 +265,14 @@ def run(args) -> int:
     if args.seed < 0:
         raise OptionError(f"--seed must be 0 or more, got {args.seed}")
     offsets = parse_offsets(args.elevation_offsets)
-    tilts = _optional_offsets(args.tilts, "--tilts", 80.0)
     azimuths = (None if args.azimuth_offsets is None
                 else _optional_offsets(args.azimuth_offsets, "--azimuth-offsets", 180.0))
     mesh_path = Path(args.mesh)
     report = load_report(args.report)
     if azimuths is None:
         azimuths = default_azimuth_offsets(report)
+    tilts, side_tilts = phone_tilts(report, args.tilts, args.side_tilts)
+    rooms = room_scales(report, args.room_scales)
     mesh = load_mesh(mesh_path)
     original = load_mesh(args.original) if args.original else None
     folder = output_folder(args.out, mesh_path, ".verify")
@@ -240,11 +285,13 @@ def run(args) -> int:
         verification = verify_with_progress(mesh, report, seed=args.seed, spp=args.spp,
                                             elevation_offsets_deg=offsets,
                                             azimuth_offsets_deg=azimuths, tilts_deg=tilts,
+                                            side_tilts_deg=side_tilts, ambient_scales=rooms,
                                             original_mesh=original, progress=progress)
     extra = {"mesh": str(mesh_path), "report": str(args.report),
              "original": None if args.original is None else str(args.original),
              "seed": int(args.seed), "elevation_offsets_deg": list(offsets),
-             "azimuth_offsets_deg": list(azimuths), "tilts_deg": list(tilts)}
+             "azimuth_offsets_deg": list(azimuths), "tilts_deg": list(tilts),
+             "side_tilts_deg": list(side_tilts), "room_scales": list(rooms)}
     if args.printed:
         verification = with_printed(verification, mesh, report, args)
     from ..verify.printed import decision

@@ -66,18 +66,22 @@ def verify_with_progress(mesh, report: dict, *, seed: int, spp: int,
                          elevation_offsets_deg: Sequence[float], original_mesh=None,
                          progress: Progress | None = None,
                          azimuth_offsets_deg: Sequence[float] = (),
-                         tilts_deg: Sequence[float] = ()) -> Verification:
+                         tilts_deg: Sequence[float] = (),
+                         side_tilts_deg: Sequence[float] = (),
+                         ambient_scales: Sequence[float] = ()) -> Verification:
     """:func:`run_verification` with the default phone, calling ``progress(what, done, total)``
     after each render (``total`` = light conditions + the ambient photo + the camera tilts +
     the original, whose two renders count as one)."""
     offsets = sorted({float(e) for e in elevation_offsets_deg} | {0.0})
     total = (len(light_offsets(offsets, azimuth_offsets_deg)) + 1 + len(tilts_deg)
+             + len(side_tilts_deg) + len(ambient_scales) * len(offsets)
              + (1 if original_mesh is not None else 0))
     camera = _TickingCamera(tick=_RenderCount(total, progress))
     return run_verification(mesh, report, seed=seed, spp=spp, camera=camera,
                             elevation_offsets_deg=offsets,
                             azimuth_offsets_deg=azimuth_offsets_deg, tilts_deg=tilts_deg,
-                            original_mesh=original_mesh)
+                            original_mesh=original_mesh, side_tilts_deg=side_tilts_deg,
+                            ambient_scales=ambient_scales)
 
 
 def write_verdict(verification: Verification, folder: Path, extra: dict, *,
@@ -97,7 +101,9 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
                   elevation_offsets_deg: Sequence[float] = DEFAULT_ELEVATION_OFFSETS_DEG,
                   original_mesh=None, out_dir=None, progress: Progress | None = None,
                   azimuth_offsets_deg: Sequence[float] = (),
-                  tilts_deg: Sequence[float] = ()) -> dict:
+                  tilts_deg: Sequence[float] = (),
+                  side_tilts_deg: Sequence[float] = (),
+                  ambient_scales: Sequence[float] = ()) -> dict:
     """Verify an ``EmbedResult`` in memory: the verdict dict of ``shadowqr verify``.
 
     Parameters
@@ -112,6 +118,8 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
     azimuth_offsets_deg : light azimuths tried at the design elevation (none by default)
     tilts_deg : phone camera tilts tried under the design light, + toward the lamp (none by
         default; see :mod:`shadowqr.verify.tilt`)
+    side_tilts_deg : the same across the light's plane, sideways (none by default)
+    ambient_scales : rooms this many times the render's ambient light (none by default)
 
     Returns
     -------
@@ -129,7 +137,8 @@ def verify_result(result, seed: int = 0, *, spp: int = DEFAULT_SPP,
                                         elevation_offsets_deg=elevation_offsets_deg,
                                         original_mesh=original_mesh, progress=progress,
                                         azimuth_offsets_deg=azimuth_offsets_deg,
-                                        tilts_deg=tilts_deg)
+                                        tilts_deg=tilts_deg, side_tilts_deg=side_tilts_deg,
+                                        ambient_scales=ambient_scales)
     verdict = dict(verification.verdict)
     if folder is not None:
         verdict["verdict_path"] = str(write_verdict(verification, folder, {"seed": int(seed)}))

@@ -70,7 +70,9 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
                      azimuth_offsets_deg: Sequence[float] = (),
                      tilts_deg: Sequence[float] = (),
                      with_ambient_check: bool = True, original_mesh=None,
-                     settings: RenderSettings | None = None) -> Verification:
+                     settings: RenderSettings | None = None,
+                     side_tilts_deg: Sequence[float] = (),
+                     ambient_scales: Sequence[float] = ()) -> Verification:
     """Render, photograph and decode the mesh under each light condition.
 
     Parameters
@@ -86,6 +88,9 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
         the opposite side)
     tilts_deg : phone camera tilts off the normal to try under the design light, degrees,
         + toward the lamp (see :mod:`shadowqr.verify.tilt`); reported, they do not decide
+    side_tilts_deg : the same across the light's plane (sideways); reported likewise
+    ambient_scales : brighter (or darker) rooms to try under the design lamp, as multiples of
+        the render's ambient light (the report's ``scan.room``); reported likewise
     with_ambient_check : also require that ambient light alone does not decode
     original_mesh : the uncarved mesh; if given, ``unobtrusiveness`` compares ambient photos
     settings : render settings (resolution, albedo, light levels, projection...)
@@ -109,17 +114,26 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
     ambient = None
     if with_ambient_check:
         ambient = _ambient_condition(shot, len(offsets), ambient_radiance, images)
-    tilts = [_tilt_condition(shot, report, float(tilt), i, len(offsets) + 1 + i, images)
-             for i, tilt in enumerate(tilts_deg)]
+    tilts, rooms = _phone_and_room_conditions(shot, report, offsets, tilts_deg, side_tilts_deg,
+                                              ambient_scales, ambient_radiance, images)
     images["radiance_ambient"] = ambient_radiance
     unobtrusiveness = None
     if original_mesh is not None:
         unobtrusiveness = _unobtrusiveness(shot, original_mesh, report, ambient_radiance,
                                            images)
 
+    timings["total"] = time.perf_counter() - t_start
+    verdict = _verdict(shot, report, settings, images, conditions, ambient,
+                       {"tilts": tilts, "rooms": rooms}, unobtrusiveness)
+    return Verification(verdict=verdict, images=images)
+
+
+def _verdict(shot: _Shot, report: dict, settings: RenderSettings, images: dict, conditions,
+             ambient, reported: dict, unobtrusiveness) -> dict:
+    """The JSON verdict: the design light and ambient alone decide; ``reported`` (the phone's
+    tilts, the rooms) and the rest are reported beside them."""
     design = conditions[0]
     ambient_ok = ambient is None or ambient["ok"]
-    timings["total"] = time.perf_counter() - t_start
     verdict = {
         "passed": bool(design["ok"] and ambient_ok),
         "reason": _reason(design, ambient, shot.payload, shot.renderer.view.elevation_deg),
@@ -127,18 +141,18 @@ def run_verification(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
         "conditions": conditions,
         "ambient": ambient,
         "window": _window(conditions),
-        "tilts": tilts,
+        **reported,
         "grade": _grade(shot, report, images, design),
         "unobtrusiveness": unobtrusiveness,
         "render": _render_info(shot.renderer, settings),
-        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+        "timings_s": {k: round(v, 4) for k, v in shot.timings.items()},
     }
     if unobtrusiveness is None:
         del verdict["unobtrusiveness"]
     else:
         verdict["ambient_disparity_pbr"] = unobtrusiveness["ambient_disparity_pbr"]
         verdict["ambient_noise_floor"] = unobtrusiveness["noise_floor"]
-    return Verification(verdict=verdict, images=images)
+    return verdict
 
 
 @contextmanager
@@ -229,18 +243,49 @@ def _window(conditions: list[dict]) -> dict:
             "all_read": all(c["ok"] for c in conditions)}
 
 
+def _phone_and_room_conditions(shot: _Shot, report: dict, offsets, tilts_deg, side_tilts_deg,
+                               ambient_scales, ambient_radiance, images: dict):
+    """(tilted phone views, room photos): the tilts in the light's plane and across it, then
+    each room at each elevation offset; photo seeds follow the light conditions' and the
+    ambient photo's."""
+    first = len(offsets) + 1
+    views = [(float(t), False) for t in tilts_deg] + [(float(t), True) for t in side_tilts_deg]
+    tilts = [_tilt_condition(shot, report, tilt, i, first + i, images, across)
+             for i, (tilt, across) in enumerate(views)]
+    plain = [d_elev for d_elev, d_azim in offsets if d_azim == 0.0]
+    rooms = [_room_condition(shot, float(scale), d_elev, ambient_radiance, images,
+                             first + len(views) + i * len(plain) + j)
+             for i, scale in enumerate(ambient_scales) for j, d_elev in enumerate(plain)]
+    return tilts, rooms
+
+
+def _room_condition(shot: _Shot, scale: float, d_elev: float, ambient_radiance: np.ndarray,
+                    images: dict, index: int) -> dict:
+    """The lamp ``d_elev`` off the design elevation in a room ``scale`` times as bright: the
+    ambient render is linear in the sky's radiance, so it is scaled, not rendered again."""
+    tag = _tag(d_elev, 0.0)
+    radiance = images[f"radiance_lit_{tag}"] + (scale - 1.0) * ambient_radiance
+    photo, decoded, mirrored = _photograph(shot, radiance, index)
+    images[f"photo_room_x{scale:g}_{tag}"] = photo
+    names = _names(decoded, shot.payload)
+    return {"ambient_scale": scale, "elevation_offset_deg": d_elev, "decoded": decoded, "decoded_by": names, "ok": bool(names),
+            "mirrored": mirrored, "contrast": _contrast(photo, shot.box, shot.quiet_px)}
+
+
 def _tilt_condition(shot: _Shot, report: dict, tilt: float, i: int, index: int,
-                    images: dict) -> dict:
-    """The design light photographed by the phone tilted ``tilt`` degrees (+ toward the lamp);
-    ``index`` seeds the photo's noise, ``i`` the renders (see :mod:`shadowqr.verify.tilt`)."""
-    tilted = phone_renderer(shot.renderer, report, tilt)
+                    images: dict, across: bool = False) -> dict:
+    """The design light photographed by the phone tilted ``tilt`` degrees (+ toward the lamp;
+    ``across``: sideways); ``index`` seeds the photo's noise, ``i`` the renders (see
+    :mod:`shadowqr.verify.tilt`)."""
+    tilted = phone_renderer(shot.renderer, report, tilt, across)
     with _timed(shot.timings, "render"):
         radiance = tilt_radiance(tilted, shot.seed, i)
     photo, decoded, mirrored = _photograph(shot, radiance, index)
-    images[f"radiance_tilt{tilt:+g}"] = radiance
-    images[f"photo_tilt{tilt:+g}"] = photo
+    name = f"tilt{tilt:+g}" + ("_across" if across else "")
+    images[f"radiance_{name}"] = radiance
+    images[f"photo_{name}"] = photo
     names = _names(decoded, shot.payload)
-    return {**tilt_info(tilted), "decoded": decoded, "decoded_by": names, "ok": bool(names),
+    return {**tilt_info(tilted, across), "decoded": decoded, "decoded_by": names, "ok": bool(names),
             "mirrored": mirrored}
 
 
@@ -328,15 +373,18 @@ def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
            azimuth_offsets_deg: Sequence[float] = (),
            tilts_deg: Sequence[float] = (),
            with_ambient_check: bool = True, original_mesh=None,
-           settings: RenderSettings | None = None) -> dict:
+           settings: RenderSettings | None = None,
+           side_tilts_deg: Sequence[float] = (),
+           ambient_scales: Sequence[float] = ()) -> dict:
     """The verdict dict of :func:`run_verification`:
 
     ``{"passed", "reason", "payload", "conditions": [{"elevation_deg", "elevation_offset_deg",
     "azimuth_offset_deg", "direction", "decoded": {"zxing", "opencv"}, "decoded_by", "ok",
     "mirrored", "contrast"}], "ambient": {"decoded", "ok", "contrast"} | None, "window":
     {"elevation_offsets_read", "azimuth_offsets_read", "all_read"}, "tilts": [{"tilt_deg",
-    "side", "distance_mm", "px_per_module", "resolution_px", "decoded", "decoded_by", "ok",
-    "mirrored"}], "grade": {"overall", "standard", "weakest", "aperture_modules",
+    "side", "across", "distance_mm", "px_per_module", "resolution_px", "decoded", "decoded_by", "ok",
+    "mirrored"}], "rooms": [{"ambient_scale", "elevation_offset_deg", "decoded",
+    "decoded_by", "ok", "mirrored", "contrast"}] (each room at each elevation offset), "grade": {"overall", "standard", "weakest", "aperture_modules",
     "parameters"} | None (the design photo's print-quality grade, see
     :mod:`shadowqr.verify.grade`), "unobtrusiveness": {"rms", "p99", "mean", "exposure",
     "ambient_disparity_pbr", "noise_floor"}, "ambient_disparity_pbr", "ambient_noise_floor" (these
@@ -350,7 +398,9 @@ def verify(mesh, report: dict, *, seed: int = 0, spp: int | None = 64,
                             elevation_offsets_deg=elevation_offsets_deg,
                             azimuth_offsets_deg=azimuth_offsets_deg, tilts_deg=tilts_deg,
                             with_ambient_check=with_ambient_check,
-                            original_mesh=original_mesh, settings=settings).verdict
+                            original_mesh=original_mesh, settings=settings,
+                            side_tilts_deg=side_tilts_deg,
+                            ambient_scales=ambient_scales).verdict
 
 
 def _to_png_array(name: str, image: np.ndarray) -> np.ndarray:
