@@ -39,7 +39,8 @@ MIN_SIDE_MM = 60.0
 UNIT_SCALE_BELOW = 10.0
 UNIT_TARGET_MM = 100.0
 SUFFIXES = (".stl", ".obj", ".off", ".ply", ".3mf")
-VERIFY_ARGS = ["--elevation-offsets", "0", "--azimuth-offsets", "none", "--tilts", "none"]
+VERIFY_ARGS = ["--elevation-offsets", "0", "--azimuth-offsets", "none", "--tilts", "none",
+               "--side-tilts", "none"]
 HEADER = ["model", "label", "result", "spot (mm)", "module mm", "version", "elev °",
           "D̄ mm", "embed s", "verify (design light)"]
 

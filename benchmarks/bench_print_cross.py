@@ -10,14 +10,13 @@ a model to carve and 40 s a material to slice and render, on 2 cores.
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import time
 
 import shadowqr
 from benchmarks.bench_agreement import OFFSETS
 from benchmarks.bench_print import request, verdict_mark
-from benchmarks.common import load_average, machine, table, write_result
+from benchmarks.common import load_average, machine, model_parser, write_table_page
 from shadowqr.fabrication.materials import MATERIALS
 from shadowqr.verify.printed import check_printed
 
@@ -48,20 +47,16 @@ def rows_for(model: str, carved_for: str, spp: int) -> list[list]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", nargs="+", default=list(MODELS))
+    parser = model_parser(__doc__, MODELS)
     parser.add_argument("--carved-for", default="pla-white")
-    parser.add_argument("--spp", type=int, default=16)
     args = parser.parse_args(argv)
     t0, load = time.perf_counter(), load_average()
     rows = [row for model in args.models for row in rows_for(model, args.carved_for, args.spp)]
     wall = time.perf_counter() - t0
-    text = ["# One carving in every material, as printed", "",
-            __doc__.split("\n\n", 1)[1].strip(), "",
-            *table(HEADER, rows), "",
-            f"✓o / ✓z / ✓oz: read by OpenCV / zxing / both. {args.spp} spp. "
-            f"{machine(load)}; {len(rows)} renders, {wall:.0f} s wall.", ""]
-    write_result("print_cross.md", "\n".join(text))
+    write_table_page(
+        "print_cross.md", "One carving in every material, as printed", __doc__, HEADER, rows,
+        f"✓o / ✓z / ✓oz: read by OpenCV / zxing / both. {args.spp} spp. "
+        f"{machine(load)}; {len(rows)} renders, {wall:.0f} s wall.")
     return 0
 
 

@@ -2,6 +2,8 @@
 formats, Markdown tables, the machine line, templates and writing results files."""
 from __future__ import annotations
 
+import argparse
+
 import csv
 import io
 import os
@@ -324,6 +326,23 @@ def write_result(name: str, text: str) -> Path:
         handle.write(text)
     tmp.replace(path)
     return path
+
+
+def model_parser(doc: str, models, spp: int = 16) -> argparse.ArgumentParser:
+    """The command line of a benchmark over named models rendered at ``--spp``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--models", nargs="+", default=list(models))
+    parser.add_argument("--spp", type=int, default=spp)
+    return parser
+
+
+def write_table_page(name: str, title: str, doc: str, header: list[str], rows: list[list],
+                     footer: str) -> Path:
+    """``results/<name>``: a title, the benchmark's docstring after its first line, the table
+    and a footer (what the marks mean, the machine, the run time)."""
+    text = [f"# {title}", "", doc.split("\n\n", 1)[1].strip(), "", *table(header, rows), "",
+            footer, ""]
+    return write_result(name, "\n".join(text))
 
 
 def write_csv(name: str, rows: list[dict]) -> Path:
