@@ -5,6 +5,7 @@ import trimesh
 
 import shadowqr
 from shadowqr.carving import optimize, rates
+from shadowqr.carving.judge import Judge
 from shadowqr.carving.layouts import choose_layouts, choose_symbol
 from shadowqr.io import previews
 from shadowqr.code import qr
@@ -279,9 +280,16 @@ def test_a_failing_layout_tries_the_other_turns_before_shallower_plans(monkeypat
     assert result.report["qr"]["mask"] == second_grid.mask
     assert any("forced failure" in w and f"turned the code {second_turn:g}°" in w
                for w in result.report["warnings"])
-    # Every turn's full plan fails: each layout's first rung reads; the shallowest is used.
+    # Every turn's full plan fails: each layout's first rung reads; the shallowest is used,
+    # and only it gets its windows walked (and its mesh built).
     failing(len(candidates))
+    walked = []
+    real_windows = Judge.windows
+    monkeypatch.setattr(Judge, "windows",
+                        lambda self, *a: walked.append(1) or real_windows(self, *a))
     result = shadowqr.embed(box, TEXT, at=(0, 0, 10), version=3, **PAPER_PRINT)
+    assert len(walked) == 1
+    monkeypatch.setattr(Judge, "windows", real_windows)
     assert result.report["metrics"]["method"] == "optimized (no lit steps)"
     depths = {}
     for grid, rotate in candidates:

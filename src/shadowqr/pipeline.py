@@ -12,7 +12,7 @@ import numpy as np
 from . import placement, report
 from .carving import build, mark, methods, printability
 from .carving.layouts import choose_layouts
-from .carving.judge import Judge
+from .carving.judge import Judge, mean_depth_mm
 from .code import qr
 from .config import IDEAL_SHADOW_MARGIN_MM, Options, is_auto, options_with, parse_point
 from .datatypes import EmbedResult, Heightfield, ModuleGrid
@@ -292,13 +292,17 @@ class Embedder:
             layouts = choose_layouts(text, self.options)
         attempts = [self._layout(timer, grid, rotate) for grid, rotate in layouts]
         try:
-            return _first_that_reads(layouts, attempts)
+            chosen, warning = _first_that_reads(layouts, attempts)
         except FacesLayersError:
             raise
         except (WallError, UnreadableError) as exc:
             if self.options.azimuth_tolerance_deg == 0:
                 raise
             return self._untolerant(text, first, timer, exc)
+        result = _finish(chosen)
+        if warning is not None:
+            result.report["warnings"].insert(0, warning)
+        return result
 
     def _untolerant(self, text: str, first: ModuleGrid, timer: _Timer,
                     why: UserError) -> EmbedResult:
@@ -355,10 +359,11 @@ class Embedder:
         return shared
 
     def _layout(self, timer: _Timer, grid: ModuleGrid,
-                rotate: float) -> Generator[str, None, EmbedResult]:
-        """``embed`` for one symbol and turn, as a generator returning the ``EmbedResult``: it
-        pauses, yielding why, when the full optimized plan fails its check, and carves the
-        fallback ladder's plan only when resumed (``embed`` tries the other turns in between)."""
+                rotate: float) -> Generator[str, None, "_Carved"]:
+        """The carving of one symbol and turn, as a generator returning the checked
+        ``_Carved``: it pauses, yielding why, when the full optimized plan fails its check, and
+        carves the fallback ladder's plan only when resumed (``embed`` tries the other turns in
+        between)."""
         model, options = self.model, self.options
         shared = self.share(grid, rotate, timer)
         with timer.stage("sample"):
@@ -370,7 +375,7 @@ class Embedder:
                 mark.check_room(model.mesh, model.topology, located, lamp, options)
         judge = Judge(located, lamp, grid, options, timer, shared.bound)
         outcome = yield from methods.carve_layout(judge)
-        return _finish(model, judge, outcome, rotate)
+        return _checked(_Carved(model, judge, outcome, rotate))
 
 
 @dataclass(frozen=True, eq=False)
@@ -381,6 +386,23 @@ class _Shared:
     field: Heightfield
     bound: shell.WallBound
     """The wall behind the region and the reserve the carving leaves (measured once)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Carved:
+    """One layout's carving that passed its checks, before its mesh, windows and report (made
+    for the chosen layout only)."""
+
+    model: Model
+    judge: Judge
+    outcome: methods.Outcome
+    rotate: float
+    reads: bool = True
+    """Whether its plan decodes (False only when written with ``--write-unreadable``)."""
+
+    @property
+    def mean_depth_mm(self) -> float:
+        return mean_depth_mm(self.outcome.carving.displacement(self.judge.spot.field))
 
 
 def _check_text(text) -> None:
@@ -416,28 +438,28 @@ def _rough_normal(model: Model, origin, seed_face: int, code: "fit.Code") -> np.
 CLIMB_STEPS_DEG = (5.0, 10.0)
 
 
-def _first_that_reads(layouts, attempts) -> EmbedResult:
+def _first_that_reads(layouts, attempts) -> tuple[_Carved, str | None]:
     """Run the layouts in order: the first whose full optimized plan reads wins; if none does,
     every layout's fallback ladder runs and the shallowest plan that reads wins (the first
     layout on a tie, the §4.1 carving only if no ladder found a plan). A layout that fails a
     check of its own (hidden by the model, the wall, the height caps) gives way to the next;
-    the error comes only when none passes. One warning says what was carved instead and why."""
+    the error comes only when none passes. Returns the winner and the one warning saying what
+    was carved instead and why (None when the first layout's plan read)."""
     paused, refused = [], []
     for k, attempt in enumerate(attempts):
         try:
-            result, reason = _until_fallback(attempt)
+            chosen, reason = _until_fallback(attempt)
         except FacesLayersError:
             raise                        # the orientation, not the layout: every turn faces it
         except UserError as exc:
             refused.append((k, exc))
             continue
-        if result is not None:
-            if k:
-                grid, rotate = layouts[k]
-                result.report["warnings"].insert(
-                    0, f"{_failed(layouts, paused, refused)}; turned the code {rotate:g}° "
-                       f"(mask {grid.mask}) instead, whose optimized carving reads")
-            return result
+        if chosen is not None:
+            if not k:
+                return chosen, None
+            grid, rotate = layouts[k]
+            return chosen, (f"{_failed(layouts, paused, refused)}; turned the code {rotate:g}° "
+                            f"(mask {grid.mask}) instead, whose optimized carving reads")
         paused.append((k, reason))
     done, late = [], []
     for k, _ in paused:
@@ -447,17 +469,16 @@ def _first_that_reads(layouts, attempts) -> EmbedResult:
             late.append((k, exc))
     if not done:
         raise _best_refusal(late + refused, len(layouts))
-    usable = [d for d in done if d[1].report["metrics"]["method"] != "initial (fallback)"] or done
-    k, result = min(usable, key=lambda d: d[1].report["metrics"]["mean_depth_mm"])
-    instead = result.report["metrics"]["fallback_plan"]
+    usable = [d for d in done if d[1].outcome.method != "initial (fallback)"] or done
+    k, chosen = min(usable, key=lambda d: d[1].mean_depth_mm)
+    instead = chosen.outcome.fallback_plan
     failed, why = _failed(layouts, paused, refused), ""
     if len(paused) + len(refused) > 1:
         grid, rotate = layouts[k]
         failed += ", and so did every other turn's"
         instead += f" of mask {grid.mask} turned {rotate:g}°"
         why = " (of the plans that read, the shallowest)" if len(usable) > 1 else ""
-    result.report["warnings"].insert(0, f"{failed}; carved {instead} instead{why}")
-    return result
+    return chosen, f"{failed}; carved {instead} instead{why}"
 
 
 def _failed(layouts, paused, refused) -> str:
@@ -479,7 +500,7 @@ def _best_refusal(refusals, count: int) -> UserError:
                        "and masks, passed either)")
 
 
-def _until_fallback(attempt) -> tuple[EmbedResult | None, str | None]:
+def _until_fallback(attempt) -> tuple[_Carved | None, str | None]:
     """Run an ``_embed_layout`` attempt: ``(result, None)`` if it finished, ``(None, why)`` if its
     full optimized plan failed and it paused before the fallback ladder."""
     try:
@@ -488,7 +509,7 @@ def _until_fallback(attempt) -> tuple[EmbedResult | None, str | None]:
         return finished.value, None
 
 
-def _resume(attempt) -> EmbedResult:
+def _resume(attempt) -> _Carved:
     """Finish a paused ``_embed_layout`` attempt (its fallback ladder)."""
     try:
         next(attempt)
@@ -497,24 +518,32 @@ def _resume(attempt) -> EmbedResult:
     raise AssertionError("an embed attempt paused twice")
 
 
-def _finish(model: Model, judge: Judge, outcome, rotate: float) -> EmbedResult:
-    """Refuse what will not read or print; build the mesh; write the report."""
-    options, grid, timer = judge.options, judge.grid, judge.timer
+def _checked(carved: _Carved) -> _Carved:
+    """``carved``, unless it will not read or print (then the refusal)."""
+    judge, outcome = carved.judge, carved.outcome
+    write_anyway = judge.options.write_unreadable
     wall = judge.wall_problem(outcome.carving)
-    if wall is not None and not options.write_unreadable:
+    if wall is not None and not write_anyway:
         raise WallError(wall)
     height = judge.height_problem(outcome.carving)
-    if height is not None and not options.write_unreadable:
+    if height is not None and not write_anyway:
         raise HeightError(height)
-    with timer.stage("check"):
-        ambient = readability.readability(outcome.images.Qa, grid, options.samples_per_module)
     reason = readability.failure_reason(outcome.readable)
-    if reason is not None and not options.write_unreadable:
+    if reason is not None and not write_anyway:
         raise UnreadableError(f"the carved code would not decode: {reason}; try a larger "
                               "--module-size, a flatter spot, or --write-unreadable to write "
                               "it anyway")
+    return replace(carved, reads=reason is None)
+
+
+def _finish(chosen: _Carved) -> EmbedResult:
+    """The chosen layout's windows, mesh and report."""
+    model, judge, outcome, rotate = chosen.model, chosen.judge, chosen.outcome, chosen.rotate
+    options, grid, timer = judge.options, judge.grid, judge.timer
+    with timer.stage("check"):
+        ambient = readability.readability(outcome.images.Qa, grid, options.samples_per_module)
     windows = None
-    if options.method != "pit" and reason is None:
+    if options.method != "pit" and chosen.reads:
         with timer.stage("window"):
             windows = judge.windows(outcome.plan, outcome.carving)
     with timer.stage("build"):

@@ -522,12 +522,16 @@ def decode_window(decodes_at: Callable[[float], bool], elevation: float,
     return bounds
 
 
+def mean_depth_mm(displacement: np.ndarray) -> float:
+    """The paper's D̄ (mean |depth| over the carved samples), as the report rounds it."""
+    carved = np.abs(displacement) > 1e-9
+    return round(float(np.abs(displacement[carved]).mean()) if carved.any() else 0.0, 5)
+
+
 def depth_metrics(displacement: np.ndarray, images, contrast: float) -> dict:
     """A plan's depths (mean over the carved samples, the paper's D̄), visual disparity and
     symbol contrast."""
-    carved = np.abs(displacement) > 1e-9
-    return {"mean_depth_mm": round(float(np.abs(displacement[carved]).mean()) if carved.any()
-                                   else 0.0, 5),
+    return {"mean_depth_mm": mean_depth_mm(displacement),
             "max_inward_mm": round(float(max(0.0, -displacement.min())), 5),
             "max_outward_mm": round(float(max(0.0, displacement.max())), 5),
             "visual_disparity": round(float(np.sqrt(np.mean((images.Qa - images.U) ** 2))), 5),
