@@ -621,3 +621,25 @@ def test_grey_in_room_at_the_design_ambient_is_q_ad_and_fades_brighter():
     bright = shader.grey_in_room(lit.ambient_occlusion, term, light, 10.0)
     assert bright[4 * s, 4 * s] > lit.Qad[4 * s, 4 * s]
     assert bright[0, 0] == pytest.approx(1.0)
+
+
+def test_one_surface_under_many_lights_shades_as_a_fresh_shader_would():
+    """The window walks shade one carved surface under many lights and keep its normals and
+    ambient occlusion: every image equals a fresh shader's, and a caller editing the returned
+    arrays cannot change the next image."""
+    rng = np.random.default_rng(3)
+    original = np.zeros((24, 24))
+    carved = rng.normal(0.0, 0.4, (24, 24))
+    kept = Shader(0.2, 4)
+    for azimuth in (0.0, 17.0, 90.0, 200.0):
+        frame = light(25.0, azimuth)
+        images = kept.images(original, carved, frame)
+        images.ambient_occlusion[:] = 0.0
+        images.Qad[:] = 0.0
+        again = kept.images(original, carved, frame)
+        fresh = Shader(0.2, 4).images(original, carved, frame)
+        for name in ("Qa", "Qad", "ambient_occlusion", "directional"):
+            assert np.array_equal(getattr(again, name), getattr(fresh, name)), name
+    other = carved + 0.1 * (rng.random(carved.shape) > 0.5)
+    assert np.array_equal(kept.images(original, other, frame).ambient_occlusion,
+                          Shader(0.2, 4).images(original, other, frame).ambient_occlusion)

@@ -61,6 +61,10 @@ class Shader:
         self.ao_radius_samples = self._ao_sampling.radius_samples
         self._cache_key: np.ndarray | None = None
         self._cache_value: np.ndarray | None = None
+        # The last carved surface's normals and AO: the window walks shade one surface under
+        # many lights, and neither depends on the light.
+        self._carved_key: np.ndarray | None = None
+        self._carved_value: tuple[np.ndarray, np.ndarray] | None = None
 
     def _check(self, heights_mm) -> np.ndarray:
         return check_heights(heights_mm, self.samples_per_module)
@@ -332,13 +336,23 @@ class Shader:
             U = self._ambient_image(orig)
             self._cache_key = orig.copy()
             self._cache_value = U
-        n = self.normals(carved)
-        ao = self.ambient_occlusion(carved, n)
+        n, ao = self._normals_and_ao(carved)
         od = self.directional(carved, light_frame, n)
         Qa = self.tone_map(self._combine(ao, None), None)
         lit = self.lit_term(carved, light_frame, directional=od)
         Qad = self.tone_map(self._combine(ao, lit), light_frame)
         return Images(U=U.copy(), Qa=Qa, Qad=Qad, ambient_occlusion=ao, directional=od)
+
+    def _normals_and_ao(self, carved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The normals and ambient occlusion of ``carved``, kept for the last surface seen
+        (compared by value; copies, so a caller's edits cannot reach the kept ones)."""
+        if (self._carved_key is None or self._carved_key.shape != carved.shape
+                or not np.array_equal(self._carved_key, carved)):
+            n = self.normals(carved)
+            self._carved_value = (n, self.ambient_occlusion(carved, n))
+            self._carved_key = carved.copy()
+        n, ao = self._carved_value
+        return n.copy(), ao.copy()
 
 
 def simulate(original_heights, carved_heights, spacing_mm: float, samples_per_module: int,
