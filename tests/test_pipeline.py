@@ -201,7 +201,9 @@ def test_report_gives_the_margin_and_the_predicted_decode_window(results, name, 
     assert low <= e - 2.5 and high >= e + 2.5
 
 
-def test_decode_window_walks_out_to_the_first_failure():
+def test_decode_window_finds_the_furthest_reading_step_each_way_by_bisection():
+    """The report's window: the last step that reads each way, within the reach and the
+    limits, found with a few decodes (each is a shading of the carving) rather than one a step."""
     from shadowqr.carving.judge import decode_window
     seen = []
 
@@ -209,7 +211,10 @@ def test_decode_window_walks_out_to_the_first_failure():
         seen.append(e)
         return 17.2 <= e <= 23.9
     assert decode_window(decodes, 20.0, step=1.0) == [18.0, 23.0]
-    assert 17.0 in seen and 24.0 in seen and 16.0 not in seen
+    assert 17.0 in seen and 24.0 in seen and len(seen) <= 2 * 4
+    seen.clear()
     assert decode_window(decodes, 20.0, step=0.5) == [17.5, 23.5]
+    assert len(seen) <= 2 * 5
     assert decode_window(lambda e: True, 10.0, step=1.0, reach=15.0) == [1.0, 25.0]
+    assert decode_window(lambda e: True, 88.0, step=0.5) == [73.0, 89.0]
     assert decode_window(lambda e: False, 30.0) == [30.0, 30.0]

@@ -507,18 +507,18 @@ def largest(levels: np.ndarray, holds: Callable[[float], bool]) -> float:
 def decode_window(decodes_at: Callable[[float], bool], elevation: float,
                   step: float = WINDOW_STEP_DEG, reach: float = WINDOW_REACH_DEG,
                   limits: tuple[float, float] = (0.5, 89.0)) -> list[float]:
-    """[low, high]: the angles (degrees, ``step`` apart, at most ``reach`` from the design
-    ``elevation``, which decodes, and within ``limits``) around it at which ``decodes_at``
-    still holds, walking outward until the first failure each way."""
+    """[low, high]: the furthest angles (degrees, ``step`` apart, at most ``reach`` from the
+    design ``elevation``, which decodes, and within ``limits``) each way at which
+    ``decodes_at`` still holds, found by bisection (a code that reads with the lamp further
+    off reads with it nearer; benchmarks/results/windows.md measures how often a walk
+    disagrees)."""
     bounds = []
     for sign in (-1.0, 1.0):
-        last = elevation
-        for k in range(1, int(round(reach / step)) + 1):
-            e = elevation + sign * k * step
-            if not limits[0] <= e <= limits[1] or not decodes_at(e):
-                break
-            last = e
-        bounds.append(round(float(last), 4))
+        steps = [k for k in range(1, int(round(reach / step)) + 1)
+                 if limits[0] <= elevation + sign * k * step <= limits[1]]
+        k = largest(np.asarray(steps, dtype=float),
+                    lambda k: decodes_at(elevation + sign * int(k) * step))
+        bounds.append(round(float(elevation + sign * int(k) * step), 4))
     return bounds
 
 
