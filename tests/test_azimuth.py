@@ -134,3 +134,26 @@ def test_a_thin_wall_gives_up_the_tolerance_with_a_warning():
     turned = [w for w in report["warnings"]
               if "no carving here reads with the lamp turned ±10°" in w]
     assert turned and "into the wall" in turned[0]
+
+
+def test_the_compiled_turned_ray_walk_computes_what_its_python_does():
+    """The compiled walk must round as the interpreted one (no fast-math reordering): the
+    carving, and so every output mesh, stays byte-identical across machines."""
+    from shadowqr.carving import turned_rays
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        n = int(rng.integers(6, 40))
+        coords = np.arange(n) * float(rng.uniform(0.1, 0.4))
+        edges = np.concatenate([[coords[0] - 0.5 * (coords[1] - coords[0])],
+                                0.5 * (coords[1:] + coords[:-1]),
+                                [coords[-1] + 0.5 * (coords[-1] - coords[-2])]])
+        dark = rng.random((n, n)) < 0.5
+        white = np.where(dark, -np.inf, rng.normal(0.0, 1.0, (n, n)))
+        rows, cols = np.nonzero(dark)
+        turns = np.radians(rng.uniform(-30, 30, 2))
+        args = (white, rows.astype(np.int64), cols.astype(np.int64), coords, edges,
+                np.sin(turns), np.cos(turns), float(rng.uniform(0.2, 2.0)), n + 2)
+        compiled = turned_rays.highest_blocked(white, rows, cols, coords, edges, turns,
+                                               args[7], args[8])
+        assert np.array_equal(compiled, turned_rays.walk(*args))

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import turned_rays
 from ..surface.sampling import SurfacePatch
 from ..datatypes import Carving, CarvePlan, Heightfield, canonical, uncanonical
 
@@ -236,35 +237,11 @@ def turned_light_bound(h: np.ndarray, is_dark: np.ndarray, targets: np.ndarray,
     edges = np.concatenate([[coords[0] - 0.5 * (coords[1] - coords[0])],
                             0.5 * (coords[1:] + coords[:-1]),
                             [coords[-1] + 0.5 * (coords[-1] - coords[-2])]])
-    n = len(coords)
     white = np.where(is_dark, -np.inf, h)
     rows, cols = np.nonzero(targets)
-    turn = np.radians(tolerance_deg * np.asarray(TURN_SHARES))[:, None]
-    sin_t, cos_t = np.sin(turn), np.cos(turn)
-    x0, y0 = coords[cols][None, :], coords[rows][None, :]
-    bound = np.full((len(turn), len(rows)), -np.inf)
-    row = np.broadcast_to(rows, bound.shape).copy()
-    col = np.broadcast_to(cols, bound.shape).copy()
-    alive = np.ones(bound.shape, dtype=bool)
-    for _ in range(reach):
-        t_out = (y0 - edges[row]) / cos_t                 # leaves its row toward row 0
-        col_out = np.searchsorted(edges, x0 + t_out * sin_t) - 1
-        alive &= (col_out >= 0) & (col_out < n) & (row > 0)
-        if not alive.any():
-            break
-        col_out = np.clip(col_out, 0, n - 1)
-        # Crossing into the next column inside this row.
-        side = np.where(sin_t > 0, edges[np.minimum(col + 1, n)], edges[col])
-        t_side = (side - x0) / np.where(sin_t == 0, 1.0, sin_t)
-        crossed = alive & (col_out != col)
-        _raise(bound, crossed, white[row, col_out] - t_side * tan_e)
-        row = np.where(alive, row - 1, row)
-        _raise(bound, alive, white[row, col_out] - t_out * tan_e)
-        col = np.where(alive, col_out, col)
+    bound = turned_rays.highest_blocked(white, rows, cols, coords, edges,
+                                        np.radians(tolerance_deg * np.asarray(TURN_SHARES)),
+                                        tan_e, reach)
     out = np.full(h.shape, np.inf)
     out[rows, cols] = np.where(np.isfinite(bound), bound, np.inf).min(axis=0)
     return out
-
-
-def _raise(bound: np.ndarray, where: np.ndarray, value: np.ndarray) -> None:
-    np.maximum(bound, np.where(where, value, -np.inf), out=bound)
