@@ -28,6 +28,9 @@ DEFAULT_BEFORE = ("41343c3", "540e546")
 #: (name, what it does, Python run in a fresh process; {out} is a scratch folder, {n} the run's
 #: number: each run writes a new file, so no side needs an overwrite flag).
 CASES = (
+    ("demo", "`shadowqr demo` (CLI, whole process: the embed, the previews and the scan guide)",
+     "from shadowqr.cli import main; import sys; sys.exit(main(['demo', '--out', "
+     "'{out}/demo{n}']))"),
     ("bunny --at auto --module-size auto",
      "`shadowqr embed bunny.ply --at auto --module-size auto` (CLI, whole process)",
      "from shadowqr.cli import main; import sys; sys.exit(main(['embed', {bunny!r}, '-o', "
@@ -53,6 +56,48 @@ def run_once(code: str, src: Path, out: Path) -> float:
     return wall
 
 
+#: The browser app's demo embed: the bundled bunny at the demo's spot and settings, from the
+#: job's POST to its end, on a real ``shadowqr serve`` started for each run.
+WEB_CASE = ("web demo embed", "the browser app's demo embed on a real `shadowqr serve` (from "
+            "the job's POST to its end: the embed and its files, server start-up left out)")
+
+
+def web_demo_once(src: Path, out: Path, port: int = 8799) -> float:
+    """Seconds from posting the demo's embed job to its end, on a fresh server."""
+    import httpx
+
+    from shadowqr.data import DEMO_AT, DEMO_OPTIONS, DEMO_TEXT
+
+    env = {"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin", "HOME": str(out)}
+    server = subprocess.Popen([sys.executable, "-m", "shadowqr", "serve", "--port", str(port)],
+                              env=env, cwd=out, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        with httpx.Client(base_url=base, timeout=30.0) as client:
+            for _ in range(300):
+                try:
+                    client.get("/api/defaults")
+                    break
+                except httpx.TransportError:
+                    time.sleep(0.1)
+            mesh = client.post("/api/meshes/bundled").json()["id"]
+            start = time.perf_counter()
+            job = client.post("/api/jobs", json={"mesh_id": mesh, "text": DEMO_TEXT,
+                                                 "at": list(DEMO_AT),
+                                                 "options": DEMO_OPTIONS}).json()["id"]
+            while (state := client.get(f"/api/jobs/{job}").json())["state"] not in \
+                    ("done", "failed"):
+                time.sleep(0.1)
+            wall = time.perf_counter() - start
+            if state["state"] != "done":
+                raise RuntimeError(f"web demo job failed: {state.get('error')}")
+            return wall
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
 def worktree(rev: str, where: Path) -> Path:
     subprocess.run(["git", "worktree", "add", "--detach", "-f", str(where), rev], cwd=ROOT,
                    check=True, capture_output=True)
@@ -70,6 +115,12 @@ def measure(sides: dict[str, Path], runs: int, out: Path) -> dict:
                 code = template.format(bunny=str(BUNNY), text=TEXT, out=out, n=n)
                 times[name][side].append(run_once(code, src, out))
                 print(f"{name} [{side}]: {times[name][side][-1]:.1f} s", flush=True)
+    name = WEB_CASE[0]
+    times[name] = {side: [] for side in sides}
+    for _ in range(runs):
+        for side, src in sides.items():
+            times[name][side].append(web_demo_once(src, out))
+            print(f"{name} [{side}]: {times[name][side][-1]:.1f} s", flush=True)
     return times
 
 
@@ -81,12 +132,12 @@ def report(times: dict, sides: dict, runs: int, before: list[str], load: tuple) 
     head = ["case"] + [f"{side} median (min–max), s" for side in sides]
     head += [f"after / {rev}" for rev in before]
     rows = []
-    for name, _, _ in CASES:
+    for name, _, _ in (*CASES, (*WEB_CASE, None)):
         row = [name] + [spread(times[name][side]) for side in sides]
         after = statistics.median(times[name]["after"])
         row += [f"{after / statistics.median(times[name][rev]):.2f}" for rev in before]
         rows.append(row)
-    cases = "\n".join(f"- **{name}**: {what}" for name, what, _ in CASES)
+    cases = "\n".join(f"- **{name}**: {what}" for name, what, _ in (*CASES, (*WEB_CASE, None)))
     compared = (", ".join(f"`{rev}`" for rev in before) + " against this checkout (after)") \
         if before else "this checkout"
     return (f"# Speed of whole commands\n\n{compared}, {runs} runs each, alternating, each a "
