@@ -103,6 +103,13 @@ def test_a_turn_tolerance_deepens_only_what_it_must(flat_box):
     assert loose.report["metrics"]["mean_depth_mm"] <= tight.report["metrics"]["mean_depth_mm"]
     lo, hi = tight.report["light"]["predicted_azimuth_window_deg"]
     assert lo <= -10.0 and hi >= 10.0
+    # The report prices the turned-lamp cut of the plan it carved; without a tolerance, none.
+    cost = tight.report["metrics"]["tolerance_cost"]["azimuth"]
+    assert cost["tolerance_deg"] == 10.0
+    assert cost["mean_depth_mm"] == tight.report["metrics"]["mean_depth_mm"]
+    assert cost["same_plan_uncut_mm"] < cost["mean_depth_mm"] and cost["ratio"] > 1.0
+    free = loose.report["metrics"]["tolerance_cost"]["azimuth"]
+    assert free["same_plan_uncut_mm"] == free["mean_depth_mm"] and free["ratio"] == 1.0
 
 
 @pytest.mark.parametrize("value", ["-1", "45"])

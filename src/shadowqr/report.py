@@ -70,6 +70,8 @@ def build(result: LayoutResult, times: dict, total_s: float) -> dict:
     field, carving = result.spot.field, outcome.carving
     metrics["min_wall_angle_deg"] = _min_wall_angle(carving.vertex_heights_mm, field)
     metrics["stages"] = result.judge.stages
+    if options.method in ("optimized", "initial"):
+        metrics["tolerance_cost"] = result.judge.tolerance_cost(outcome.plan, carving)
     metrics.update(_features(carving, field, options, warnings))
     metrics["mesh_check"] = jsonable(result.mesh_check)
     thinnest = result.thinnest_mm

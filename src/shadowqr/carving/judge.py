@@ -197,6 +197,19 @@ class Judge:
                 margin=0.0).sum())
         self.depths[label] = d
 
+    def tolerance_cost(self, trial: CarvePlan, carving) -> dict:
+        """``metrics.tolerance_cost``: the mean depth of ``carving`` (``trial`` carved) and of
+        the same plan carved without its turned-lamp cut, i.e. the depth the azimuth
+        tolerance adds to this plan (the tilt tolerance only chooses between plans:
+        benchmarks/results/tilt.md measures it)."""
+        depth = mean_depth_mm(carving.displacement(self.field))
+        turn = trial.azimuth_tolerance_deg
+        without = depth if turn <= 0 else mean_depth_mm(
+            self.carved(replace(trial, azimuth_tolerance_deg=0.0)).displacement(self.field))
+        return {"azimuth": {"tolerance_deg": turn, "mean_depth_mm": depth,
+                            "same_plan_uncut_mm": without,
+                            "ratio": round(depth / without, 4) if without > 0 else None}}
+
     def materials_read(self, trial: CarvePlan, carving) -> list[str]:
         """The table's materials in which ``carving`` (as printed) is predicted to read under
         the design light: the report's ``material.predicted_reads_in``."""
