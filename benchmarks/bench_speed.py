@@ -12,6 +12,7 @@ Writes ``benchmarks/results/speed.md``.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import subprocess
 import sys
@@ -45,6 +46,11 @@ CASES = (
 
 def run_once(code: str, src: Path, out: Path) -> float:
     """Seconds of wall time for one fresh process running ``code`` with ``src`` on the path."""
+    return run_printing(code, src, out)[0]
+
+
+def run_printing(code: str, src: Path, out: Path) -> tuple[float, str]:
+    """``run_once``'s seconds and what the process printed."""
     env = {"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin", "HOME": str(out)}
     start = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=out,
@@ -53,13 +59,27 @@ def run_once(code: str, src: Path, out: Path) -> float:
     if proc.returncode != 0:
         tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise RuntimeError(f"{code[:60]}...: exit {proc.returncode}: {tail}")
-    return wall
+    return wall, proc.stdout
 
+
+#: optimize.md's timing case (bunny v4-M, 1.2 mm modules, its second spot): whole process, and
+#: the report's modules + carve + post stages, printed by the run.
+STAGES = ("modules", "carve", "post")
+STAGE_CASE = ("bunny v4 second spot", "`shadowqr.embed` of the bunny, version 4-M, 1.2 mm "
+              "modules at (7.8, -33.1, 123.9), optimize.md's timing case (library, whole "
+              "process; its report's modules + carve + post stages in the second table)",
+              "import json, shadowqr; r = shadowqr.embed({bunny!r}, {text!r}, "
+              "at=(7.8, -33.1, 123.9), version=4, ecc='M', module_size_mm=1.2); "
+              "print(json.dumps(r.report['timings_s']))")
 
 #: The browser app's demo embed: the bundled bunny at the demo's spot and settings, from the
 #: job's POST to its end, on a real ``shadowqr serve`` started for each run.
 WEB_CASE = ("web demo embed", "the browser app's demo embed on a real `shadowqr serve` (from "
             "the job's POST to its end: the embed and its files, server start-up left out)")
+
+
+#: Every case in run order (the web case has no Python of its own: ``web_demo_once``).
+ALL_CASES = (*CASES, STAGE_CASE, (*WEB_CASE, None))
 
 
 def web_demo_once(src: Path, out: Path, port: int = 8799) -> float:
@@ -104,45 +124,55 @@ def worktree(rev: str, where: Path) -> Path:
     return where
 
 
-def measure(sides: dict[str, Path], runs: int, out: Path) -> dict:
-    """{case: {side: [seconds, ...]}}, the sides alternating run by run."""
-    times: dict = {name: {side: [] for side in sides} for name, _, _ in CASES}
+def measure(sides: dict[str, Path], runs: int, out: Path) -> tuple[dict, dict]:
+    """({case: {side: [seconds, ...]}}, {side: [modules + carve + post seconds, ...]}), the
+    sides alternating run by run."""
+    times: dict = {name: {side: [] for side in sides} for name, _, _ in ALL_CASES}
+    stages: dict = {side: [] for side in sides}
     n = 0
-    for name, _, template in CASES:
+    for name, _, template in ALL_CASES:
         for _ in range(runs):
             for side, src in sides.items():
                 n += 1
-                code = template.format(bunny=str(BUNNY), text=TEXT, out=out, n=n)
-                times[name][side].append(run_once(code, src, out))
-                print(f"{name} [{side}]: {times[name][side][-1]:.1f} s", flush=True)
-    name = WEB_CASE[0]
-    times[name] = {side: [] for side in sides}
-    for _ in range(runs):
-        for side, src in sides.items():
-            times[name][side].append(web_demo_once(src, out))
-            print(f"{name} [{side}]: {times[name][side][-1]:.1f} s", flush=True)
-    return times
+                if template is None:
+                    wall = web_demo_once(src, out)
+                else:
+                    code = template.format(bunny=str(BUNNY), text=TEXT, out=out, n=n)
+                    wall, printed = run_printing(code, src, out)
+                    if name == STAGE_CASE[0]:
+                        timings = json.loads(printed.strip().splitlines()[-1])
+                        stages[side].append(sum(timings.get(k, 0.0) for k in STAGES))
+                times[name][side].append(wall)
+                print(f"{name} [{side}]: {wall:.1f} s", flush=True)
+    return times, stages
 
 
 def spread(values: list[float]) -> str:
     return f"{statistics.median(values):.1f} ({min(values):.1f}–{max(values):.1f})"
 
 
-def report(times: dict, sides: dict, runs: int, before: list[str], load: tuple) -> str:
+def ratio_row(name: str, values: dict, sides: dict, before: list[str], fmt=spread) -> list:
+    after = statistics.median(values["after"])
+    return [name] + [fmt(values[side]) for side in sides] + \
+        [f"{after / statistics.median(values[rev]):.2f}" for rev in before]
+
+
+def report(times: dict, stages: dict, sides: dict, runs: int, before: list[str],
+           load: tuple) -> str:
     head = ["case"] + [f"{side} median (min–max), s" for side in sides]
     head += [f"after / {rev}" for rev in before]
-    rows = []
-    for name, _, _ in (*CASES, (*WEB_CASE, None)):
-        row = [name] + [spread(times[name][side]) for side in sides]
-        after = statistics.median(times[name]["after"])
-        row += [f"{after / statistics.median(times[name][rev]):.2f}" for rev in before]
-        rows.append(row)
-    cases = "\n".join(f"- **{name}**: {what}" for name, what, _ in (*CASES, (*WEB_CASE, None)))
+    rows = [ratio_row(name, times[name], sides, before) for name, _, _ in ALL_CASES]
+    fine = lambda v: f"{statistics.median(v):.2f} ({min(v):.2f}–{max(v):.2f})"
+    stage_rows = [ratio_row("modules + carve + post (report stages)", stages, sides, before,
+                            fine)]
+    cases = "\n".join(f"- **{name}**: {what}" for name, what, _ in ALL_CASES)
     compared = (", ".join(f"`{rev}`" for rev in before) + " against this checkout (after)") \
         if before else "this checkout"
     return (f"# Speed of whole commands\n\n{compared}, {runs} runs each, alternating, each a "
             f"fresh process (Python start-up, imports and mesh loading included). "
-            f"{machine(load[0])}; load average {load[1]:.1f} at the end.\n\n{cases}\n\n" + "\n".join(table(head, rows)) +
+            f"{machine(load[0])}; load average {load[1]:.1f} at the end.\n\n{cases}\n\n" +
+            "\n".join(table(head, rows)) + f"\n\n{STAGE_CASE[0]}, the optimization's own "
+            "stages from the same runs' reports:\n\n" + "\n".join(table(head, stage_rows)) +
             "\n\nRun: `python -m benchmarks.bench_speed" +
             "".join(f" --before {rev}" for rev in before) + f" --runs {runs}`.\n")
 
@@ -163,8 +193,9 @@ def main(argv=None) -> int:
         sides["after"] = ROOT / "src"
         try:
             start = load_average()
-            times = measure(sides, args.runs, tmp / "out")
-            text = report(times, sides, args.runs, args.before, (start, load_average()))
+            times, stages = measure(sides, args.runs, tmp / "out")
+            text = report(times, stages, sides, args.runs, args.before,
+                          (start, load_average()))
         finally:
             for i, _ in enumerate(args.before):
                 subprocess.run(["git", "worktree", "remove", "--force", str(tmp / f"before{i}")],
