@@ -3,8 +3,8 @@
 ``carve.turned_light_bound`` asks, for every dark lattice point of the finder patterns and each
 turned lamp, how high the point may sit and still be shadowed by a white cell on the ray's way
 in. The walk is one row a step with at most one column crossing between; it is compiled with
-numba because the optimizer carves a few hundred trial plans per code and, as numpy over all rays
-at once, this walk was a quarter of the carving's time (benchmarks/results/speed.md).
+numba because the optimizer carves a few hundred trial plans per code, and as numpy over all
+rays at once this walk was most of each carving (docs/speed.md).
 """
 from __future__ import annotations
 
