@@ -159,37 +159,16 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
     y_t_occ = (r_idx + 1) * m - half
     y_b_occ = (r_idx + run_len + 1) * m - half
     y_k_occ = y_t_occ + t_occ * (y_b_occ - y_t_occ)
-    # Original heights at the reference points k (one query for both kinds of sample).
     need_dark = is_dark
     need_occ = is_occluder & (t_occ > 0)
-    qy = np.concatenate([y_k[need_dark], y_k_occ[need_occ], y_t_occ[need_occ]])
-    qx = np.concatenate([np.broadcast_to(xs[None, :], h.shape)[need_dark],
-                         np.broadcast_to(xs[None, :], h.shape)[need_occ],
-                         np.broadcast_to(xs[None, :], h.shape)[need_occ]])
-    fx, fy = _frame_points(qx, qy, k)
-    q = patch.heights_at(fx, fy) if len(qx) else np.zeros(0)
-    n_dark = int(need_dark.sum())
-    n_occ = int(need_occ.sum())
-    h_k_dark = q[:n_dark]
-    h_k_occ = q[n_dark:n_dark + n_occ]
-    h_t_occ = q[n_dark + n_occ:]
+    h_k_dark, h_k_occ, h_t_occ = _heights_at_references(
+        patch, xs, k, [(y_k, need_dark), (y_k_occ, need_occ), (y_t_occ, need_occ)])
     y_grid = np.broadcast_to(ys[:, None], h.shape)
     line = h_k_dark - (y_grid[need_dark] - y_k[need_dark]) * tan_e - plan.shadow_margin_mm
     h[need_dark] = np.minimum(h[need_dark], line)
-    # Outward carving of the occluder: its back edge must reach the line (plus Delta, so the
-    # black samples just before k are strictly in shadow). The raised top rises toward its back
-    # edge with a slope of at most MAX_RAMP_SLOPE * tan(theta) (a steeper ramp faces the light
-    # and outshines every other white module, which spoils a camera's auto-exposure); any rise
-    # beyond that is a step at the module's front edge. The last half shading sample is level,
-    # so the image-space simulator, which treats each sample as a flat cell, sees the same edge
-    # height as the mesh has.
-    raise_at_edge = np.maximum(0.0, h_k_occ + (y_k_occ[need_occ] - y_t_occ[need_occ]) * tan_e
-                               + plan.shadow_margin_mm - h_t_occ)
-    plateau = 0.5 * field.sample_spacing_mm
-    back = y_t_occ[need_occ] - plateau
-    slope = MAX_RAMP_SLOPE * tan_e
-    rise = np.clip(raise_at_edge - slope * np.maximum(back - y_grid[need_occ], 0.0), 0.0, None)
-    h[need_occ] = h[need_occ] + rise
+    h[need_occ] = h[need_occ] + _occluder_rise(
+        h_k_occ, h_t_occ, y_k_occ[need_occ], y_t_occ[need_occ], y_grid[need_occ], tan_e,
+        plan.shadow_margin_mm, field.sample_spacing_mm)
     if plan.tilts is not None:
         # Brightness compensation (§5.4): white modules turned toward the light about their
         # front edge (the light's side), which keeps its height: lowering it would drop the
@@ -200,6 +179,32 @@ def _carve_lattice(field: Heightfield, patch: SurfacePatch, plan: CarvePlan, tan
     if plan.azimuth_tolerance_deg > 0:
         h = _cut_for_turned_lights(h, is_dark, plan, (row_mod, col_mod), coords, tan_e, sub)
     return uncanonical(h, k)
+
+
+def _heights_at_references(patch, xs: np.ndarray, light_axis: int, queries) -> list:
+    """Original heights at each query's reference points ``(y, where)`` (canonical; x is the
+    point's column coordinate), in one surface query for all of them."""
+    x_grid = np.broadcast_to(xs[None, :], queries[0][1].shape)
+    qy = np.concatenate([y[where] for y, where in queries])
+    qx = np.concatenate([x_grid[where] for _, where in queries])
+    fx, fy = _frame_points(qx, qy, light_axis)
+    q = patch.heights_at(fx, fy) if len(qx) else np.zeros(0)
+    return np.split(q, np.cumsum([int(where.sum()) for _, where in queries])[:-1])
+
+
+def _occluder_rise(h_k, h_t, y_k, y_t, y, tan_e: float, margin: float,
+                   spacing: float) -> np.ndarray:
+    """How far an occluder's points rise: its back edge (``y_t``, height ``h_t``) must reach
+    the shadow line through ``k`` plus the margin, so the black samples just before k are
+    strictly in shadow. The top rises toward its back edge with a slope of at most
+    MAX_RAMP_SLOPE * tan(theta) (a steeper ramp faces the light and outshines every other
+    white module, which spoils a camera's auto-exposure); any rise beyond that is a step at
+    the front edge. The last half sample is level, so the image-space simulator, which
+    treats each sample as a flat cell, sees the edge height the mesh has."""
+    raise_at_edge = np.maximum(0.0, h_k + (y_k - y_t) * tan_e + margin - h_t)
+    back = y_t - 0.5 * spacing
+    slope = MAX_RAMP_SLOPE * tan_e
+    return np.clip(raise_at_edge - slope * np.maximum(back - y, 0.0), 0.0, None)
 
 
 def _cut_for_turned_lights(h, is_dark, plan: CarvePlan, canonical_modules, coords, tan_e,
