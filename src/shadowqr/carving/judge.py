@@ -147,9 +147,7 @@ class Judge:
         if self._initial_carving is None:
             self._initial_carving = self.carved(trial)
         self.set_printing(printed.printing(self.frame, up, self.options.print_profile))
-        lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
-                                 self.as_printed(self._initial_carving.sample_heights_mm),
-                                 self.light_frame)
+        lit = self._design_images(self._initial_carving)
         found = self.readable(trial, lit)
         reads = readability.failure_reason(found) is None and \
             not orientation.faces_layers(up, self.frame.normal)
@@ -166,9 +164,7 @@ class Judge:
         with self.timer.stage("initial_carve" if label == "initial" else f"{label}_eval"):
             result = self.carved(trial)
         with self.timer.stage("shade"):
-            lit = self.shader.images(self.as_printed(self.field.heights_mm, original=True),
-                                     self.as_printed(result.sample_heights_mm),
-                                     self.light_frame)
+            lit = self._design_images(result)
         if result.clamp.samples or result.clamp.lattice_points:
             # A clamped carving is judged again as carved: if it does not read, the wall
             # (not the plan) is why, and the refusal says so with the numbers.
@@ -279,6 +275,7 @@ class Judge:
         return None
 
     def _design_images(self, carved):
+        """``carved`` (as printed) shaded under the design light."""
         return self.shader.images(self.as_printed(self.field.heights_mm, original=True),
                                   self.as_printed(carved.sample_heights_mm), self.light_frame)
 
